@@ -1,0 +1,1 @@
+"""The demo lab: realistic recordings of a speaker with markers, with known ground truth."""

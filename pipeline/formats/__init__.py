@@ -1,0 +1,1 @@
+"""Readers, writers and validators for the interchange formats of shared/FORMATS.md."""
