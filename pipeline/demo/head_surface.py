@@ -1,0 +1,58 @@
+"""The demo head's neutral skin surface, shared by the face model and the renderer.
+
+The head is the union of a few ellipsoids in the head frame (FORMATS.md conventions: +x toward
+the face's own left, +y up, +z toward the viewer, mm, origin at the centroid of the rigid
+markers in the neutral face). Markers of ``resources/markers.toml`` lie on this surface.
+
+Consumes nothing; produces the surface description and point/normal queries on its front.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Ellipsoid:
+    centre_mm: tuple[float, float, float]
+    semi_axes_mm: tuple[float, float, float]
+
+
+#: The skull/face ellipsoid and the nose; values are tuned with markers.toml (keep them in step).
+HEAD = Ellipsoid(centre_mm=(0.0, -40.0, -75.0), semi_axes_mm=(75.0, 105.0, 88.0))
+NOSE = Ellipsoid(centre_mm=(0.0, -38.0, 18.0), semi_axes_mm=(14.0, 26.0, 16.0))
+ELLIPSOIDS: tuple[Ellipsoid, ...] = (HEAD, NOSE)
+
+
+def front_surface(x_mm: np.ndarray, y_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Front-most surface point and outward unit normal above (x, y).
+
+    Parameters
+    ----------
+    x_mm, y_mm : array_like, same shape S
+        Head-frame coordinates.
+
+    Returns
+    -------
+    z_mm : (S,) ndarray, NaN where no ellipsoid covers (x, y)
+    normal : (S, 3) ndarray, unit outward normals (NaN where z is NaN)
+    """
+    x = np.asarray(x_mm, dtype=float)
+    y = np.asarray(y_mm, dtype=float)
+    best_z = np.full(x.shape, -np.inf)
+    normal = np.full(x.shape + (3,), np.nan)
+    for e in ELLIPSOIDS:
+        cx, cy, cz = e.centre_mm
+        a, b, c = e.semi_axes_mm
+        q = 1.0 - ((x - cx) / a) ** 2 - ((y - cy) / b) ** 2
+        inside = q >= 0
+        z = np.where(inside, cz + c * np.sqrt(np.clip(q, 0, None)), -np.inf)
+        take = z > best_z
+        best_z = np.where(take, z, best_z)
+        n = np.stack([(x - cx) / a**2, (y - cy) / b**2, (z - cz) / c**2], axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        normal = np.where(take[..., None], n, normal)
+    z_out = np.where(np.isfinite(best_z), best_z, np.nan)
+    return z_out, normal
