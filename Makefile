@@ -1,0 +1,38 @@
+# facelab: `make demo` builds the demo lab and opens the GUI on it; `make test` runs the tests;
+# `make bench` runs the benchmarks. Each sets everything up on a fresh Debian/Ubuntu machine.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.facelab-installed
+STUDY  ?= demo-study
+DEMO_ARGS ?=
+
+.PHONY: setup sysdeps demo test bench clean
+
+setup: sysdeps $(STAMP)
+
+sysdeps:
+	@bash tools/sysdeps.sh
+
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
+	@touch $(STAMP)
+
+demo: setup
+	$(BIN)/facelab demo --out $(STUDY) $(DEMO_ARGS)
+	@if [ -n "$$DISPLAY" ] || [ -n "$$WAYLAND_DISPLAY" ]; then \
+	  $(BIN)/facelab gui $(STUDY); \
+	else \
+	  echo "No display: the GUI was not opened. Open it later with: $(BIN)/facelab gui $(STUDY)"; \
+	fi
+
+test: setup
+	$(BIN)/python -m pytest -p no:cacheprovider $(PYTEST_ARGS)
+
+bench: setup
+	$(BIN)/python -m benchmarks $(BENCH_ARGS)
+
+clean:
+	rm -rf $(VENV) *.egg-info .pytest_cache

@@ -1,0 +1,313 @@
+"""Demo takes: sentences placed on one audio clock, the face and head moving, stereo video rendered.
+
+Consumes the audio-visual speaker's synthesized sentences; produces :class:`TakeJob` values
+(audio, frame times, true head-frame marker positions and head pose per frame) and, through
+:func:`render_takes`, the recording folders' video files with the true 2-D marker positions.
+"""
+from __future__ import annotations
+
+import queue as queue_module
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import CancelledError, check_cancel
+
+FPS = 30.0
+#: Camera latency: the first video frame is captured this long after the first audio sample.
+FIRST_FRAME_S = 147 / 22050
+
+
+@dataclass(frozen=True)
+class PlacedUtterance:
+    spec: object            # build.UtteranceSpec
+    speech: object          # voice.Speech
+    start_s: float          # on the take's audio clock
+    start_frame: int        # video frame whose time equals start_s
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + len(self.speech.audio) / self.speech.sample_rate
+
+
+@dataclass(frozen=True)
+class TakePlan:
+    name: str
+    utterances: tuple[PlacedUtterance, ...]
+    audio: np.ndarray       # (n,) float32, the take's microphone signal
+    sample_rate: int
+    frame_times_s: np.ndarray   # (N,) capture time of each stereo frame on the audio clock
+
+
+@dataclass(frozen=True)
+class TakeJob:
+    plan: TakePlan
+    phones: tuple           # PhoneTiming-like, tiling the whole take, take clock
+    markers_head_mm: np.ndarray   # (N, M, 3) true head-frame positions
+    R_head: np.ndarray      # (N, 3, 3) head -> rig rotation
+    t_head_mm: np.ndarray   # (N, 3) head origin in the rig frame
+    params: np.ndarray      # (N, P) articulatory parameters
+    param_names: tuple[str, ...]
+    occluders: tuple        # per frame: tuple of (p0_mm, p1_mm, radius_mm) capsules, rig frame
+
+    @property
+    def name(self) -> str:
+        return self.plan.name
+
+
+def av_style(seed: int):
+    """The audio-visual speaker's face style (shared by every voice's visual truth)."""
+    from pipeline.demo.articulation import SpeakerStyle
+
+    return SpeakerStyle.random(np.random.default_rng([seed, 6]))
+
+
+def plan_takes(specs, speeches, *, per_take: int, rng: np.random.Generator,
+               fps: float = FPS) -> list[TakePlan]:
+    """Group sentences into takes and place them, frame-aligned, on each take's audio clock."""
+    plans = []
+    for t, first in enumerate(range(0, len(specs), per_take)):
+        chunk = list(zip(specs[first:first + per_take], speeches[first:first + per_take]))
+        sr = chunk[0][1].sample_rate
+        placed, cursor = [], rng.uniform(0.5, 0.8)
+        for spec, speech in chunk:
+            frame = int(np.ceil((cursor - FIRST_FRAME_S) * fps))
+            start = FIRST_FRAME_S + frame / fps
+            placed.append(PlacedUtterance(spec, speech, start, frame))
+            cursor = start + len(speech.audio) / sr + rng.uniform(0.7, 1.2)
+        duration = placed[-1].end_s + rng.uniform(0.5, 0.8)
+        audio = _mix_audio(placed, duration, sr, rng)
+        n_frames = int(np.floor((duration - FIRST_FRAME_S) * fps)) + 1
+        times = FIRST_FRAME_S + np.arange(n_frames) / fps
+        plans.append(TakePlan(f"take{t + 1:02d}", tuple(placed), audio, sr, times))
+    return plans
+
+
+def _mix_audio(placed, duration_s: float, sr: int, rng: np.random.Generator) -> np.ndarray:
+    """Room noise, a breath before some sentences, and the sentences themselves."""
+    n = int(round(duration_s * sr))
+    audio = (rng.normal(0.0, 10 ** (-58 / 20), n)).astype(np.float32)
+    for p in placed:
+        i0 = int(round(p.start_s * sr))
+        seg = p.speech.audio.astype(np.float32)
+        audio[i0:i0 + len(seg)] += seg[: max(0, n - i0)]
+        if rng.random() < 0.5 and i0 > int(0.45 * sr):      # an audible inhalation
+            k = int(0.3 * sr)
+            breath = rng.normal(0.0, 1.0, k).astype(np.float32)
+            breath = np.convolve(breath, np.ones(8) / 8, mode="same")
+            breath *= 0.004 * np.hanning(k).astype(np.float32)
+            j0 = i0 - int(0.4 * sr)
+            audio[j0:j0 + k] += breath
+    return np.clip(audio, -1.0, 1.0)
+
+
+def _segment_phones(utt: PlacedUtterance, seg_start: float, seg_end: float) -> list:
+    """The utterance's phones on the take clock, padded with ``sil`` to [seg_start, seg_end]."""
+    phones = [replace(p, start_s=p.start_s + utt.start_s, end_s=p.end_s + utt.start_s)
+              for p in utt.speech.phones]
+    first, last = phones[0], phones[-1]
+    if first.label == "sil":
+        phones[0] = replace(first, start_s=seg_start)
+    else:
+        phones.insert(0, replace(first, label="sil", start_s=seg_start,
+                                 end_s=first.start_s, word_index=-1))
+    if last.label == "sil":
+        phones[-1] = replace(phones[-1], end_s=seg_end)
+    else:
+        phones.append(replace(last, label="sil", start_s=last.end_s, end_s=seg_end,
+                              word_index=-1))
+    return phones
+
+
+def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
+                  occlude: bool = False) -> TakeJob:
+    """Facial motion per sentence (each with its own prosody) and head motion for the take."""
+    from pipeline.demo.articulation import simulate_articulation
+    from pipeline.demo.head_motion import simulate_head_pose
+
+    times = plan.frame_times_s
+    n = len(times)
+    starts = [0] + [u.start_frame for u in plan.utterances[1:]] + [n]
+    bounds = [times[0] - 0.5 / FPS] + [u.start_s for u in plan.utterances[1:]] + \
+             [times[-1] + 0.5 / FPS]
+    neutral = layout.neutral_mm
+    markers = np.repeat(neutral[None], n, axis=0)
+    all_phones, params, names = [], None, ()
+    word_times, word_emphasis = [], []
+    for k, utt in enumerate(plan.utterances):
+        phones = _segment_phones(utt, bounds[k], bounds[k + 1])
+        seg = slice(starts[k], starts[k + 1])
+        motion = simulate_articulation(phones, times_s=times[seg], layout=layout,
+                                       word_emphasis=utt.spec.emphasis,
+                                       rate_factor=utt.spec.rate_factor, style=style, rng=rng)
+        markers[seg] = neutral[None] + motion.displacement_mm
+        if params is None:
+            params = np.zeros((n, motion.params.shape[1]))
+            names = motion.param_names
+        params[seg] = motion.params
+        all_phones.extend(phones)
+        for w in utt.speech.words:
+            word_times.append((w.start_s + utt.start_s, w.end_s + utt.start_s))
+        word_emphasis.extend(utt.spec.emphasis)
+    pose = simulate_head_pose(times, rng=rng, word_times=np.array(word_times),
+                              word_emphasis=np.array(word_emphasis))
+    R, t = pose.matrices()
+    occluders = _occluders(plan, R, t, layout) if occlude else tuple(() for _ in range(n))
+    return TakeJob(plan, tuple(all_phones), markers, R, t, params, names, occluders)
+
+
+def _occluders(plan: TakePlan, R, t, layout) -> tuple:
+    """A pen passing in front of the mouth for about a second in the middle of the take."""
+    n = len(plan.frame_times_s)
+    mouth = layout.neutral_mm[[layout.index(m.name) for m in layout.markers
+                               if m.fdp in ("8.1", "8.2")]].mean(axis=0)
+    first, length = n // 2, int(1.2 * FPS)
+    out = []
+    for k in range(n):
+        if not first <= k < first + length:
+            out.append(())
+            continue
+        s = (k - first) / (length - 1)
+        centre = R[k] @ mouth + t[k] + np.array([-70.0 + 140.0 * s, 0.0, -45.0])
+        p0 = centre + np.array([0.0, -45.0, 0.0])
+        p1 = centre + np.array([8.0, 45.0, 0.0])
+        out.append(((p0, p1, 5.0),))
+    return tuple(out)
+
+
+def simulate_utterance(speech, spec, *, layout, style, rng: np.random.Generator,
+                       fps: float = FPS):
+    """The face's motion for one sentence read by any voice, at frames k / fps of its audio."""
+    from pipeline.demo.articulation import simulate_articulation
+
+    duration = len(speech.audio) / speech.sample_rate
+    times = np.arange(int(np.ceil(duration * fps))) / fps
+    return simulate_articulation(list(speech.phones), times_s=times, layout=layout,
+                                 word_emphasis=spec.emphasis, rate_factor=spec.rate_factor,
+                                 style=style, rng=rng)
+
+
+# ---------------------------------------------------------------------------------- rendering
+
+def _render_one(args, report=None, cancel=None):
+    """Render one take's stereo video into its recording folder; return the true 2-D points."""
+    import cv2
+
+    from pipeline.atomic import atomic_path
+    from pipeline.demo.render import StereoRenderer
+
+    index, folder, job, calibration, seed = args
+    renderer = StereoRenderer(calibration, job["layout"], rng=np.random.default_rng([seed, 10]))
+    frame_rng = np.random.default_rng([seed, 11, index])
+    n = len(job["R"])
+    points = np.zeros((n, 2, job["markers"].shape[1], 2))
+    visible = np.zeros((n, 2, job["markers"].shape[1]), dtype=bool)
+    w, h = calibration.image_size
+    fourcc = cv2.VideoWriter_fourcc(*"FFV1")
+    with atomic_path(Path(folder) / "left.mkv") as lpath, \
+            atomic_path(Path(folder) / "right.mkv") as rpath:
+        left = cv2.VideoWriter(str(lpath), fourcc, FPS, (w, h))
+        right = cv2.VideoWriter(str(rpath), fourcc, FPS, (w, h))
+        try:
+            for k in range(n):
+                pair = renderer.render(job["R"][k], job["t"][k], job["markers"][k],
+                                       occluders=job["occluders"][k], rng=frame_rng)
+                left.write(pair.left)
+                right.write(pair.right)
+                points[k], visible[k] = pair.points_px, pair.visible
+                if k % 15 == 14 and report is not None:
+                    report(index, 15)
+                if cancel is not None and cancel():
+                    raise CancelledError("cancelled")
+        finally:
+            left.release()
+            right.release()
+    return index, points, visible
+
+
+_QUEUE = None
+
+
+def _worker_init(q) -> None:
+    global _QUEUE
+    _QUEUE = q
+
+
+def _worker(args):
+    return _render_one(args, report=lambda i, k: _QUEUE.put(k))
+
+
+def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
+                 workers: int | None = None, progress=None, cancel=None) -> dict:
+    """Write every take's recording folder (FORMATS.md §3); return the true 2-D points.
+
+    Returns
+    -------
+    dict
+        take name -> ((N, 2, M, 2) true image points in px, (N, 2, M) visibility), camera 0 = left.
+    """
+    import multiprocessing as mp
+    import os
+
+    from pipeline.demo.truth import write_recording_files
+
+    folders = []
+    for job in jobs:
+        folder = study / "recordings" / job.name
+        write_recording_files(folder, job)
+        folders.append(folder)
+    total = sum(len(j.R_head) for j in jobs)
+    done = 0
+    report = progress or (lambda f, m: None)
+    layout = _layout_of(study)
+    tasks = [(i, str(folders[i]), {"R": j.R_head, "t": j.t_head_mm, "markers": j.markers_head_mm,
+                                   "occluders": j.occluders, "layout": layout},
+              calibration, seed) for i, j in enumerate(jobs)]
+    workers = workers or min(4, os.cpu_count() or 1)
+    results = {}
+    if workers <= 1 or len(jobs) == 1:
+        for task in tasks:
+            def tick(i, k):
+                nonlocal done
+                done += k
+                report(done / total, f"rendering {jobs[i].name}")
+            idx, pts, vis = _render_one(task, report=tick, cancel=cancel)
+            results[idx] = (pts, vis)
+    else:
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(q,)) as pool:
+            collector = _collect(pool.imap_unordered(_worker, tasks), results)
+            while len(results) < len(tasks):
+                if cancel is not None and cancel():
+                    pool.terminate()
+                    raise CancelledError("cancelled")
+                try:
+                    done += q.get(timeout=0.2)
+                    report(min(done / total, 1.0), "rendering stereo video")
+                except queue_module.Empty:
+                    pass
+                collector()
+    return {jobs[i].name: results[i] for i in range(len(jobs))}
+
+
+def _collect(iterator, results):
+    """Non-blocking draining of imap_unordered results (via its internal timeout)."""
+    import multiprocessing
+
+    def pull():
+        while True:
+            try:
+                idx, pts, vis = iterator.next(timeout=0.01)
+            except (StopIteration, multiprocessing.TimeoutError):
+                return
+            results[idx] = (pts, vis)
+    return pull
+
+
+def _layout_of(study: Path):
+    from pipeline.formats.markers import read_markers
+
+    return read_markers(study / "markers.toml")
+
