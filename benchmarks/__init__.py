@@ -1,0 +1,1 @@
+"""facelab's benchmarks: `make bench` (python -m benchmarks) runs them and prints a table."""

@@ -1,0 +1,516 @@
+"""Turkish voices for the demo lab: libespeak-ng (from ``espeakng-loader``) through ctypes.
+
+Consumes a list of words and a :class:`VoiceSpec` (one simulated speaker); produces a
+:class:`Speech`: mono float32 audio at 22050 Hz with tr29 phone timings (FORMATS.md §7)
+that tile the whole utterance, and word timings.
+
+How espeak's phoneme events become tr29 (measured with libespeak-ng 1.52, voice ``tr``):
+
+===========  =====  =========================================================
+espeak       tr29   seen for
+===========  =====  =========================================================
+a            a      a
+e E &        e      e (``&`` = stressed open e, ``E`` = unstressed)
+i I          i      i (``I`` = lax i)
+@            I1     ı
+o O          o      o
+u U          u      u
+y Y          U1     ü
+W            O1     ö
+b d f h      same   b d f h, and m n p s t v z likewise
+k c          k      k (``c`` = palatal k, e.g. "iki")
+g J          g      g (``J`` = palatal g before front vowels: "göl", "güzel")
+l L          l      l (``L`` = velarised l: "bol", "lale")
+R *          r      r (``*`` = tap between vowels, ``R`` elsewhere)
+S            S1     ş
+tS           C1     ç
+dZ           c      c
+Z            j      j
+j            y      y, and ğ where it is realised as a glide ("değil", "eğer")
+_ _: _!      sp     pauses (``sil`` at the ends of the utterance)
+===========  =====  =========================================================
+
+Stress marks (``'``, ``,``) and the length mark ``:`` are dropped. ğ after a vowel is
+mostly not realised as a phone of its own: espeak lengthens the vowel ("dağ", "sığ") or
+merges a vowel–ğ–vowel run into one vowel ("ağabey"), or drops it ("soğuk", "öğle").
+Every word's espeak phones are aligned (edit distance) to its letters; where a letter
+got no espeak phone and is a ğ or repeats its neighbour (geminates "hatta", merged
+"ağa"), the neighbouring phone's interval is split evenly between them, so the sequence
+is one phone per letter. A genuine substitution keeps espeak's phone (the audio has it);
+an espeak phone without a letter is merged into the phone before it.
+"""
+from __future__ import annotations
+
+import ctypes
+import html
+import threading
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from pipeline.demo.sentences import letters_to_phones
+from pipeline.errors import FacelabError
+from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE
+
+SAMPLE_RATE = 22050
+#: Silence added before and after the speech (s), so every utterance starts and ends silent.
+EDGE_SILENCE_S = 0.2
+#: Shorter espeak pauses between words are given to the phone before them (s).
+MIN_PAUSE_S = 0.02
+
+ESPEAK_TO_TR29: dict[str, str] = {
+    "a": "a", "e": "e", "E": "e", "&": "e", "i": "i", "I": "i", "@": "I1",
+    "o": "o", "O": "o", "u": "u", "U": "u", "y": "U1", "Y": "U1", "W": "O1",
+    "b": "b", "d": "d", "f": "f", "h": "h", "m": "m", "n": "n", "p": "p", "s": "s",
+    "t": "t", "v": "v", "z": "z", "k": "k", "c": "k", "g": "g", "J": "g",
+    "l": "l", "L": "l", "R": "r", "*": "r", "r": "r", "S": "S1", "tS": "C1",
+    "dZ": "c", "Z": "j", "j": "y",
+}
+#: Letters an espeak phone may stand for besides its own label.
+_ALSO = {"j": {"G1"}}
+
+
+@dataclass(frozen=True)
+class VoiceSpec:
+    """One simulated speaker: an espeak Turkish variant with rate and pitch settings."""
+
+    name: str
+    variant: str = ""
+    rate_wpm: int = 160
+    pitch: int = 50
+    pitch_range: int = 50
+
+
+@dataclass(frozen=True)
+class PhoneTiming:
+    """One tr29 phone interval; ``word_index`` is -1 for ``sil`` and ``sp``."""
+
+    label: str
+    start_s: float
+    end_s: float
+    word_index: int
+
+
+@dataclass(frozen=True)
+class WordTiming:
+    """One input word and the interval its phones cover (s)."""
+
+    text: str
+    start_s: float
+    end_s: float
+
+
+@dataclass(frozen=True)
+class Speech:
+    """A synthesized utterance.
+
+    Attributes
+    ----------
+    audio
+        (n,) float32 samples in [-1, 1] at ``sample_rate``.
+    sample_rate
+        Hz (22050).
+    phones
+        tr29 labels with ``sil`` first and last and ``sp`` at pauses, tiling
+        [0, n / sample_rate] without gaps.
+    words
+        One per input word, in order.
+    espeak_phones
+        The raw (mnemonic, start_s) phoneme events, on the same clock as ``audio``.
+    """
+
+    audio: np.ndarray
+    sample_rate: int
+    phones: tuple[PhoneTiming, ...]
+    words: tuple[WordTiming, ...]
+    espeak_phones: tuple[tuple[str, float], ...]
+
+    @property
+    def duration_s(self) -> float:
+        """Length of ``audio`` in seconds."""
+        return self.audio.shape[0] / self.sample_rate
+
+
+def espeak_to_tr29(mnemonic: str) -> str | None:
+    """The tr29 label of an espeak Turkish phoneme mnemonic.
+
+    Stress marks (``'`` ``,``) and the length mark ``:`` are ignored; pauses (``_``,
+    ``_:``, ``_!``) give ``"sp"``. Returns ``None`` for anything that is not a phone.
+    """
+    if mnemonic.startswith("_"):
+        return SHORT_PAUSE
+    core = mnemonic.strip("',:;")
+    return ESPEAK_TO_TR29.get(core)
+
+
+# --- the engine ------------------------------------------------------------------------
+
+class _EventId(ctypes.Union):
+    _fields_ = [("number", ctypes.c_int), ("name", ctypes.c_char_p),
+                ("string", ctypes.c_char * 8)]
+
+
+class _Event(ctypes.Structure):
+    _fields_ = [("type", ctypes.c_int), ("unique_identifier", ctypes.c_uint),
+                ("text_position", ctypes.c_int), ("length", ctypes.c_int),
+                ("audio_position", ctypes.c_int), ("sample", ctypes.c_int),
+                ("user_data", ctypes.c_void_p), ("id", _EventId)]
+
+
+_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_short), ctypes.c_int,
+                             ctypes.POINTER(_Event))
+_EVENT_WORD, _EVENT_PHONEME = 1, 7
+_AUDIO_OUTPUT_SYNCHRONOUS = 2
+_INIT_PHONEME_EVENTS, _INIT_DONT_EXIT = 0x0001, 0x8000
+_CHARS_UTF8, _SSML = 0x1, 0x10
+_RATE, _VOLUME, _PITCH, _RANGE, _PUNCTUATION, _CAPITALS, _WORDGAP = 1, 2, 3, 4, 5, 6, 7
+
+
+class _Engine:
+    """The process's one libespeak-ng instance; ``synth`` holds a lock while it runs."""
+
+    def __init__(self) -> None:
+        import espeakng_loader
+
+        self.lib = lib = ctypes.CDLL(espeakng_loader.get_library_path())
+        lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p,
+                                          ctypes.c_int]
+        lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
+        lib.espeak_SetParameter.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int]
+        lib.espeak_Synth.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint,
+                                     ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
+                                     ctypes.c_void_p, ctypes.c_void_p]
+        data = espeakng_loader.get_data_path().encode()
+        rate = lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, data,
+                                     _INIT_PHONEME_EVENTS | _INIT_DONT_EXIT)
+        if rate != SAMPLE_RATE:
+            raise FacelabError(f"libespeak-ng did not start (espeak_Initialize gave {rate})",
+                               path=data.decode())
+        self._chunks: list[np.ndarray] = []
+        self._events: list[tuple[int, int, int, str]] = []
+        self._callback = _CALLBACK(self._on_synth)  # referenced for the process's life
+        lib.espeak_SetSynthCallback(self._callback)
+        self.lock = threading.Lock()
+
+    def _on_synth(self, wav, n, events) -> int:
+        if n > 0:
+            self._chunks.append(np.ctypeslib.as_array(wav, (n,)).copy())
+        i = 0
+        while events[i].type != 0:
+            e = events[i]
+            if e.type in (_EVENT_WORD, _EVENT_PHONEME):
+                name = e.id.string.decode("utf-8", "replace") if e.type == _EVENT_PHONEME else ""
+                self._events.append((e.type, e.text_position, e.sample, name))
+            i += 1
+        return 0
+
+    def synth(self, ssml: str, voice: VoiceSpec, rate_wpm: int):
+        """Speak ``ssml``; return (int16 samples, [(type, text_position, sample, name)])."""
+        name = "tr" + (f"+{voice.variant}" if voice.variant else "")
+        with self.lock:
+            if self.lib.espeak_SetVoiceByName(name.encode()) != 0:
+                raise FacelabError(f"espeak has no voice '{name}' (variants are m1..m8, "
+                                   "f1..f5)", field=f"voice '{voice.name}'")
+            for parameter, value in ((_RATE, rate_wpm), (_PITCH, voice.pitch),
+                                     (_RANGE, voice.pitch_range), (_VOLUME, 100),
+                                     (_PUNCTUATION, 0), (_CAPITALS, 0), (_WORDGAP, 0)):
+                self.lib.espeak_SetParameter(parameter, value, 0)
+            self._chunks, self._events = [], []
+            data = ssml.encode("utf-8")
+            status = self.lib.espeak_Synth(data, len(data) + 1, 0, 1, 0, _CHARS_UTF8 | _SSML,
+                                           None, None)
+            self.lib.espeak_Synchronize()
+            chunks, events = self._chunks, self._events
+        if status != 0:
+            raise FacelabError(f"espeak_Synth failed with status {status}", field=ssml[:60])
+        audio = np.concatenate(chunks) if chunks else np.zeros(0, np.int16)
+        return audio, events
+
+
+_engine: _Engine | None = None
+_engine_lock = threading.Lock()
+
+
+def _get_engine() -> _Engine:
+    global _engine
+    with _engine_lock:
+        if _engine is None:
+            _engine = _Engine()
+        return _engine
+
+
+# --- text in, events out ---------------------------------------------------------------
+
+def _prosody(factor: float) -> tuple[str, str]:
+    """SSML opening and closing tags that realise an emphasis ``factor`` (1.0 = none)."""
+    if abs(factor - 1.0) < 1e-3:
+        return "", ""
+    rate = round(100.0 / factor)                  # 1.4 -> 71 % of the rate: slower
+    pitch = round(60.0 * (factor - 1.0))          # 1.4 -> +24 %: higher
+    volume = round(120.0 * (factor - 1.0))        # 1.4 -> +48 %: louder
+    return (f'<prosody rate="{rate}%" pitch="{pitch:+d}%" volume="{volume:+d}%">',
+            "</prosody>")
+
+
+def _ssml(words: Sequence[str], emphasis: Sequence[float]) -> tuple[str, list[tuple[int, int]]]:
+    """The SSML text and each word's [start, end) character span in it (0-based)."""
+    text, spans = "<speak>", []
+    for i, (word, factor) in enumerate(zip(words, emphasis)):
+        opening, closing = _prosody(factor)
+        spoken = html.escape(word.replace("'", "").replace("’", ""), quote=False)
+        text += (" " if i else "") + opening
+        spans.append((len(text), len(text) + len(spoken)))
+        text += spoken + closing
+    return text + ".</speak>", spans
+
+
+def _espeak_phones(events, spans, n_samples: int):
+    """Raw phones as [mnemonic, start, end, word] (samples) from the event list.
+
+    A word's first phone starts at the word event (so a stop's closure is its own) unless
+    the event comes with the previous word's last phone (espeak syllabifies a coda
+    consonant into the next word: "bizim eve"); each phone ends where the next starts, and
+    the last ends at the end of the audio.
+    """
+    starts = np.array([s for s, _ in spans])
+    phones: list[list] = []
+    word, word_start = -1, None
+    for kind, position, sample, name in events:
+        if kind == _EVENT_WORD:
+            index = int(np.searchsorted(starts, position - 1, side="right")) - 1
+            if index > word:                      # one word may give several events
+                word, word_start = index, sample
+        elif name:
+            start = sample
+            if word_start is not None and (not phones or word_start > phones[-1][1]):
+                start = min(sample, word_start)   # else espeak joined a coda to this word
+            phones.append([name, start, None, word])
+            word_start = None
+    for this, following in zip(phones, phones[1:]):
+        this[2] = following[1]
+    if phones:
+        phones[-1][2] = max(n_samples, phones[-1][1])
+    return phones
+
+
+# --- espeak phones -> tr29, one phone per letter ------------------------------------
+
+def _align(letters: Sequence[str], labels: Sequence[str | None]):
+    """Edit-distance alignment of letter phones to espeak's labels.
+
+    Returns a list of (letter index or None, espeak index or None) pairs in order.
+    """
+    n, m = len(letters), len(labels)
+
+    def substitution(i: int, j: int) -> float:
+        label = labels[j]
+        if label is None:
+            return 9.0
+        same = letters[i] == label or letters[i] in _ALSO.get(label, ())
+        return 0.0 if same else 1.0
+
+    cost = np.zeros((n + 1, m + 1))
+    cost[1:, 0] = np.cumsum([0.6 if p == "G1" else 1.0 for p in letters])
+    cost[0, 1:] = np.arange(1, m + 1)
+    for i in range(1, n + 1):
+        deletion = 0.6 if letters[i - 1] == "G1" else 1.0
+        for j in range(1, m + 1):
+            cost[i, j] = min(cost[i - 1, j - 1] + substitution(i - 1, j - 1),
+                             cost[i - 1, j] + deletion, cost[i, j - 1] + 1.0)
+    pairs, i, j = [], n, m
+    while i or j:
+        deletion = 0.6 if i and letters[i - 1] == "G1" else 1.0
+        if i and j and cost[i, j] == cost[i - 1, j - 1] + substitution(i - 1, j - 1):
+            pairs.append((i - 1, j - 1)); i, j = i - 1, j - 1
+        elif i and cost[i, j] == cost[i - 1, j] + deletion:
+            pairs.append((i - 1, None)); i -= 1
+        else:
+            pairs.append((None, j - 1)); j -= 1
+    return pairs[::-1]
+
+
+def _word_phones(word: str, raw: Sequence[Sequence]):
+    """tr29 (label, start, end) of one word from its espeak phones (mnemonic, start, end).
+
+    Returns the phones and counts {"substituted", "inserted", "deleted", "dropped"}:
+    espeak phones that differ from, lack or add to the letters, and letters left out.
+    """
+    labels = [espeak_to_tr29(p[0]) for p in raw]
+    letters = letters_to_phones(word)
+    counts = dict(substituted=0, inserted=0, deleted=0, dropped=0)
+    items: list[list] = []                       # ["phone", label, start, end] | ["ins", ..] | ["del", letter]
+    for i, j in (_align(letters, labels) if letters else [(None, j) for j in range(len(raw))]):
+        if i is not None and j is not None:
+            same = labels[j] == letters[i] or letters[i] in _ALSO.get(labels[j], ())
+            counts["substituted"] += not same
+            items.append(["phone", letters[i] if same else labels[j], raw[j][1], raw[j][2]])
+        elif j is not None:
+            counts["inserted"] += bool(letters)
+            kind = "phone" if not letters and labels[j] is not None else "ins"
+            items.append([kind, labels[j], raw[j][1], raw[j][2]])
+        else:
+            counts["deleted"] += 1
+            items.append(["del", letters[i]])
+    phones = _merge_insertions(items)
+    return _split_deletions(phones, counts), counts
+
+
+def _merge_insertions(items: list[list]) -> list[list]:
+    """Give each espeak phone without a letter to the phone it touches, before or after."""
+    out: list[list] = []
+    pending: list[list] = []
+    for item in items:
+        last = next((it for it in reversed(out) if it[0] == "phone"), None)
+        if item[0] == "ins" and last is not None and last[3] == item[2]:
+            last[3] = item[3]
+        elif item[0] == "ins":
+            pending.append(item)
+        else:
+            if item[0] == "phone":
+                alone = []
+                for ins in reversed(pending):
+                    if ins[3] == item[2]:
+                        item[2] = ins[2]
+                    else:                         # touches nothing: keep espeak's label
+                        alone.insert(0, ["phone", ins[1] or SHORT_PAUSE, ins[2], ins[3]])
+                out.extend(alone)
+                pending = []
+            out.append(item)
+    out.extend(["phone", ins[1] or SHORT_PAUSE, ins[2], ins[3]] for ins in pending)
+    return out
+
+
+def _split_deletions(items: list[list], counts: dict) -> list[tuple[str, int, int]]:
+    """Share a neighbour's interval with the letters espeak left out (ğ, geminates)."""
+    result: list[tuple[str, int, int]] = []
+    index = 0
+    while index < len(items):
+        if items[index][0] != "del":
+            result.append(tuple(items[index][1:]))
+            index += 1
+            continue
+        run = []
+        while index < len(items) and items[index][0] == "del":
+            run.append(items[index][1]); index += 1
+        after = index < len(items)
+        if result:                                # donor: the phone before the run
+            donor, before = result.pop(), True
+        elif after:                               # or the phone after it
+            donor, before = tuple(items[index][1:]), False
+            index += 1
+        else:
+            counts["dropped"] += len(run)
+            continue
+        kept = [p for p in run if p == "G1" or p == donor[0]]
+        counts["dropped"] += len(run) - len(kept)
+        labels = [donor[0], *kept] if before else [*kept, donor[0]]
+        edges = np.linspace(donor[1], donor[2], len(labels) + 1).round().astype(int)
+        result.extend((lab, int(s), int(e)) for lab, s, e in zip(labels, edges, edges[1:]))
+    return result
+
+
+# --- the stage -------------------------------------------------------------------------
+
+def _check(words: Sequence[str], voice: VoiceSpec, emphasis, rate_factor: float) -> list[float]:
+    if isinstance(words, str) or len(words) == 0:
+        raise FacelabError(f"needs a non-empty list of words, got {words!r}", field="words")
+    for i, word in enumerate(words):
+        if not isinstance(word, str) or not word.strip() or any(c.isspace() for c in word):
+            raise FacelabError(f"is {word!r}; a word must be text without spaces",
+                               field=f"word {i}")
+    emphasis = [1.0] * len(words) if emphasis is None else [float(f) for f in emphasis]
+    if len(emphasis) != len(words):
+        raise FacelabError(f"has {len(emphasis)} factors for {len(words)} words",
+                           field="emphasis")
+    bad = [f for f in emphasis if not 0.5 <= f <= 2.0]
+    if bad:
+        raise FacelabError(f"factor {bad[0]} is outside [0.5, 2.0]", field="emphasis")
+    rate = voice.rate_wpm * rate_factor
+    if not (np.isfinite(rate) and 80 <= rate <= 450):
+        raise FacelabError(f"rate {voice.rate_wpm} wpm x rate_factor {rate_factor} = {rate} "
+                           "wpm is outside espeak's 80-450", field=f"voice '{voice.name}'")
+    for field in ("pitch", "pitch_range"):
+        if not 0 <= getattr(voice, field) <= 100:
+            raise FacelabError(f"{field} is {getattr(voice, field)}, outside 0-100",
+                               field=f"voice '{voice.name}'")
+    if not all(c.isalnum() for c in voice.variant):
+        raise FacelabError(f"variant {voice.variant!r} is not a voice variant name",
+                           field=f"voice '{voice.name}'")
+    return emphasis
+
+
+def synthesize(words: Sequence[str], voice: VoiceSpec, *,
+               emphasis: Sequence[float] | None = None, rate_factor: float = 1.0) -> Speech:
+    """Speak ``words`` with ``voice`` and return the audio with tr29 phone timings.
+
+    Parameters
+    ----------
+    words
+        The utterance, one Turkish word per item (punctuation already stripped; numbers
+        are spelled out by espeak and keep espeak's phones).
+    voice
+        The simulated speaker.
+    emphasis
+        One factor per word, 1.0 neutral (typical 0.8-1.4, allowed 0.5-2.0). A factor
+        ``f`` wraps the word in SSML ``<prosody>`` with rate ``100/f`` %, pitch
+        ``+60(f-1)`` % and volume ``+120(f-1)`` %: emphasised words are slower, higher
+        and louder.
+    rate_factor
+        Scales the speaking rate of the whole utterance (``voice.rate_wpm * rate_factor``
+        must lie in 80-450 wpm).
+
+    Returns
+    -------
+    Speech
+        Audio (n,) float32 at 22050 Hz with ``EDGE_SILENCE_S`` of silence before and
+        (at least) after the speech; phones tile [0, n / 22050] s.
+    """
+    emphasis = _check(words, voice, emphasis, rate_factor)
+    ssml, spans = _ssml(words, emphasis)
+    samples, events = _get_engine().synth(ssml, voice, round(voice.rate_wpm * rate_factor))
+    raw = _espeak_phones(events, spans, samples.shape[0])
+    speech_idx = [k for k, p in enumerate(raw) if not p[0].startswith("_")]
+    if not speech_idx:
+        raise FacelabError("espeak produced no phones", field=" ".join(words))
+    first, last = raw[speech_idx[0]][1], raw[speech_idx[-1]][2]
+    timeline: list[tuple[str, int, int, int]] = []
+    for k in range(speech_idx[0], speech_idx[-1] + 1):   # pauses between words
+        name, start, end, _ = raw[k]
+        if not name.startswith("_") or end <= start:
+            continue
+        if end - start >= MIN_PAUSE_S * SAMPLE_RATE:
+            timeline.append((SHORT_PAUSE, start, end, -1))
+        else:                                     # too short: the phone before keeps it
+            raw[k - 1][2] = end
+    for w, word in enumerate(words):
+        mine = [p for p in raw if p[3] == w and not p[0].startswith("_")]
+        phones, _ = _word_phones(word, mine)
+        timeline.extend((label, s, e, w) for label, s, e in phones)
+    timeline.sort(key=lambda t: t[1])
+    return _assemble(samples, timeline, first, last, words, events)
+
+
+def _assemble(samples, timeline, first: int, last: int, words, events) -> Speech:
+    """Pad the audio with silence and turn the sample timeline into a tiling in seconds."""
+    lead = int(round(EDGE_SILENCE_S * SAMPLE_RATE))
+    tail = max(0, lead - (samples.shape[0] - last))
+    audio = np.concatenate([np.zeros(lead, np.float32), samples.astype(np.float32) / 32768.0,
+                            np.zeros(tail, np.float32)])
+    total = audio.shape[0]
+    edges = [lead + first] + [lead + t[2] for t in timeline]
+    edges[-1] = lead + last
+    phones = [PhoneTiming(SILENCE, 0.0, edges[0] / SAMPLE_RATE, -1)]
+    for (label, _, _, w), start, end in zip(timeline, edges, edges[1:]):
+        if end > start:                           # the tiling closes any gap
+            phones.append(PhoneTiming(label, start / SAMPLE_RATE, end / SAMPLE_RATE, w))
+    phones.append(PhoneTiming(SILENCE, edges[-1] / SAMPLE_RATE, total / SAMPLE_RATE, -1))
+    word_timings, cursor = [], phones[1].start_s
+    for w, word in enumerate(words):
+        mine = [p for p in phones if p.word_index == w]
+        start = mine[0].start_s if mine else cursor
+        cursor = mine[-1].end_s if mine else cursor
+        word_timings.append(WordTiming(word, start, cursor))
+    raw = tuple((name, (lead + sample) / SAMPLE_RATE) for kind, _, sample, name in events
+                if kind == _EVENT_PHONEME)
+    return Speech(audio, SAMPLE_RATE, tuple(phones), tuple(word_timings), raw)

@@ -1,0 +1,61 @@
+"""Shared fixtures: a seeded random generator, isolated user folders, and the Qt platform.
+
+Tests never read or write the user's real preferences, caches or runtime folder: the session
+points ``FACELAB_CONFIG_DIR``, ``XDG_RUNTIME_DIR`` (mode 0700) and ``XDG_CACHE_HOME`` at
+temporary folders, and every test gets its own ``FACELAB_CONFIG_DIR`` besides.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+import numpy as np
+import pytest
+
+SEED = 20240229
+
+_session_dir: str | None = None
+
+
+def _isolate_user_folders() -> None:
+    global _session_dir
+    _session_dir = tempfile.mkdtemp(prefix="facelab-tests-")
+    for variable, name in (("FACELAB_CONFIG_DIR", "config"), ("XDG_RUNTIME_DIR", "runtime"),
+                           ("XDG_CACHE_HOME", "cache"), ("XDG_CONFIG_HOME", "xdg-config")):
+        folder = os.path.join(_session_dir, name)
+        os.makedirs(folder, mode=0o700, exist_ok=True)
+        os.chmod(folder, 0o700)
+        os.environ[variable] = folder
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_configure(config: pytest.Config) -> None:
+    """Choose the Qt platform after pytest-xvfb has (or has not) started an X server."""
+    _isolate_user_folders()
+    try:
+        import pytest_xvfb
+        xvfb = pytest_xvfb.xvfb_instance
+    except ImportError:
+        xvfb = None
+    has_x = xvfb is not None and xvfb.display is not None and bool(os.environ.get("DISPLAY"))
+    os.environ["QT_QPA_PLATFORM"] = "xcb" if has_x else "offscreen"
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _session_dir is not None:
+        shutil.rmtree(_session_dir, ignore_errors=True)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    """The one source of randomness in tests: a seeded numpy Generator."""
+    return np.random.default_rng(SEED)
+
+
+@pytest.fixture(autouse=True)
+def config_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
+    """A fresh, empty ``FACELAB_CONFIG_DIR`` for each test."""
+    folder = tmp_path_factory.mktemp("facelab-config")
+    monkeypatch.setenv("FACELAB_CONFIG_DIR", str(folder))
+    return folder

@@ -1,0 +1,140 @@
+"""calibration.yaml (FORMATS.md §1): round trip through cv2.FileStorage, projections, refusals."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import FacelabError
+from pipeline.formats.calibration import StereoCalibration, read_calibration, write_calibration
+
+
+def sample_calibration(seed: int = 0) -> StereoCalibration:
+    """A plausible rig: 640×480, f ≈ 820 px, baseline ≈ 120 mm, a small toe-in rotation."""
+    rng = np.random.default_rng(seed)
+
+    def camera():
+        f = 820 + rng.normal(0, 10)
+        return np.array([[f, 0, 320 + rng.normal(0, 5)], [0, f * 1.001, 240 + rng.normal(0, 5)], [0, 0, 1]])
+
+    R, _ = cv2.Rodrigues(np.array([0.002, -0.04, 0.001]) + rng.normal(0, 1e-3, 3))
+    return StereoCalibration(image_size=(640, 480), K1=camera(), D1=np.array([-0.2, 0.05, 1e-4, -1e-4, 0.0]),
+                             K2=camera(), D2=np.array([-0.15, 0.03, -1e-4, 1e-4, 0.0]), R=R,
+                             T_mm=np.array([-120.0, 0.5, 1.0]) + rng.normal(0, 0.5, 3),
+                             rms_px=0.21, board="charuco 7x5 30mm DICT_5X5_100")
+
+
+def _write_raw(path, **values):
+    """Write a FileStorage YAML with exactly ``values`` (our writer would refuse bad ones)."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for key, value in values.items():
+        fs.write(key, value)
+    fs.release()
+
+
+def _raw_values(cal: StereoCalibration, **override):
+    values = {"format": "facelab-calibration/1", "image_width": 640, "image_height": 480,
+              "K1": cal.K1, "D1": cal.D1.reshape(1, 5), "K2": cal.K2, "D2": cal.D2.reshape(1, 5),
+              "R": cal.R, "T": cal.T_mm.reshape(3, 1)}
+    values.update(override)
+    return values
+
+
+def test_round_trip_and_opencv_reads_it(tmp_path):
+    cal = sample_calibration()
+    path = tmp_path / "calibration.yaml"
+    write_calibration(cal, path)
+    back = read_calibration(path)
+    assert back.image_size == cal.image_size and back.rms_px == cal.rms_px and back.board == cal.board
+    for name in ("K1", "D1", "K2", "D2", "R", "T_mm"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(cal, name))
+    # independent reader: OpenCV itself, with the keys and shapes of the contract
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("format").string() == "facelab-calibration/1"
+    assert int(fs.getNode("image_width").real()) == 640 and int(fs.getNode("image_height").real()) == 480
+    assert fs.getNode("D1").mat().shape == (1, 5) and fs.getNode("T").mat().shape == (3, 1)
+    np.testing.assert_array_equal(fs.getNode("K2").mat(), cal.K2)
+    np.testing.assert_array_equal(fs.getNode("T").mat().ravel(), cal.T_mm)
+    fs.release()
+    assert not list(tmp_path.glob(".*tmp*")), "the atomic writer left a temporary file"
+
+
+def test_projection_matrices_match_opencv(tmp_path):
+    cal = sample_calibration(1)
+    P1, P2 = cal.projection_matrices()
+    rng = np.random.default_rng(2)
+    X = rng.normal([0, 0, 600], [60, 60, 30], size=(10, 3))
+    rvec, _ = cv2.Rodrigues(cal.R)
+    left, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), cal.K1, None)
+    right, _ = cv2.projectPoints(X, rvec, cal.T_mm, cal.K2, None)
+    Xh = np.hstack([X, np.ones((10, 1))])
+    for P, ref in ((P1, left), (P2, right)):
+        x = (P @ Xh.T).T
+        np.testing.assert_allclose(x[:, :2] / x[:, 2:], ref.reshape(-1, 2), atol=1e-9)
+    Xt = cv2.triangulatePoints(P1, P2, left.reshape(-1, 2).T, right.reshape(-1, 2).T)
+    np.testing.assert_allclose((Xt[:3] / Xt[3]).T, X, atol=1e-6)
+    # the baseline is the distance between optical centres: C2 = -Rᵀ T
+    np.testing.assert_allclose(cal.baseline_mm, np.linalg.norm(-cal.R.T @ cal.T_mm))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(FacelabError, match="does not exist") as info:
+        read_calibration(tmp_path / "calibration.yaml")
+    assert info.value.path.endswith("calibration.yaml")
+
+
+@pytest.mark.parametrize("fmt, words", [("facelab-markers/1", "not facelab-calibration"),
+                                        ("facelab-calibration/2", "version 2"),
+                                        ("opencv", "not a facelab format")])
+def test_wrong_format_or_higher_version(tmp_path, fmt, words):
+    path = tmp_path / "calibration.yaml"
+    _write_raw(path, **_raw_values(sample_calibration(), format=fmt))
+    with pytest.raises(FacelabError, match=words) as info:
+        read_calibration(path)
+    assert info.value.path == str(path) and info.value.field == "format" and fmt in str(info.value)
+
+
+def test_wrong_matrix_shape(tmp_path):
+    path = tmp_path / "calibration.yaml"
+    _write_raw(path, **_raw_values(sample_calibration(), K1=np.eye(3)[:2]))
+    with pytest.raises(FacelabError, match="2×3; expected 3×3") as info:
+        read_calibration(path)
+    assert info.value.field == "K1" and str(path) in str(info.value)
+
+
+def test_nan_refused_on_read_and_write(tmp_path):
+    cal = sample_calibration()
+    path = tmp_path / "calibration.yaml"
+    D = cal.D1.reshape(1, 5).copy()
+    D[0, 2] = np.nan
+    _write_raw(path, **_raw_values(cal, D1=D))
+    with pytest.raises(FacelabError, match="NaN") as info:
+        read_calibration(path)
+    assert info.value.field == "D1"
+    bad = StereoCalibration(**{**cal.__dict__, "T_mm": np.array([np.nan, 0.0, 0.0])})
+    with pytest.raises(FacelabError, match="NaN") as info:
+        write_calibration(bad, tmp_path / "out.yaml")
+    assert info.value.field == "T" and not (tmp_path / "out.yaml").exists()
+
+
+def test_missing_key_and_not_a_rotation(tmp_path):
+    cal = sample_calibration()
+    path = tmp_path / "calibration.yaml"
+    values = _raw_values(cal)
+    del values["R"]
+    _write_raw(path, **values)
+    with pytest.raises(FacelabError, match="missing") as info:
+        read_calibration(path)
+    assert info.value.field == "R"
+    _write_raw(path, **_raw_values(cal, R=2 * np.eye(3)))
+    with pytest.raises(FacelabError, match="not a rotation") as info:
+        read_calibration(path)
+    assert info.value.field == "R"
+
+
+def test_distortion_as_column_is_accepted(tmp_path):
+    """Other tools write D as 5×1; the values are the same."""
+    cal = sample_calibration()
+    path = tmp_path / "calibration.yaml"
+    _write_raw(path, **_raw_values(cal, D2=cal.D2.reshape(5, 1)))
+    np.testing.assert_array_equal(read_calibration(path).D2, cal.D2)

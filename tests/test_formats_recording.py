@@ -1,0 +1,189 @@
+"""Recording folders (FORMATS.md §3): a tiny FFV1 take written with OpenCV, read back and refused."""
+from __future__ import annotations
+
+import csv
+import tomllib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import soundfile
+
+from pipeline.errors import FacelabError
+from pipeline.formats.calibration import write_calibration
+from pipeline.formats.markers import write_markers
+from pipeline.formats.recording import (RecordingManifest, Utterance, check_recording, read_frames_csv,
+                                        read_recording, video_frame_count, write_frames_csv,
+                                        write_manifest, write_utterances_csv)
+from tests.test_formats_calibration import sample_calibration
+from tests.test_formats_markers import sample_layout
+
+RATE_HZ = 8000
+
+
+def write_video(path: Path, n_frames: int, *, seed: int = 0) -> None:
+    """A few 64×48 FFV1 frames."""
+    rng = np.random.default_rng(seed)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (64, 48))
+    assert writer.isOpened()
+    for _ in range(n_frames):
+        writer.write(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    writer.release()
+
+
+def make_recording(folder: Path, *, n_frames: int = 5, n_right: int | None = None, channels: int = 1,
+                   audio_s: float = 1.0, utterances: bool = True, seed: int = 0) -> np.ndarray:
+    """Write a valid recording folder (with its own calibration and markers); return frame times."""
+    folder.mkdir(parents=True, exist_ok=True)
+    write_calibration(sample_calibration(seed), folder / "calibration.yaml")
+    write_markers(sample_layout(), folder / "markers.toml")
+    write_manifest(RecordingManifest(speaker="spk01", fps=30.0, text="Çiğ köfte yiyoruz."), folder)
+    write_video(folder / "left.mkv", n_frames, seed=seed)
+    write_video(folder / "right.mkv", n_frames if n_right is None else n_right, seed=seed + 1)
+    rng = np.random.default_rng(seed)
+    n_samples = int(audio_s * RATE_HZ)
+    audio = rng.normal(0, 0.1, (n_samples, channels)) if channels > 1 else rng.normal(0, 0.1, n_samples)
+    soundfile.write(folder / "audio.wav", audio, RATE_HZ, subtype="PCM_16")
+    times = np.arange(n_frames)[:, None] / 30.0 + np.array([0.01, 0.0113])
+    write_frames_csv(folder / "frames.csv", times)
+    if utterances:
+        write_utterances_csv(folder / "utterances.csv",
+                             [Utterance("u001", 0.05, 0.45, "Şoför ığdırlı güzel bir öğün yedi."),
+                              Utterance("u002", 0.5, 0.95, "İstanbul'da yağmur")])
+    return times
+
+
+def test_round_trip(tmp_path):
+    folder = tmp_path / "take01"
+    times = make_recording(folder)
+    rec = read_recording(folder)
+    np.testing.assert_array_equal(rec.frame_times_s, times)           # repr() floats: exact
+    np.testing.assert_array_equal(rec.frame_times, times)
+    assert rec.n_frames == 5 and rec.manifest.speaker == "spk01" and rec.manifest.fps == 30.0
+    assert rec.manifest.complete and rec.manifest.text == "Çiğ köfte yiyoruz."
+    assert [u.id for u in rec.utterances] == ["u001", "u002"]
+    assert rec.utterances[0].text == "Şoför ığdırlı güzel bir öğün yedi." and rec.utterances[1].end_s == 0.95
+    assert rec.calibration_path == (folder / "calibration.yaml").resolve()
+    assert rec.duration_s == pytest.approx(soundfile.info(folder / "audio.wav").duration)
+    # independent readers of the files written
+    with open(folder / "frames.csv", newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0] == ["frame", "t_left", "t_right"] and len(rows) == 6 and float(rows[3][2]) == times[2, 1]
+    raw = tomllib.loads((folder / "recording.toml").read_text(encoding="utf-8"))
+    assert raw["format"] == "facelab-recording/1" and raw["neutral_frame"] == 0
+
+
+def test_without_utterances_csv_the_take_is_one_utterance(tmp_path):
+    folder = tmp_path / "take02"
+    make_recording(folder, utterances=False)
+    (u,) = read_recording(folder).utterances
+    assert (u.id, u.start_s, u.text) == ("take02", 0.0, "Çiğ köfte yiyoruz.")
+    assert u.end_s == pytest.approx(soundfile.info(folder / "audio.wav").duration)
+
+
+def test_incomplete_take_keeps_note(tmp_path):
+    folder = tmp_path / "take03"
+    make_recording(folder)
+    write_manifest(RecordingManifest(speaker="spk01", fps=30.0, complete=False, note="disk full"), folder)
+    rec = read_recording(folder)
+    assert not rec.manifest.complete and rec.manifest.note == "disk full"
+
+
+def test_video_frame_count_matches_grabbing(tmp_path):
+    path = tmp_path / "v.mkv"
+    write_video(path, 7)
+    capture = cv2.VideoCapture(str(path))
+    grabbed = 0
+    while capture.grab():
+        grabbed += 1
+    capture.release()
+    assert video_frame_count(path) == grabbed == 7
+    assert video_frame_count(path, expected=3) == 7
+
+
+def test_left_right_frame_count_mismatch(tmp_path):
+    folder = tmp_path / "take"
+    make_recording(folder, n_frames=5, n_right=4)
+    with pytest.raises(FacelabError, match="left.mkv has 5 frames but right.mkv has 4") as info:
+        read_recording(folder)
+    assert info.value.path == str(folder)
+
+
+def test_frames_csv_rows_must_match_videos(tmp_path):
+    folder = tmp_path / "take"
+    times = make_recording(folder, n_frames=5)
+    write_frames_csv(folder / "frames.csv", times[:4])
+    with pytest.raises(FacelabError, match="has 4 rows but the videos have 5 frames") as info:
+        read_recording(folder)
+    assert info.value.path.endswith("frames.csv")
+
+
+def test_frames_csv_out_of_order_names_the_row(tmp_path):
+    folder = tmp_path / "take"
+    times = make_recording(folder)
+    times[3, 0] = times[1, 0]
+    write_frames_csv(folder / "frames.csv", times)
+    with pytest.raises(FacelabError, match="t_left .* is out of order") as info:
+        read_frames_csv(folder / "frames.csv")
+    assert info.value.field == "row 4 (line 5)" and info.value.path.endswith("frames.csv")
+    with pytest.raises(FacelabError, match="out of order"):
+        read_recording(folder)
+
+
+def test_frames_csv_header_and_numbering(tmp_path):
+    path = tmp_path / "frames.csv"
+    path.write_text("frame,tl,tr\n0,0.0,0.0\n", encoding="utf-8")
+    with pytest.raises(FacelabError, match="header") as info:
+        read_frames_csv(path)
+    assert info.value.field == "line 1"
+    path.write_text("frame,t_left,t_right\n0,0.0,0.0\n2,0.1,0.1\n", encoding="utf-8")
+    with pytest.raises(FacelabError, match="expected 1"):
+        read_frames_csv(path)
+
+
+@pytest.mark.parametrize("channels, audio_s, words", [(2, 1.0, "2 channels"), (1, 0.0, "empty")])
+def test_audio_must_be_mono_and_not_empty(tmp_path, channels, audio_s, words):
+    folder = tmp_path / "take"
+    make_recording(folder, channels=channels, audio_s=audio_s, utterances=False)
+    with pytest.raises(FacelabError, match=words) as info:
+        read_recording(folder)
+    assert info.value.path.endswith("audio.wav")
+
+
+def test_manifest_problems(tmp_path):
+    folder = tmp_path / "take"
+    make_recording(folder)
+    text = (folder / "recording.toml").read_text(encoding="utf-8")
+    (folder / "recording.toml").write_text(text.replace('speaker = "spk01"\n', ""), encoding="utf-8")
+    with pytest.raises(FacelabError, match="missing") as info:
+        read_recording(folder)
+    assert info.value.field == "speaker" and info.value.path.endswith("recording.toml")
+    (folder / "recording.toml").write_text(text.replace("facelab-recording/1", "facelab-recording/2"),
+                                           encoding="utf-8")
+    with pytest.raises(FacelabError, match="version 2"):
+        read_recording(folder)
+    (folder / "recording.toml").write_text(text.replace('"calibration.yaml"', '"../rig/cal.yaml"'),
+                                           encoding="utf-8")
+    with pytest.raises(FacelabError, match="does not exist") as info:
+        read_recording(folder)
+    assert info.value.field == "calibration"
+
+
+def test_every_problem_is_collected(tmp_path):
+    folder = tmp_path / "take"
+    make_recording(folder, n_right=3, channels=2)
+    (folder / "utterances.csv").write_text("id,start,end,text\nu1,0.5,0.2,x\n", encoding="utf-8")
+    recording, errors = check_recording(folder)
+    messages = " | ".join(str(e) for e in errors)
+    assert recording is None and len(errors) == 3, messages
+    assert "right.mkv has 3" in messages and "2 channels" in messages and "start < end" in messages
+
+
+def test_missing_video(tmp_path):
+    folder = tmp_path / "take"
+    make_recording(folder)
+    (folder / "right.mkv").unlink()
+    with pytest.raises(FacelabError, match="video file does not exist") as info:
+        read_recording(folder)
+    assert info.value.path.endswith("right.mkv")
