@@ -19,7 +19,6 @@ class ErrorDialog(QMessageBox):
     def __init__(self, parent: QWidget | None, title: str, message: str) -> None:
         super().__init__(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok,
                          parent)
-        self.setInformativeText("The log panel (View ▸ Log) has the details.")
 
 
 def show_error(parent: QWidget | None, title: str, message: str) -> None:

@@ -57,6 +57,8 @@ class JobPanel(QWidget):
         if runner is not self.current():
             return
         self.bar.setValue(round(fraction * STEPS))
+        if runner.cancel_requested():
+            return
         self.label.setText(f"{runner.title}: {message}" if message else f"{runner.title}…")
 
     def _on_ended(self, runner: JobRunner, how: str) -> None:

@@ -27,7 +27,8 @@ log = logging.getLogger(__name__)
 MIN_PROGRESS_INTERVAL_S = 0.05
 
 
-def _accepts(fn: Callable, name: str) -> bool:
+def accepts_keyword(fn: Callable, name: str) -> bool:
+    """Whether ``fn`` takes the keyword argument ``name`` (or ``**kwargs``)."""
     try:
         parameters = inspect.signature(fn).parameters.values()
     except (TypeError, ValueError):  # builtins without a signature
@@ -62,9 +63,9 @@ class _Throttle:
 def _execute(fn: Callable, args: tuple, kwargs: dict, *, title: str,
              progress: _Throttle, cancel_event: threading.Event) -> tuple[str, Any]:
     """Call ``fn``; return ``("ok", result)``, ``("cancelled", None)`` or ``("error", message)``."""
-    if _accepts(fn, "progress"):
+    if accepts_keyword(fn, "progress"):
         kwargs = {**kwargs, "progress": progress}
-    if _accepts(fn, "cancel"):
+    if accepts_keyword(fn, "cancel"):
         kwargs = {**kwargs, "cancel": cancel_event.is_set}
     name = title or getattr(fn, "__name__", "job")
     try:
@@ -170,6 +171,10 @@ class JobRunner(QObject):
         if self._running and not self._cancel_event.is_set():
             log.info("Cancelling: %s", self.title)
             self._cancel_event.set()
+
+    def cancel_requested(self) -> bool:
+        """Whether :meth:`cancel` was called for the running job."""
+        return self._running and self._cancel_event.is_set()
 
     def wait(self, timeout_s: float | None = None) -> bool:
         """Block until the worker thread ends, then deliver the outcome; False on timeout."""

@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -21,7 +22,7 @@ from PySide6.QtWidgets import (QApplication, QDockWidget, QFileDialog, QMainWind
 import pipeline
 from app import dialogs
 from app.job_panel import JobPanel
-from app.jobs import JobRunner
+from app.jobs import JobRunner, accepts_keyword
 from app.log_panel import LogPanel
 from app.study_model import StudyModel
 from app.tabs import TabContext, tab_classes
@@ -57,14 +58,16 @@ def make_icon() -> QIcon:
     return QIcon(pixmap)
 
 
-def validate_to_messages(path: str) -> list[str]:
+def validate_to_messages(path: str, *, progress=None, cancel=None) -> list[str]:
     """Run ``pipeline.validate.validate_path`` and give each problem as one line of text."""
     try:
         validate = importlib.import_module("pipeline.validate").validate_path
     except (ImportError, AttributeError) as error:
         raise FacelabError("validation is not available in this version of facelab") from error
+    kwargs = {name: value for name, value in (("progress", progress), ("cancel", cancel))
+              if accepts_keyword(validate, name)}
     lines = []
-    for problem in validate(path):
+    for problem in validate(path, **kwargs):
         parts = [str(p) for p in (problem.path, problem.field) if p]
         lines.append(": ".join(parts + [problem.message]))
     return lines
@@ -139,7 +142,7 @@ class MainWindow(QMainWindow):
         self.validate_action = self._action(file_menu, "&Validate…", self.ask_validate,
                                             "Ctrl+Shift+V", "Check a study or folder against the formats")
         file_menu.addSeparator()
-        self.quit_action = self._action(file_menu, "&Quit", self.close, QKeySequence.StandardKey.Quit)
+        self.quit_action = self._action(file_menu, "&Quit", self.close, "Ctrl+Q")
         view_menu = self.menuBar().addMenu("&View")
         toggle_log = self.log_dock.toggleViewAction()
         toggle_log.setShortcut(QKeySequence("Ctrl+L"))
@@ -261,7 +264,7 @@ class MainWindow(QMainWindow):
             self.restoreState(QByteArray.fromHex(preferences.window_state.encode()))
         if not restored:
             self.resize(1180, 760)
-            self.log_dock.resize(1180, 160)
+            self.resizeDocks([self.log_dock], [150], Qt.Orientation.Vertical)
 
     def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802 - Qt override
         """Cancel running jobs, wait for them, save the window layout."""
@@ -286,6 +289,10 @@ def run_gui(study: str | None = None, *, argv: list[str] | None = None) -> int:
     app.setWindowIcon(make_icon())
     window = MainWindow()
     window.show()
+    signal.signal(signal.SIGINT, lambda *_: window.close())  # Ctrl+C in the terminal closes
+    ticker = QTimer(window)  # lets Python see the signal while Qt's loop runs
+    ticker.timeout.connect(lambda: None)
+    ticker.start(250)
     if study:
         QTimer.singleShot(0, lambda: window.open_study(study))
     return app.exec()

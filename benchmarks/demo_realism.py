@@ -54,11 +54,11 @@ def simulate_corpus(layout: MarkerLayout, *, n_sentences: int = 40, seed: int = 
     motions, phone_lists, elapsed = [], [], 0.0
     for k in range(n_sentences):
         text = " ".join(rng.choice(WORDS, size=int(rng.integers(3, 8))))
-        rate = float(np.exp(rng.normal(0.0, 0.12)))
+        rate = float(np.exp(rng.normal(0.0, 0.1)))
         phones = phones_from_text(text, rng=rng, rate_factor=rate)
         n_words = max(p.word_index for p in phones) + 1
-        emphasis = np.where(rng.random(n_words) < 0.25, rng.uniform(1.1, 1.4, n_words),
-                            rng.uniform(0.85, 1.05, n_words))
+        emphasis = np.where(rng.random(n_words) < 0.2, rng.uniform(1.1, 1.3, n_words),
+                            rng.uniform(0.9, 1.05, n_words))
         times = np.arange(0.0, phones[-1].end_s, 1.0 / fps)
         start = time.perf_counter()
         motions.append(simulate_articulation(phones, times_s=times, layout=layout,

@@ -122,7 +122,7 @@ def test_duplicate_marker_name(tmp_path):
 
 
 def test_fewer_than_three_rigid(tmp_path):
-    text = LAYOUT_TOML.replace('fdp = "9.4"', 'fdp = "9.4"').replace(
+    text = LAYOUT_TOML.replace(
         'name = "nose_bridge"\ncolor = "blue"\nrigid = true', 'name = "nose_bridge"\ncolor = "blue"\nrigid = false')
     with pytest.raises(FacelabError, match="has 2 rigid marker") as info:
         read_markers(_write(tmp_path, text))

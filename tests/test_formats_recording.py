@@ -9,6 +9,8 @@ import cv2
 import numpy as np
 import pytest
 import soundfile
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipeline.errors import FacelabError
 from pipeline.formats.calibration import write_calibration
@@ -72,6 +74,17 @@ def test_round_trip(tmp_path):
     assert rows[0] == ["frame", "t_left", "t_right"] and len(rows) == 6 and float(rows[3][2]) == times[2, 1]
     raw = tomllib.loads((folder / "recording.toml").read_text(encoding="utf-8"))
     assert raw["format"] == "facelab-recording/1" and raw["neutral_frame"] == 0
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(1e-6, 10.0), st.floats(1e-6, 10.0)), min_size=1, max_size=20),
+       st.floats(0.0, 100.0))
+def test_frames_csv_round_trip_is_exact(tmp_path_factory, steps, start):
+    """Any increasing float times survive the CSV exactly (written with repr)."""
+    times = start + np.cumsum(np.array(steps), axis=0)
+    path = tmp_path_factory.mktemp("frames") / "frames.csv"
+    write_frames_csv(path, times)
+    np.testing.assert_array_equal(read_frames_csv(path), times)
 
 
 def test_without_utterances_csv_the_take_is_one_utterance(tmp_path):

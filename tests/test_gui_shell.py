@@ -410,3 +410,57 @@ def test_config_dir_follows_the_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg"))
     if os.name != "nt":
         assert prefs.preferences_path() == tmp_path / "xdg" / "facelab" / prefs.FILE_NAME
+
+
+# --- the real pipeline behind the overview, the recent list, the entry point ----------------------
+def test_the_overview_uses_the_real_summarize_study(qtbot, tmp_path):
+    if not hasattr(pipeline.study, "summarize_study"):
+        pytest.skip("pipeline.study.summarize_study is not written yet")
+    folder = tmp_path / "empty-study"
+    folder.mkdir()
+    (folder / "study.toml").write_text('format = "facelab-study/1"\nname = "Boş çalışma"\n',
+                                       encoding="utf-8")
+    reference = pipeline.study.summarize_study(folder)
+    win = MainWindow()
+    qtbot.addWidget(win)
+    with qtbot.waitSignal(win.model.summaryChanged, timeout=TIMEOUT_MS):
+        win.open_study(folder)
+    overview = win.tabs.widget(0)
+    assert overview.heading.text() == reference.name
+    assert overview.recordings.rowCount() == len(reference.recordings)
+    assert overview.problem_texts() == list(reference.problems)
+
+
+def test_a_vanished_recent_study_is_dropped_from_the_list(qtbot, fake_summary, tmp_path, rng,
+                                                          captured_errors):
+    write_study(tmp_path / "study", rng, takes=1)
+    win = MainWindow()
+    qtbot.addWidget(win)
+    with qtbot.waitSignal(win.model.summaryChanged, timeout=TIMEOUT_MS):
+        win.open_study(tmp_path / "study")
+    (tmp_path / "study").rename(tmp_path / "moved")
+    assert win.model.recent_studies() == (str((tmp_path / "study").resolve()),)
+    assert not win.open_study(tmp_path / "study")
+    assert win.model.recent_studies() == ()
+    assert len(captured_errors) == 1 and "is not a folder" in captured_errors[0]
+
+
+def test_closing_the_study_empties_the_overview(qtbot, window, tmp_path, rng):
+    write_study(tmp_path / "study", rng, takes=1)
+    with qtbot.waitSignal(window.model.summaryChanged, timeout=TIMEOUT_MS):
+        window.open_study(tmp_path / "study")
+    overview = window.tabs.widget(0)
+    assert overview.stack.currentIndex() == 1
+    with qtbot.waitSignal(window.model.studyClosed, timeout=TIMEOUT_MS):
+        window.model.close_study()
+    assert overview.stack.currentIndex() == 0
+    assert window.windowTitle() == "facelab"
+
+
+def test_python_m_app_has_a_command_line():
+    import subprocess
+    done = subprocess.run([sys.executable, "-m", "app", "--help"], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[1], timeout=60,
+                          env={**os.environ, "QT_QPA_PLATFORM": "offscreen"})
+    assert done.returncode == 0, done.stderr
+    assert "STUDY" in done.stdout.upper()

@@ -15,7 +15,7 @@ from PySide6.QtWidgets import (QAbstractItemView, QGridLayout, QGroupBox, QHBoxL
                                QVBoxLayout, QWidget)
 
 import pipeline.study
-from app.jobs import JobRunner
+from app.jobs import JobRunner, accepts_keyword
 from app.tabs import TabContext
 from pipeline.errors import FacelabError
 from pipeline.study import StudySummary
@@ -28,13 +28,15 @@ SPEAKER_COLUMNS = ("Speaker", "Kind", "Utterances", "Duration (s)")
 YES, NO = "✓", "—"
 
 
-def summarize(path: str) -> StudySummary:
+def summarize(path: str, *, progress=None, cancel=None) -> StudySummary:
     """Call ``pipeline.study.summarize_study`` (looked up now, so it can be replaced)."""
     function = getattr(pipeline.study, "summarize_study", None)
     if function is None:
         raise FacelabError("summarising a study is not available in this version of facelab",
                            path=path)
-    return function(path)
+    kwargs = {name: value for name, value in (("progress", progress), ("cancel", cancel))
+              if accepts_keyword(function, name)}
+    return function(path, **kwargs)
 
 
 def format_duration(seconds: float) -> str:
@@ -45,12 +47,23 @@ def format_duration(seconds: float) -> str:
     return f"{minutes} min {rest} s" if minutes < 60 else f"{minutes // 60} h {minutes % 60} min"
 
 
-def _item(value, *, align_right: bool = False) -> QTableWidgetItem:
-    item = QTableWidgetItem()
-    item.setData(Qt.ItemDataRole.DisplayRole, value)
+class _NumberItem(QTableWidgetItem):
+    """A table cell that shows formatted text and sorts by its number."""
+
+    def __init__(self, value: float, text: str) -> None:
+        super().__init__(text)
+        self.value = value
+        self.setTextAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+
+    def __lt__(self, other: QTableWidgetItem) -> bool:
+        if isinstance(other, _NumberItem):
+            return self.value < other.value
+        return super().__lt__(other)
+
+
+def _item(value, fmt: str = "") -> QTableWidgetItem:
+    item = _NumberItem(value, format(value, fmt)) if fmt else QTableWidgetItem(str(value))
     item.setFlags(Qt.ItemFlag.ItemIsSelectable | Qt.ItemFlag.ItemIsEnabled)
-    if align_right:
-        item.setTextAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
     return item
 
 
@@ -64,6 +77,9 @@ def _table(columns: tuple[str, ...]) -> QTableWidget:
     header = table.horizontalHeader()
     header.setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
     header.setStretchLastSection(True)
+    header.setSortIndicator(0, Qt.SortOrder.AscendingOrder)
+    rows = table.verticalHeader()
+    rows.setDefaultSectionSize(table.fontMetrics().height() + 8)
     return table
 
 
@@ -90,7 +106,7 @@ class OverviewTab(QWidget):
         self.model.studyOpened.connect(lambda _path: self.refresh())
         self.model.studyChanged.connect(self.refresh)
         self.model.summaryChanged.connect(self.show_summary)
-        self.model.studyClosed.connect(self._show_empty)
+        self.model.studyClosed.connect(self._on_closed)
         if self.model.path is not None:
             self.refresh()
 
@@ -126,12 +142,16 @@ class OverviewTab(QWidget):
         self.computed_labels: dict[str, QLabel] = {}
         self.problems = QListWidget(page)
         self.problems.setWordWrap(True)
+        self.problems.setAlternatingRowColors(True)
+        self.problems.setSpacing(1)
         self.problems_box = QGroupBox("Problems", page)
         QVBoxLayout(self.problems_box).addWidget(self.problems)
 
         tables = QSplitter(Qt.Orientation.Vertical, page)
         tables.addWidget(_boxed("Recordings", self.recordings))
         tables.addWidget(_boxed("Speakers", self.speakers))
+        tables.setStretchFactor(0, 3)
+        tables.setStretchFactor(1, 2)
         side = QWidget(page)
         side_layout = QVBoxLayout(side)
         side_layout.setContentsMargins(0, 0, 0, 0)
@@ -199,10 +219,8 @@ class OverviewTab(QWidget):
         table.setSortingEnabled(False)
         table.setRowCount(len(summary.recordings))
         for row, rec in enumerate(summary.recordings):
-            cells = (_item(rec.name), _item(rec.speaker), _item(rec.n_frames, align_right=True),
-                     _item(round(rec.fps, 3), align_right=True),
-                     _item(round(rec.duration_s, 2), align_right=True),
-                     _item(rec.n_utterances, align_right=True),
+            cells = (_item(rec.name), _item(rec.speaker), _item(rec.n_frames, "d"),
+                     _item(rec.fps, "g"), _item(rec.duration_s, ".2f"), _item(rec.n_utterances, "d"),
                      _item(YES if rec.complete else "no — stopped early"))
             if not rec.complete:
                 cells[-1].setForeground(QColor("#b00020"))
@@ -215,8 +233,8 @@ class OverviewTab(QWidget):
         table.setSortingEnabled(False)
         table.setRowCount(len(summary.speakers))
         for row, spk in enumerate(summary.speakers):
-            cells = (_item(spk.speaker), _item(spk.kind), _item(spk.n_utterances, align_right=True),
-                     _item(round(spk.duration_s, 2), align_right=True))
+            cells = (_item(spk.speaker), _item(spk.kind), _item(spk.n_utterances, "d"),
+                     _item(spk.duration_s, ".1f"))
             for column, cell in enumerate(cells):
                 table.setItem(row, column, cell)
         table.setSortingEnabled(True)
@@ -246,6 +264,12 @@ class OverviewTab(QWidget):
             self.problems.addItem(item)
             return
         self.problems.addItems(list(problems))
+
+    def _on_closed(self) -> None:
+        self._pending = False
+        if self._runner is not None:
+            self._runner.cancel()
+        self._show_empty()
 
     def _show_empty(self) -> None:
         self.stack.setCurrentIndex(0)

@@ -47,7 +47,8 @@ from pipeline.formats.phoneset import LETTER_TO_PHONE, PAUSES, TR29_LABELS
 #: Parameter tracks of :class:`Motion`, in column order (dimensionless; 1 = a full movement).
 PARAM_NAMES: tuple[str, ...] = (
     "jaw_open", "lip_round", "lip_protrude", "lip_spread", "upper_lip_raise", "lower_lip_evert",
-    "lip_close", "labiodental", "chin_raise", "cheek_puff", "smile", "lip_press", "swallow")
+    "lip_close", "labiodental", "chin_raise", "cheek_puff", "lip_corner_depress", "lip_tension",
+    "corner_pull_left", "corner_pull_right", "smile", "lip_press", "swallow")
 #: Continuous parameters blended by dominance functions, in target-table column order.
 _BLENDED = ("jaw_open", "lip_round", "lip_protrude", "lip_spread", "upper_lip_raise",
             "lower_lip_evert")
@@ -71,10 +72,10 @@ _TARGETS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "m": ((0.15, 0.0, 0.0, 0.0, 0.0, 0.0), (0.6, 0.1, 0.1, 0.2, 0.3, 0.3)),
     "f": ((0.15, 0.0, 0.0, 0.1, 0.3, 0.0), (0.7, 0.1, 0.1, 0.2, 0.5, 0.3)),
     "v": ((0.18, 0.0, 0.0, 0.1, 0.3, 0.0), (0.6, 0.1, 0.1, 0.2, 0.5, 0.3)),
-    "t": ((0.20, 0.0, 0.0, 0.1, 0.0, 0.0), (0.4, 0.1, 0.1, 0.15, 0.1, 0.1)),
-    "d": ((0.22, 0.0, 0.0, 0.1, 0.0, 0.0), (0.35, 0.1, 0.1, 0.15, 0.1, 0.1)),
-    "n": ((0.25, 0.0, 0.0, 0.1, 0.0, 0.0), (0.3, 0.1, 0.1, 0.15, 0.1, 0.1)),
-    "l": ((0.30, 0.0, 0.0, 0.1, 0.0, 0.0), (0.25, 0.1, 0.1, 0.15, 0.1, 0.1)),
+    "t": ((0.20, 0.0, 0.0, 0.1, 0.0, 0.0), (0.4, 0.2, 0.2, 0.2, 0.1, 0.1)),
+    "d": ((0.22, 0.0, 0.0, 0.1, 0.0, 0.0), (0.35, 0.2, 0.2, 0.2, 0.1, 0.1)),
+    "n": ((0.25, 0.0, 0.0, 0.1, 0.0, 0.0), (0.3, 0.2, 0.2, 0.2, 0.1, 0.1)),
+    "l": ((0.30, 0.0, 0.0, 0.1, 0.0, 0.0), (0.25, 0.2, 0.2, 0.2, 0.1, 0.1)),
     "r": ((0.30, 0.0, 0.0, 0.0, 0.0, 0.0), (0.25, 0.1, 0.1, 0.1, 0.1, 0.1)),
     "s": ((0.10, 0.0, 0.0, 0.35, 0.1, 0.0), (0.8, 0.1, 0.1, 0.4, 0.2, 0.1)),
     "z": ((0.12, 0.0, 0.0, 0.30, 0.1, 0.0), (0.7, 0.1, 0.1, 0.4, 0.2, 0.1)),
@@ -82,7 +83,7 @@ _TARGETS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "j": ((0.15, 0.35, 0.60, 0.0, 0.3, 0.5), (0.6, 0.5, 0.7, 0.5, 0.5, 0.6)),
     "C1": ((0.15, 0.30, 0.60, 0.0, 0.3, 0.45), (0.7, 0.5, 0.7, 0.5, 0.5, 0.6)),
     "c": ((0.18, 0.30, 0.55, 0.0, 0.3, 0.45), (0.6, 0.5, 0.7, 0.5, 0.5, 0.6)),
-    "y": ((0.15, 0.0, 0.0, 0.50, 0.1, 0.0), (0.5, 0.2, 0.2, 0.6, 0.2, 0.1)),
+    "y": ((0.15, 0.0, 0.0, 0.50, 0.1, 0.0), (0.5, 0.25, 0.25, 0.6, 0.2, 0.1)),
     "k": ((0.30, 0.0, 0.0, 0.0, 0.0, 0.0), (0.25, 0.1, 0.1, 0.1, 0.1, 0.1)),
     "g": ((0.30, 0.0, 0.0, 0.0, 0.0, 0.0), (0.2, 0.1, 0.1, 0.1, 0.1, 0.1)),
     "h": ((0.45, 0.0, 0.0, 0.0, 0.0, 0.0), (0.05, 0.05, 0.05, 0.05, 0.05, 0.05)),
@@ -92,6 +93,10 @@ _TARGETS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
 }
 _BILABIAL = {"p": 1.0, "b": 1.0, "m": 1.0}
 _LABIODENTAL = {"f": 1.0, "v": 0.85}
+#: Spontaneous, speech-independent activity of the minor muscles (std of a slow smooth track).
+_SPONTANEOUS = {"upper_lip_raise": 0.25, "lower_lip_evert": 0.25, "lip_corner_depress": 0.3,
+                "lip_tension": 0.3, "corner_pull_left": 0.3, "corner_pull_right": 0.3,
+                "chin_raise": 0.15, "lip_spread": 0.05}
 _PUFF = {"p": 1.0, "b": 0.6, "t": 0.15, "d": 0.1, "k": 0.15, "g": 0.1, "C1": 0.1, "c": 0.1}
 
 
@@ -112,27 +117,29 @@ class SpeakerStyle:
     spread_gain: float = 1.0
     asymmetry: float = 0.0
     jaw_lateral_mm: float = 0.0
-    anticipation_s: float = 0.10
-    carryover_s: float = 0.06
-    stiffness_per_s: float = 28.0
-    noise_mm: float = 0.10
+    anticipation_s: float = 0.065
+    carryover_s: float = 0.04
+    stiffness_per_s: float = 42.0
+    noise_mm: float = 0.15
     nonspeech_per_s: float = 0.08
     inhale_prob: float = 0.6
+    micro_seed: int = 0
 
     @classmethod
     def random(cls, rng: np.random.Generator) -> "SpeakerStyle":
         """A plausible speaker drawn from ``rng``."""
         def g(sd: float) -> float:
             return float(np.exp(rng.normal(0.0, sd)))
-        return cls(jaw_gain=g(0.15), rounding_gain=g(0.15), protrusion_gain=g(0.15),
-                   spread_gain=g(0.15), asymmetry=float(rng.normal(0.0, 0.06)),
+        return cls(jaw_gain=g(0.1), rounding_gain=g(0.1), protrusion_gain=g(0.1),
+                   spread_gain=g(0.1), asymmetry=float(rng.normal(0.0, 0.06)),
                    jaw_lateral_mm=float(rng.normal(0.0, 0.6)),
-                   anticipation_s=float(rng.uniform(0.07, 0.14)),
-                   carryover_s=float(rng.uniform(0.04, 0.08)),
-                   stiffness_per_s=float(rng.uniform(22.0, 34.0)),
-                   noise_mm=float(rng.uniform(0.07, 0.14)),
+                   anticipation_s=float(rng.uniform(0.05, 0.09)),
+                   carryover_s=float(rng.uniform(0.03, 0.055)),
+                   stiffness_per_s=float(rng.uniform(34.0, 52.0)),
+                   noise_mm=float(rng.uniform(0.12, 0.18)),
                    nonspeech_per_s=float(rng.uniform(0.04, 0.12)),
-                   inhale_prob=float(rng.uniform(0.4, 0.8)))
+                   inhale_prob=float(rng.uniform(0.4, 0.8)),
+                   micro_seed=int(rng.integers(0, 2**31)))
 
 
 @dataclass(frozen=True)
@@ -209,12 +216,19 @@ def _check_phones(phones: Sequence, n_words: int | None) -> tuple[np.ndarray, ..
     return np.array(labels, dtype=object), start, end, word
 
 
-def _two_pole(x: np.ndarray, omega: float, dt: float) -> np.ndarray:
-    """Critically damped second-order low-pass (two equal real poles), along axis 0."""
+def _two_pole(x: np.ndarray, omega: float, dt: float, *, lead: bool = True) -> np.ndarray:
+    """Critically damped second-order low-pass (two equal real poles), along axis 0.
+
+    With ``lead`` the output is advanced by the filter's low-frequency delay (2 / omega): the
+    articulators plan ahead, so the movement is centred on its targets instead of lagging.
+    """
     a = np.exp(-omega * dt)
-    zi = np.repeat(x[:1] * a, 1, axis=0)  # start at rest on the first value
-    y = lfilter([1 - a], [1, -a], x, axis=0, zi=zi)[0]
-    return lfilter([1 - a], [1, -a], y, axis=0, zi=y[:1] * a)[0]
+    y = lfilter([1 - a], [1, -a], x, axis=0, zi=x[:1] * a)[0]
+    y = lfilter([1 - a], [1, -a], y, axis=0, zi=y[:1] * a)[0]
+    if not lead:
+        return y
+    shift = min(int(round(2.0 / (omega * dt))), len(y) - 1)
+    return np.concatenate([y[shift:], np.repeat(y[-1:], shift, axis=0)])
 
 
 def _smooth_noise(rng: np.random.Generator, shape: tuple[int, ...], *, cutoff_hz: float,
@@ -252,6 +266,7 @@ def _blended_tracks(t, labels, start, end, gain, sharp, style) -> np.ndarray:
     """(F, 6) dominance-blended targets of the :data:`_BLENDED` parameters."""
     targets = np.array([_TARGETS[lab][0] for lab in labels]) * gain          # (N, 6)
     alpha = np.array([_TARGETS[lab][1] for lab in labels])                   # (N, 6)
+    alpha[:, 0] = np.minimum(1.5 * alpha[:, 0], 1.0)
     centre, half = 0.5 * (start + end), 0.3 * (end - start)
     tau = t[:, None] - centre[None]                                          # (F, N)
     outside = np.maximum(np.abs(tau) - half[None], 0.0)
@@ -264,11 +279,11 @@ def _word_gains(word, word_emphasis, rng, rate_factor, effort) -> tuple[np.ndarr
     """Per-phone target gains (N, 6) and dominance sharpness (N,) from prosody."""
     n_words = int(word.max(initial=-1)) + 1
     emph = np.ones(n_words) if word_emphasis is None else np.asarray(word_emphasis, float)
-    emph = emph[:n_words] * np.exp(rng.normal(0.0, 0.08, n_words))
+    emph = emph[:n_words] * np.exp(rng.normal(0.0, 0.05, n_words))
     e = np.where(word >= 0, emph[np.maximum(word, 0)], 1.0)
     under = rate_factor ** -0.3
-    jaw = effort * e**1.6 * under
-    lips = (effort * e) ** 0.8 * under
+    jaw = effort * e * under
+    lips = (effort * e) ** 0.5 * under
     gain = np.column_stack([jaw, lips, lips, lips, lips, lips])
     return gain, e**1.5
 
@@ -332,15 +347,45 @@ def simulate_articulation(phones: Sequence, *, times_s: np.ndarray, layout: Mark
         * (0.7 + 0.3 * rng.random())
     release = np.exp(-0.5 * ((grid[:, None] - (end[None] - 0.01)) / 0.025) ** 2)
     params[:, col["cheek_puff"]] = (release * puff).sum(axis=1)
+    for name, sd in _SPONTANEOUS.items():
+        params[:, col[name]] += sd * _smooth_noise(rng, grid.shape, cutoff_hz=1.0, dt=dt)
     _add_pause_events(params, col, grid, labels, start, end, style, rng)
 
     out = _resample(grid, params, times)
     disp = _displacements(out, geometry, style)
+    disp += _micro_movements(geometry, style, rng, grid, times)
     noise = _resample(grid, style.noise_mm * _smooth_noise(
         rng, (grid.size, disp.shape[1] * 3), cutoff_hz=3.0, dt=dt), times).reshape(disp.shape)
     disp = enforce_lip_contact(disp + noise * geometry.speech_mask[None, :, None],
                                           geometry)
     return Motion(times_s=times, displacement_mm=disp, params=out, param_names=PARAM_NAMES)
+
+
+#: Minor soft-tissue movements: count, rms of the first (mm) and decay of the next ones.
+_MICRO = (15, 1.8, 0.9)
+
+
+def _micro_movements(g: _Geometry, style: SpeakerStyle, rng, grid, times) -> np.ndarray:
+    """(T, M, 3) small independent movements with speaker-fixed, spatially smooth patterns.
+
+    They stand for the many minor muscles and tissue effects the parameters leave out (the
+    "subtle details" of the paper's higher PCs): each is a smooth random field over the face near
+    the mouth (fixed per speaker by ``style.micro_seed``) times a slow smooth random track.
+    """
+    count, rms, decay = _MICRO
+    pattern_rng = np.random.default_rng(style.micro_seed)
+    p = g.neutral_mm
+    d2 = ((p[:, None, :2] - p[None, :, :2]) ** 2).sum(-1)
+    kernel = np.exp(-d2 / (2 * 15.0**2))
+    w = np.linalg.cholesky(kernel + 1e-6 * np.eye(len(p)))
+    near = np.exp(-0.5 * (g.distance_to_mouth / 35.0) ** 2) * g.speech_mask
+    fields = np.einsum("mk,ckd->cmd", w, pattern_rng.standard_normal((count, len(p), 3)))
+    fields *= near[None, :, None]
+    fields /= np.linalg.norm(fields.reshape(count, -1), axis=1)[:, None, None]
+    amp = rms * decay ** np.arange(count)
+    dt = grid[1] - grid[0]
+    tracks = _resample(grid, _smooth_noise(rng, (grid.size, count), cutoff_hz=2.0, dt=dt), times)
+    return np.einsum("tc,cmd->tmd", tracks * amp, fields)
 
 
 def _add_pause_events(params, col, grid, labels, start, end, style, rng) -> None:
@@ -379,6 +424,7 @@ class _Geometry:
     above_w: np.ndarray         # (M,) how much a marker follows the upper lip's closing movement
     below_w: np.ndarray         # (M,) ... the lower lip's
     side: np.ndarray            # (M,) tanh(dx / 15): -1 right side, +1 left side
+    distance_to_mouth: np.ndarray  # (M,) mm, from the mouth centre
 
 
 def _fdp_position(layout: MarkerLayout, fdp: str) -> np.ndarray:
@@ -419,10 +465,10 @@ def _face_geometry(layout: MarkerLayout) -> _Geometry:
         return np.column_stack([x + z0, y + z0, z + z0])
 
     bases = {
-        "lip_round": v(-0.25 * dx * lip, (1.2 * upper - 1.0 * lower) * lip * mid, 1.0 * lip),
-        "lip_protrude": v(0, 0.5 * (upper - lower) * lip, 6.0 * lip * (1 - 0.5 * corner)
+        "lip_round": v(-0.12 * dx * lip, (1.2 * upper - 1.0 * lower) * lip * mid, 1.0 * lip),
+        "lip_protrude": v(0, 0.5 * (upper - lower) * lip, 3.5 * lip * (1 - 0.5 * corner)
                           + 1.0 * chin_w),
-        "round_protrude": v(-0.05 * dx * lip, 0, 1.5 * lip),
+        "round_protrude": v(-0.04 * dx * lip, 0, 1.0 * lip),
         "lip_spread": v(0.2 * dx * lip + 1.5 * s * cheek, 0.8 * lip * corner + 0.8 * cheek,
                         -(0.5 + 1.5 * corner) * lip),
         "upper_lip_raise": v(0, 3.0 * upper * lip + 1.0 * nose, 0.8 * upper * lip),
@@ -433,6 +479,13 @@ def _face_geometry(layout: MarkerLayout) -> _Geometry:
         "cheek_puff": 2.5 * cheek[:, None] * normal + v(0, 0, 0.8 * lip),
         "smile": v(4.0 * s * corner * lip + 1.0 * s * cheek,
                    3.5 * corner * lip + 3.0 * cheek + 1.0 * nose, -1.5 * corner * lip),
+        "lip_corner_depress": v(0.5 * s * corner * lip, -3.0 * corner * lip - 1.0 * lower * lip
+                                * mid - 0.5 * chin_w, 0),
+        "lip_tension": v(0, (-1.0 * upper + 1.0 * lower) * lip * mid, -1.5 * lip),
+        "corner_pull_left": v(3.0 * corner * lip, 1.0 * corner * lip, -1.0 * corner * lip)
+        * (dx > 0)[:, None],
+        "corner_pull_right": v(-3.0 * corner * lip, 1.0 * corner * lip, -1.0 * corner * lip)
+        * (dx < 0)[:, None],
         "lip_press": v(-0.08 * dx * lip, (-1.0 * upper + 1.5 * lower) * lip * mid + 1.5 * chin_w,
                        -2.0 * lip + 1.0 * chin_w),
         "swallow": v(0, 2.5 * chin_w + (1.0 * lower - 0.8 * upper) * lip * mid,
@@ -454,7 +507,8 @@ def _face_geometry(layout: MarkerLayout) -> _Geometry:
     pivot = mouth + np.array([0.0, 35.0, -95.0])
     return _Geometry(neutral_mm=p, speech_mask=speech, pivot_mm=pivot, jaw_w=jaw_w * speech,
                      bases={k: b * speech[:, None] for k, b in bases.items()}, upper=partner,
-                     lower=lo_idx, above_w=above_w, below_w=below_w, side=np.tanh(dx / 15.0))
+                     lower=lo_idx, above_w=above_w, below_w=below_w, side=np.tanh(dx / 15.0),
+                     distance_to_mouth=np.linalg.norm(p - mouth, axis=1))
 
 
 def _displacements(params: np.ndarray, g: _Geometry, style: SpeakerStyle) -> np.ndarray:

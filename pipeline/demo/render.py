@@ -39,7 +39,10 @@ _OUTER_LIP_FDPS = ("8.1", "8.2", "8.3", "8.4", "8.5", "8.6", "8.7", "8.8")
 
 # ----------------------------------------------------------------------------- textures
 #: Head-frame (x0, x1, y0, y1) in mm covered by the skin texture (front projection).
-SKIN_EXTENT_MM = (-95.0, 95.0, -165.0, 85.0)
+SKIN_EXTENT_MM = (-95.0, 95.0, -175.0, 75.0)
+#: Face features, head frame, mm; in step with head_surface (eye line y = -41, nostrils -88).
+_EYE_XY, _BROW_Y, _NOSTRIL_XY, _CHEEK_XY = (31.0, -41.0), -31.0, (8.0, -86.0), (40.0, -86.0)
+_HAIRLINE_Y = 33.0
 _SKIN_BGR = np.array([0.55, 0.64, 0.80], np.float32)     # hue ≈ 22°, saturation ≈ 0.31
 _HAIR_BGR = np.array([0.13, 0.17, 0.24], np.float32)     # dark brown
 
@@ -67,16 +70,16 @@ def make_skin_texture(rng, *, px_per_mm: float = 2.0) -> tuple[np.ndarray, float
     jj, ii = np.meshgrid(np.arange(w), np.arange(h))
     x = x0 + (jj + 0.5) / px_per_mm
     y = y1 - (ii + 0.5) / px_per_mm
-    lum = (0.035 * _smooth_noise(rng, (h, w), 1.0 * px_per_mm)
-           + 0.04 * _smooth_noise(rng, (h, w), 4.0 * px_per_mm)
-           + 0.05 * _smooth_noise(rng, (h, w), 12.0 * px_per_mm))
-    red = 0.03 * _smooth_noise(rng, (h, w), 6.0 * px_per_mm)
-    cheeks = sum(np.exp(-((x - sx) ** 2 + (y + 52.0) ** 2) / (2 * 14.0 ** 2)) for sx in (-40, 40))
+    lum = (0.025 * _smooth_noise(rng, (h, w), 0.8 * px_per_mm)
+           + 0.025 * _smooth_noise(rng, (h, w), 3.0 * px_per_mm)
+           + 0.03 * _smooth_noise(rng, (h, w), 10.0 * px_per_mm))
+    red = 0.012 * _smooth_noise(rng, (h, w), 6.0 * px_per_mm)
+    cheeks = sum(np.exp(-((x - sx * _CHEEK_XY[0]) ** 2 + (y - _CHEEK_XY[1]) ** 2) / (2 * 14.0 ** 2))
+                 for sx in (-1, 1))
     tint = np.stack([-0.04 * cheeks - red, -0.02 * cheeks, 0.03 * cheeks + red], axis=-1)
     tex = _SKIN_BGR * (1 + lum[..., None]) + tint
-    hairline = 46.0 + 0.004 * x ** 2 - 3.0 * _smooth_noise(rng, (h, w), 5 * px_per_mm)
-    hair = np.clip((y - hairline) / 3.0, 0, 1)
-    hair = np.maximum(hair, np.clip((np.abs(x) - 66.0) / 3.0, 0, 1) * np.clip((y + 15) / 5, 0, 1))
+    hairline = _HAIRLINE_Y + 0.004 * x ** 2 - 1.2 * _smooth_noise(rng, (h, w), 4 * px_per_mm)
+    hair = np.clip((y - hairline) / 2.0, 0, 1)
     hair_tex = _HAIR_BGR * (1 + 0.25 * _smooth_noise(rng, (h, w), 0.7 * px_per_mm))[..., None]
     tex = tex * (1 - hair[..., None]) + hair_tex * hair[..., None]
 
@@ -86,21 +89,26 @@ def make_skin_texture(rng, *, px_per_mm: float = 2.0) -> tuple[np.ndarray, float
     def ax(a, b):
         return (int(round(a * px_per_mm * 16)), int(round(b * px_per_mm * 16)))
 
+    ex, ey = _EYE_XY
+    nx, ny = _NOSTRIL_XY
     overlay = np.zeros((h, w), np.float32)
     for side in (-1, 1):
-        cv2.ellipse(overlay, px((side * 31, -2)), ax(17, 9), 0, 0, 360, 1.0, -1, cv2.LINE_AA, 4)
-    tex *= (1 - 0.25 * cv2.GaussianBlur(overlay, (0, 0), 3 * px_per_mm))[..., None]
+        cv2.ellipse(overlay, px((side * ex, ey)), ax(17, 9), 0, 0, 360, 1.0, -1, cv2.LINE_AA, 4)
+    tex *= (1 - 0.2 * cv2.GaussianBlur(overlay, (0, 0), 3 * px_per_mm))[..., None]
+    brow = int(round(3.5 * px_per_mm))
     layers = [((0.60, 0.64, 0.70), lambda im, sx: cv2.ellipse(
-                  im, px((sx * 31, -2)), ax(12, 5), 0, 0, 360, 1.0, -1, cv2.LINE_AA, 4)),
+                  im, px((sx * ex, ey)), ax(12, 5), 0, 0, 360, 1.0, -1, cv2.LINE_AA, 4)),
               ((0.16, 0.22, 0.30), lambda im, sx: cv2.circle(
-                  im, px((sx * 30, -2)), int(round(5.0 * px_per_mm * 16)), 1.0, -1, cv2.LINE_AA, 4)),
+                  im, px((sx * (ex - 1), ey)), int(round(5.0 * px_per_mm * 16)), 1.0, -1,
+                  cv2.LINE_AA, 4)),
               ((0.05, 0.05, 0.07), lambda im, sx: cv2.circle(
-                  im, px((sx * 30, -2)), int(round(2.0 * px_per_mm * 16)), 1.0, -1, cv2.LINE_AA, 4)),
+                  im, px((sx * (ex - 1), ey)), int(round(2.0 * px_per_mm * 16)), 1.0, -1,
+                  cv2.LINE_AA, 4)),
               (tuple(_HAIR_BGR * 1.2), lambda im, sx: cv2.ellipse(
-                  im, px((sx * 31, 4)), ax(19, 12), 0, 200 if sx < 0 else -20,
-                  340 if sx < 0 else 160, 1.0, int(round(3.5 * px_per_mm)), cv2.LINE_AA, 4)),
+                  im, px((sx * ex, _BROW_Y - 8)), ax(17, 10), 0, 205, 335, 1.0, brow,
+                  cv2.LINE_AA, 4)),
               ((0.22, 0.24, 0.34), lambda im, sx: cv2.ellipse(
-                  im, px((sx * 7.5, -61)), ax(3.5, 2.0), 0, 0, 360, 1.0, -1, cv2.LINE_AA, 4))]
+                  im, px((sx * nx, ny)), ax(3.5, 2.0), 0, 0, 360, 1.0, -1, cv2.LINE_AA, 4))]
     for colour, draw in layers:
         mask = np.zeros((h, w), np.float32)
         for side in (-1, 1):
@@ -275,12 +283,10 @@ class StereoRenderer:
         self._init_stickers(rng)
         self._init_lips()
         self._init_noise(rng)
-        corners = []
-        for e in head_surface.ELLIPSOIDS:
-            c, a = np.array(e.centre_mm), np.array(e.semi_axes_mm)
-            signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-            corners.append(c + signs * a)
-        self._head_box_mm = np.concatenate(corners)
+        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+        self._ellipsoid_boxes_mm = [np.array(e.centre_mm) + signs * np.array(e.semi_axes_mm)
+                                    for e in head_surface.ELLIPSOIDS]
+        self._head_box_mm = np.concatenate(self._ellipsoid_boxes_mm)
 
     # ------------------------------------------------------------------ precomputation
     def _init_stickers(self, rng) -> None:
@@ -372,71 +378,85 @@ class StereoRenderer:
         lipped = base * (1 - a) + base * tint * a
         self._skin_work[r0:r1, c0:c1] = lipped * (1 - o) + (_MOUTH_COLOUR_BGR / 255.0) * o
 
-    def _head_bbox(self, cam: _Camera, R_hc, t_hc):
+    def _bbox(self, cam: _Camera, box_mm, R_hc, t_hc):
+        """Pixel box (x0, x1, y0, y1) that holds the projection of a head-frame box's corners."""
         w, h = self.image_size
-        pts = self._head_box_mm @ R_hc.T + t_hc
+        pts = box_mm @ R_hc.T + t_hc
         if np.any(pts[:, 2] < 10.0):
             return 0, w, 0, h
         px = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K, cam.D)[0].reshape(-1, 2)
-        x0, y0 = np.floor(px.min(axis=0)).astype(int) - 8
-        x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 9
+        x0, y0 = np.floor(px.min(axis=0)).astype(int) - 6
+        x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 7
         return max(x0, 0), min(x1, w), max(y0, 0), min(y1, h)
 
     def _shade_head(self, cam: _Camera, R_head, R_hc, t_hc, image, zbuf) -> None:
-        """Ray-cast the head ellipsoids inside its bounding box; write colour and depth."""
-        x0, x1, y0, y1 = self._head_bbox(cam, R_hc, t_hc)
-        if x1 <= x0 or y1 <= y0:
+        """Ray-cast the head ellipsoids inside their bounding boxes; write colour and depth."""
+        X0, X1, Y0, Y1 = self._bbox(cam, self._head_box_mm, R_hc, t_hc)
+        if X1 <= X0 or Y1 <= Y0:
             return
-        rx = cam.ray_x[y0:y1, x0:x1]
-        ry = cam.ray_y[y0:y1, x0:x1]
         M = R_hc.T.astype(np.float32)                    # camera -> head rotation
-        o_h = (-R_hc.T @ t_hc)                           # camera centre, head frame
+        o_h = -R_hc.T @ t_hc                             # camera centre, head frame
+        rx, ry = cam.ray_x[Y0:Y1, X0:X1], cam.ray_y[Y0:Y1, X0:X1]
         d = [M[i, 0] * rx + M[i, 1] * ry + M[i, 2] for i in range(3)]
         best = np.full(rx.shape, np.inf, np.float32)
-        which = np.zeros(rx.shape, np.int8)
-        for k, e in enumerate(head_surface.ELLIPSOIDS):
-            inv_a = 1.0 / np.asarray(e.semi_axes_mm)
-            oc = (o_h - np.asarray(e.centre_mm)) * inv_a
-            ds = [d[i] * np.float32(inv_a[i]) for i in range(3)]
+        n = [np.zeros(rx.shape, np.float32) for _ in range(3)]
+        for e, box in zip(head_surface.ELLIPSOIDS, self._ellipsoid_boxes_mm):
+            x0, x1, y0, y1 = self._bbox(cam, box, R_hc, t_hc)
+            x0, x1, y0, y1 = max(x0, X0) - X0, min(x1, X1) - X0, max(y0, Y0) - Y0, min(y1, Y1) - Y0
+            if x1 <= x0 or y1 <= y0:
+                continue
+            sub = (slice(y0, y1), slice(x0, x1))
+            inv_a = (1.0 / np.asarray(e.semi_axes_mm)).astype(np.float32)
+            oc = ((o_h - np.asarray(e.centre_mm)) * inv_a).astype(np.float32)
+            ds = [d[i][sub] * inv_a[i] for i in range(3)]
             A = ds[0] * ds[0] + ds[1] * ds[1] + ds[2] * ds[2]
-            B = ds[0] * np.float32(oc[0]) + ds[1] * np.float32(oc[1]) + ds[2] * np.float32(oc[2])
+            B = ds[0] * oc[0] + ds[1] * oc[1] + ds[2] * oc[2]
             disc = B * B - A * np.float32(oc @ oc - 1.0)
-            hit = disc >= 0
-            s = np.where(hit, (-B - np.sqrt(np.maximum(disc, 0))) / A, np.inf)
-            s[s <= 0] = np.inf
-            closer = s < best
-            best = np.where(closer, s, best)
-            which[closer] = k
+            inside = disc > 0
+            np.maximum(disc, 0, out=disc)
+            s = (-B - np.sqrt(disc)) / A
+            closer = inside & (s > 0) & (s < best[sub])
+            best[sub][closer] = s[closer]
+            for i in range(3):                           # unnormalised gradient (p - c)/a²
+                g = (oc[i] + s * ds[i]) * inv_a[i]
+                n[i][sub][closer] = g[closer]
         hit = np.isfinite(best)
         if not hit.any():
             return
-        s = np.where(hit, best, 0).astype(np.float32)    # = camera z depth (ray has z = 1)
-        p = [np.float32(o_h[i]) + s * d[i] for i in range(3)]
-        n = [np.zeros_like(s) for _ in range(3)]
-        for k, e in enumerate(head_surface.ELLIPSOIDS):
-            sel = which == k
-            for i in range(3):
-                n[i] = np.where(sel, (p[i] - np.float32(e.centre_mm[i]))
-                                / np.float32(e.semi_axes_mm[i] ** 2), n[i])
-        inv = 1.0 / np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + 1e-12)
-        n = [c * inv for c in n]
+        zbuf[Y0:Y1, X0:X1] = best
+        sel = np.flatnonzero(hit)                        # shade only the pixels on the head
+        s = best.ravel()[sel]                            # = camera z depth (ray has z = 1)
+        d = [c.ravel()[sel] for c in d]
+        n = [c.ravel()[sel] for c in n]
+        px_, py_, pz_ = (np.float32(o_h[i]) + s * d[i] for i in range(3))
+        inv = 1.0 / np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + np.float32(1e-12))
         light = (R_head.T @ _LIGHT_RIG).astype(np.float32)       # head frame
-        ndotl = np.maximum(n[0] * light[0] + n[1] * light[1] + n[2] * light[2], 0)
+        ndotl = np.maximum((n[0] * light[0] + n[1] * light[1] + n[2] * light[2]) * inv, 0)
         dlen = 1.0 / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         hx, hy, hz = (light[0] - d[0] * dlen, light[1] - d[1] * dlen, light[2] - d[2] * dlen)
-        hinv = 1.0 / np.sqrt(hx * hx + hy * hy + hz * hz + 1e-12)
+        hinv = inv / np.sqrt(hx * hx + hy * hy + hz * hz + np.float32(1e-12))
         ndoth = np.maximum((n[0] * hx + n[1] * hy + n[2] * hz) * hinv, 0)
-        spec = _SPECULAR * 255.0 * ndoth ** _SHININESS
+        ndoth *= ndoth                                   # ** 24 by repeated squaring and a cube
+        ndoth *= ndoth
+        ndoth *= ndoth
+        spec = np.float32(_SPECULAR * 255.0) * ndoth * ndoth * ndoth
         sx0, _, _, sy1 = SKIN_EXTENT_MM
         pp = np.float32(self._skin_px_per_mm)
-        albedo = cv2.remap(self._skin_work, (p[0] - sx0) * pp - 0.5, (sy1 - p[1]) * pp - 0.5,
-                           cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        hair = np.clip((-p[2] - 95.0) / 20.0, 0, 1) * np.clip((p[1] + 95.0) / 20.0, 0, 1)
-        shade = (_AMBIENT + _DIFFUSE * ndotl) * (1 - 0.62 * hair) * 255.0
-        colour = albedo * shade[..., None] + (spec * (1 - 0.8 * hair))[..., None]
-        roi = image[y0:y1, x0:x1]
-        roi[hit] = np.clip(colour[hit], 0, 255).astype(np.uint8)
-        zbuf[y0:y1, x0:x1] = np.where(hit, s, np.inf)
+        count = sel.size
+        rows = -(-count // 256)                          # remap wants < 32767 columns
+        maps = np.zeros((2, rows * 256), np.float32)
+        maps[0, :count] = (px_ - np.float32(sx0)) * pp - np.float32(0.5)
+        maps[1, :count] = (np.float32(sy1) - py_) * pp - np.float32(0.5)
+        albedo = cv2.remap(self._skin_work, maps[0].reshape(rows, 256), maps[1].reshape(rows, 256),
+                           cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1, 3)[:count]
+        hair = (np.clip((-pz_ - np.float32(32.0)) * np.float32(0.15), 0, 1)   # temples, back
+                * np.clip((py_ - np.float32(_EYE_XY[1] + 8)) * np.float32(0.15), 0, 1))
+        shade = (np.float32(_AMBIENT) + np.float32(_DIFFUSE) * ndotl) * np.float32(255.0)
+        shade *= 1 - np.float32(0.65) * hair
+        spec *= 1 - np.float32(0.8) * hair
+        colour = albedo * shade[:, None] + spec[:, None]
+        rows, cols = np.divmod(sel, X1 - X0)
+        image[Y0 + rows, X0 + cols] = np.clip(colour, 0, 255).astype(np.uint8)
 
     def _draw_stickers(self, cam, R_hc, t_hc, markers_head_mm, image, zbuf, R_head):
         """Draw the visible stickers; return (points_px (M, 2), visible (M,), depth_mm (M,))."""

@@ -42,22 +42,28 @@ an espeak phone without a letter is merged into the phone before it.
 from __future__ import annotations
 
 import ctypes
+import functools
 import html
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from pipeline.demo.sentences import letters_to_phones
 from pipeline.errors import FacelabError
-from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE
+from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, VOWELS
 
 SAMPLE_RATE = 22050
 #: Silence added before and after the speech (s), so every utterance starts and ends silent.
 EDGE_SILENCE_S = 0.2
+#: espeak's own silence after the speech is cut to this (s); its last ~0.15 s still fade.
+MAX_TRAILING_S = 0.3
 #: Shorter espeak pauses between words are given to the phone before them (s).
 MIN_PAUSE_S = 0.02
+#: Phones espeak gives less time (a coda liquid before a consonant) borrow up to this (s).
+MIN_PHONE_S = 0.015
 
 ESPEAK_TO_TR29: dict[str, str] = {
     "a": "a", "e": "e", "E": "e", "&": "e", "i": "i", "I": "i", "@": "I1",
@@ -68,7 +74,7 @@ ESPEAK_TO_TR29: dict[str, str] = {
     "dZ": "c", "Z": "j", "j": "y",
 }
 #: Letters an espeak phone may stand for besides its own label.
-_ALSO = {"j": {"G1"}}
+_ALSO = {"y": {"G1"}}
 
 
 @dataclass(frozen=True)
@@ -164,6 +170,7 @@ _EVENT_WORD, _EVENT_PHONEME = 1, 7
 _AUDIO_OUTPUT_SYNCHRONOUS = 2
 _INIT_PHONEME_EVENTS, _INIT_DONT_EXIT = 0x0001, 0x8000
 _CHARS_UTF8, _SSML = 0x1, 0x10
+_RAND_SEED = 20070
 _RATE, _VOLUME, _PITCH, _RANGE, _PUNCTUATION, _CAPITALS, _WORDGAP = 1, 2, 3, 4, 5, 6, 7
 
 
@@ -178,6 +185,7 @@ class _Engine:
                                           ctypes.c_int]
         lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
         lib.espeak_SetParameter.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int]
+        lib.espeak_ng_SetRandSeed.argtypes = [ctypes.c_long]
         lib.espeak_Synth.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint,
                                      ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
                                      ctypes.c_void_p, ctypes.c_void_p]
@@ -216,6 +224,7 @@ class _Engine:
                                      (_RANGE, voice.pitch_range), (_VOLUME, 100),
                                      (_PUNCTUATION, 0), (_CAPITALS, 0), (_WORDGAP, 0)):
                 self.lib.espeak_SetParameter(parameter, value, 0)
+            self.lib.espeak_ng_SetRandSeed(_RAND_SEED)   # breathy variants use noise
             self._chunks, self._events = [], []
             data = ssml.encode("utf-8")
             status = self.lib.espeak_Synth(data, len(data) + 1, 0, 1, 0, _CHARS_UTF8 | _SSML,
@@ -296,64 +305,80 @@ def _espeak_phones(events, spans, n_samples: int):
 
 # --- espeak phones -> tr29, one phone per letter ------------------------------------
 
-def _align(letters: Sequence[str], labels: Sequence[str | None]):
+def _same(letter: str, label: str | None) -> bool:
+    return label is not None and (letter == label or letter in _ALSO.get(label, ()))
+
+
+def _align(letters: Sequence[str], labels: Sequence[str | None]) -> list[tuple]:
     """Edit-distance alignment of letter phones to espeak's labels.
 
-    Returns a list of (letter index or None, espeak index or None) pairs in order.
+    Returns (letter index or None, espeak index or None) pairs in order. Leaving out a
+    ğ costs less than leaving out another letter, as espeak mostly does not voice it.
     """
     n, m = len(letters), len(labels)
-
-    def substitution(i: int, j: int) -> float:
-        label = labels[j]
-        if label is None:
-            return 9.0
-        same = letters[i] == label or letters[i] in _ALSO.get(label, ())
-        return 0.0 if same else 1.0
-
+    sub = np.array([[0.0 if _same(x, y) else (9.0 if y is None else 1.0) for y in labels]
+                    for x in letters]).reshape(n, m)
+    dele = np.array([0.6 if x == "G1" else 1.0 for x in letters])
     cost = np.zeros((n + 1, m + 1))
-    cost[1:, 0] = np.cumsum([0.6 if p == "G1" else 1.0 for p in letters])
+    cost[1:, 0] = np.cumsum(dele)
     cost[0, 1:] = np.arange(1, m + 1)
     for i in range(1, n + 1):
-        deletion = 0.6 if letters[i - 1] == "G1" else 1.0
         for j in range(1, m + 1):
-            cost[i, j] = min(cost[i - 1, j - 1] + substitution(i - 1, j - 1),
-                             cost[i - 1, j] + deletion, cost[i, j - 1] + 1.0)
+            cost[i, j] = min(cost[i - 1, j - 1] + sub[i - 1, j - 1],
+                             cost[i - 1, j] + dele[i - 1], cost[i, j - 1] + 1.0)
     pairs, i, j = [], n, m
     while i or j:
-        deletion = 0.6 if i and letters[i - 1] == "G1" else 1.0
-        if i and j and cost[i, j] == cost[i - 1, j - 1] + substitution(i - 1, j - 1):
-            pairs.append((i - 1, j - 1)); i, j = i - 1, j - 1
-        elif i and cost[i, j] == cost[i - 1, j] + deletion:
-            pairs.append((i - 1, None)); i -= 1
+        if i and j and cost[i, j] == cost[i - 1, j - 1] + sub[i - 1, j - 1]:
+            pairs.append((i - 1, j - 1))
+            i, j = i - 1, j - 1
+        elif i and cost[i, j] == cost[i - 1, j] + dele[i - 1]:
+            pairs.append((i - 1, None))
+            i -= 1
         else:
-            pairs.append((None, j - 1)); j -= 1
+            pairs.append((None, j - 1))
+            j -= 1
     return pairs[::-1]
 
 
-def _word_phones(word: str, raw: Sequence[Sequence]):
-    """tr29 (label, start, end) of one word from its espeak phones (mnemonic, start, end).
+def _group_phones(letters: Sequence[tuple[str, int]], raw: Sequence[Sequence], word: int):
+    """tr29 phones of a run of words from the espeak phones espeak gave for it.
 
-    Returns the phones and counts {"substituted", "inserted", "deleted", "dropped"}:
-    espeak phones that differ from, lack or add to the letters, and letters left out.
+    Parameters
+    ----------
+    letters
+        (tr29 label, word index) per letter of the words; empty for a number.
+    raw
+        (mnemonic, start, end) espeak phones (samples), pauses left out.
+    word
+        Word index for phones without a letter.
+
+    Returns
+    -------
+    phones
+        [label, start, end, word index] in time order.
+    counts
+        How many espeak phones were "substituted", "inserted" or "deleted" relative to
+        the letters, and how many letters were "dropped" from the result.
     """
     labels = [espeak_to_tr29(p[0]) for p in raw]
-    letters = letters_to_phones(word)
     counts = dict(substituted=0, inserted=0, deleted=0, dropped=0)
-    items: list[list] = []                       # ["phone", label, start, end] | ["ins", ..] | ["del", letter]
-    for i, j in (_align(letters, labels) if letters else [(None, j) for j in range(len(raw))]):
+    pairs = _align([x for x, _ in letters], labels) if letters else \
+        [(None, j) for j in range(len(raw))]
+    items: list[list] = []
+    for i, j in pairs:
         if i is not None and j is not None:
-            same = labels[j] == letters[i] or letters[i] in _ALSO.get(labels[j], ())
+            same = _same(letters[i][0], labels[j])
             counts["substituted"] += not same
-            items.append(["phone", letters[i] if same else labels[j], raw[j][1], raw[j][2]])
+            label = letters[i][0] if same else labels[j]
+            items.append(["phone", label, raw[j][1], raw[j][2], letters[i][1]])
         elif j is not None:
             counts["inserted"] += bool(letters)
             kind = "phone" if not letters and labels[j] is not None else "ins"
-            items.append([kind, labels[j], raw[j][1], raw[j][2]])
+            items.append([kind, labels[j], raw[j][1], raw[j][2], word])
         else:
             counts["deleted"] += 1
-            items.append(["del", letters[i]])
-    phones = _merge_insertions(items)
-    return _split_deletions(phones, counts), counts
+            items.append(["del", letters[i][0], None, None, letters[i][1]])
+    return _split_deletions(_merge_insertions(items), counts), counts
 
 
 def _merge_insertions(items: list[list]) -> list[list]:
@@ -373,41 +398,74 @@ def _merge_insertions(items: list[list]) -> list[list]:
                     if ins[3] == item[2]:
                         item[2] = ins[2]
                     else:                         # touches nothing: keep espeak's label
-                        alone.insert(0, ["phone", ins[1] or SHORT_PAUSE, ins[2], ins[3]])
+                        alone.insert(0, _alone(ins))
                 out.extend(alone)
                 pending = []
             out.append(item)
-    out.extend(["phone", ins[1] or SHORT_PAUSE, ins[2], ins[3]] for ins in pending)
-    return out
+    return out + [_alone(ins) for ins in pending]
 
 
-def _split_deletions(items: list[list], counts: dict) -> list[tuple[str, int, int]]:
-    """Share a neighbour's interval with the letters espeak left out (ğ, geminates)."""
-    result: list[tuple[str, int, int]] = []
-    index = 0
-    while index < len(items):
-        if items[index][0] != "del":
-            result.append(tuple(items[index][1:]))
-            index += 1
-            continue
-        run = []
-        while index < len(items) and items[index][0] == "del":
-            run.append(items[index][1]); index += 1
-        after = index < len(items)
-        if result:                                # donor: the phone before the run
-            donor, before = result.pop(), True
-        elif after:                               # or the phone after it
-            donor, before = tuple(items[index][1:]), False
-            index += 1
+def _alone(ins: list) -> list:
+    return ["phone", ins[1], ins[2], ins[3], ins[4]] if ins[1] else \
+        ["phone", SHORT_PAUSE, ins[2], ins[3], -1]
+
+
+def _split_deletions(items: list[list], counts: dict) -> list[list]:
+    """Share a neighbour's interval with the letters espeak left out.
+
+    A left-out letter shares the interval of the phone before or after it when it has that
+    phone's label (geminates "gitti", merged vowels "ağa") or is a ğ next to a vowel
+    (the lengthening); any other left-out letter is dropped.
+    """
+    phones = [it for it in items if it[0] == "phone"]
+    runs: list[list] = [[] for _ in range(len(phones) + 1)]
+    k = 0
+    for it in items:
+        if it[0] == "phone":
+            k += 1
         else:
-            counts["dropped"] += len(run)
-            continue
-        kept = [p for p in run if p == "G1" or p == donor[0]]
-        counts["dropped"] += len(run) - len(kept)
-        labels = [donor[0], *kept] if before else [*kept, donor[0]]
-        edges = np.linspace(donor[1], donor[2], len(labels) + 1).round().astype(int)
-        result.extend((lab, int(s), int(e)) for lab, s, e in zip(labels, edges, edges[1:]))
+            runs[k].append(it)
+    before: list[list] = [[] for _ in phones]    # letters that go before phone k
+    after: list[list] = [[] for _ in phones]
+    for k, run in enumerate(runs):
+        prev = phones[k - 1] if k > 0 else None
+        nxt = phones[k] if k < len(phones) else None
+
+        def fits(letter: str, donor) -> bool:
+            return donor is not None and (letter == donor[1] or
+                                          (letter == "G1" and donor[1] in VOWELS))
+        kept = [sum(fits(d[1], prev) for d in run[:s]) + sum(fits(d[1], nxt) for d in run[s:])
+                for s in range(len(run) + 1)]
+        s = max(range(len(run) + 1), key=lambda s: (kept[s], s))
+        counts["dropped"] += len(run) - kept[s]
+        if prev is not None:
+            after[k - 1] += [d for d in run[:s] if fits(d[1], prev)]
+        if nxt is not None:
+            before[k] += [d for d in run[s:] if fits(d[1], nxt)]
+    result: list[list] = []
+    for phone, first, last in zip(phones, before, after):
+        parts = [*first, phone, *last]
+        edges = np.linspace(phone[2], phone[3], len(parts) + 1).round().astype(int)
+        result += [[d[1], int(a), int(b), d[4]] for d, a, b in zip(parts, edges, edges[1:])]
     return result
+
+
+def _widen_short(timeline: list[list], min_samples: int) -> None:
+    """Give phones shorter than ``min_samples`` time from their longer neighbour, in place."""
+    for k, phone in enumerate(timeline):
+        need = min_samples - (phone[2] - phone[1])
+        if need <= 0:
+            continue
+        prev = timeline[k - 1] if k > 0 and timeline[k - 1][2] == phone[1] else None
+        nxt = timeline[k + 1] if k + 1 < len(timeline) and timeline[k + 1][1] == phone[2] \
+            else None
+        length = [(p[2] - p[1]) if p is not None else -1 for p in (prev, nxt)]
+        if max(length) < 3 * min_samples:
+            continue
+        if length[0] >= length[1]:
+            prev[2] = phone[1] = phone[1] - need
+        else:
+            nxt[1] = phone[2] = phone[2] + need
 
 
 # --- the stage -------------------------------------------------------------------------
@@ -434,10 +492,20 @@ def _check(words: Sequence[str], voice: VoiceSpec, emphasis, rate_factor: float)
         if not 0 <= getattr(voice, field) <= 100:
             raise FacelabError(f"{field} is {getattr(voice, field)}, outside 0-100",
                                field=f"voice '{voice.name}'")
-    if not all(c.isalnum() for c in voice.variant):
-        raise FacelabError(f"variant {voice.variant!r} is not a voice variant name",
-                           field=f"voice '{voice.name}'")
+    if voice.variant and voice.variant not in available_variants():
+        raise FacelabError(f"variant {voice.variant!r} is not an espeak voice variant "
+                           "(m1..m8, f1..f5, ...)", field=f"voice '{voice.name}'")
     return emphasis
+
+
+@functools.cache
+def available_variants() -> tuple[str, ...]:
+    """Names of the espeak voice variants shipped with ``espeakng-loader`` (``m1``, ``f2``...)."""
+    import espeakng_loader
+
+    folder = Path(espeakng_loader.get_data_path()) / "voices" / "!v"
+    return tuple(sorted(p.name for p in folder.iterdir()
+                        if p.is_file() and p.name.replace("_", "").isalnum()))
 
 
 def synthesize(words: Sequence[str], voice: VoiceSpec, *,
@@ -464,7 +532,14 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
     -------
     Speech
         Audio (n,) float32 at 22050 Hz with ``EDGE_SILENCE_S`` of silence before and
-        (at least) after the speech; phones tile [0, n / 22050] s.
+        ``EDGE_SILENCE_S``-``MAX_TRAILING_S`` after the speech; phones tile [0, n / 22050] s.
+
+    Notes
+    -----
+    libespeak-ng keeps wave-generator state (the pitch flutter phase) from one utterance
+    to the next, so calling this twice with the same input gives audio that differs in
+    detail and timings that differ by about 0.1 ms. The same sequence of calls in a fresh
+    process gives identical results. Calls are serialised by a lock (the library is global).
     """
     emphasis = _check(words, voice, emphasis, rate_factor)
     ssml, spans = _ssml(words, emphasis)
@@ -474,29 +549,38 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
     if not speech_idx:
         raise FacelabError("espeak produced no phones", field=" ".join(words))
     first, last = raw[speech_idx[0]][1], raw[speech_idx[-1]][2]
-    timeline: list[tuple[str, int, int, int]] = []
+    timeline: list[list] = []
     for k in range(speech_idx[0], speech_idx[-1] + 1):   # pauses between words
         name, start, end, _ = raw[k]
         if not name.startswith("_") or end <= start:
             continue
         if end - start >= MIN_PAUSE_S * SAMPLE_RATE:
-            timeline.append((SHORT_PAUSE, start, end, -1))
+            timeline.append([SHORT_PAUSE, start, end, -1])
         else:                                     # too short: the phone before keeps it
             raw[k - 1][2] = end
-    for w, word in enumerate(words):
-        mine = [p for p in raw if p[3] == w and not p[0].startswith("_")]
-        phones, _ = _word_phones(word, mine)
-        timeline.extend((label, s, e, w) for label, s, e in phones)
+    spoken = [p for p in raw if not p[0].startswith("_")]
+    # espeak gives no word event for some words (the clitic "mi" in "ister misin"): the
+    # phones after one word event are aligned to the letters of every word up to the next.
+    groups = sorted({p[3] for p in spoken})
+    for p in spoken:
+        p[3] = max(p[3], 0) if p[3] != groups[0] else 0
+    groups = sorted({0, *groups[1:]})
+    for a, b in zip(groups, groups[1:] + [len(words)]):
+        letters = [(x, w) for w in range(a, b) for x in letters_to_phones(words[w])]
+        phones, _ = _group_phones(letters, [p for p in spoken if p[3] == a], a)
+        timeline += phones
     timeline.sort(key=lambda t: t[1])
+    _widen_short(timeline, round(MIN_PHONE_S * SAMPLE_RATE))
     return _assemble(samples, timeline, first, last, words, events)
 
 
 def _assemble(samples, timeline, first: int, last: int, words, events) -> Speech:
     """Pad the audio with silence and turn the sample timeline into a tiling in seconds."""
-    lead = int(round(EDGE_SILENCE_S * SAMPLE_RATE))
-    tail = max(0, lead - (samples.shape[0] - last))
-    audio = np.concatenate([np.zeros(lead, np.float32), samples.astype(np.float32) / 32768.0,
-                            np.zeros(tail, np.float32)])
+    lead = round(EDGE_SILENCE_S * SAMPLE_RATE)
+    trailing = min(max(samples.shape[0] - last, lead), round(MAX_TRAILING_S * SAMPLE_RATE))
+    speech = samples[:last + trailing].astype(np.float32) / 32768.0
+    audio = np.concatenate([np.zeros(lead, np.float32), speech,
+                            np.zeros(last + trailing - speech.shape[0], np.float32)])
     total = audio.shape[0]
     edges = [lead + first] + [lead + t[2] for t in timeline]
     edges[-1] = lead + last

@@ -4,7 +4,8 @@
   that a reader refuses another kind or a higher major version;
 - loading a TOML file with a clear message for a missing file or a syntax error;
 - typed access to a key of a table, with a message that names the file, the key and the bad value;
-- the audio check that recordings and corpora share (readable, not empty, mono).
+- the audio check that recordings and corpora share (readable, not empty, mono);
+- reading a UTF-8 CSV file with an exact header (rows with their line numbers), and writing one.
 
 Consumes file paths and parsed tables; produces plain values or raises :class:`FacelabError`.
 """

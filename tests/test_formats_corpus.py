@@ -1,0 +1,113 @@
+"""Corpus folders (FORMATS.md §6): structure, default split, refusals."""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile
+
+from pipeline.errors import FacelabError
+from pipeline.formats.corpus import default_split, read_corpus, write_corpus_manifest, write_split
+from pipeline.formats.markers import write_markers
+from pipeline.formats.trajectories import Trajectories, write_c3d
+from tests.test_formats_markers import sample_layout
+
+SENTENCES = ["Çiğ köfte.", "Şu ağaç.", "Ilık su.", "Gök mavi.", "İyi günler.", "Öğle arası.", "Ne var?"]
+
+
+def make_corpus(folder: Path, *, n_utterances: int = 7, audio_only=("spk02",), seed: int = 0) -> Path:
+    """A corpus whose AV speaker spk01 has wav/txt/c3d and a neutral.c3d; others have wav/txt."""
+    rng = np.random.default_rng(seed)
+    layout = sample_layout()
+    write_markers(layout, folder / "markers.toml")
+    write_corpus_manifest(folder, av_speaker="spk01", fps=30.0)
+    for speaker in ("spk01", *audio_only):
+        (folder / speaker).mkdir(parents=True, exist_ok=True)
+        for k in range(n_utterances):
+            uid = f"u{k + 1:03d}"
+            soundfile.write(folder / speaker / f"{uid}.wav", rng.normal(0, 0.1, 1600), 16000)
+            (folder / speaker / f"{uid}.txt").write_text(SENTENCES[k % len(SENTENCES)] + "\n", encoding="utf-8")
+            if speaker == "spk01":
+                write_c3d(Trajectories(layout.names, rng.normal(0, 30, (3, 4, 3)), 30.0),
+                          folder / speaker / f"{uid}.c3d")
+    write_c3d(Trajectories(layout.names, layout.neutral_mm[None], 30.0), folder / "spk01" / "neutral.c3d")
+    return folder
+
+
+def test_read_corpus_and_default_split(tmp_path):
+    corpus = read_corpus(make_corpus(tmp_path / "corpus", n_utterances=7))
+    ids = tuple(f"u{k:03d}" for k in range(1, 8))
+    assert corpus.av_speaker == "spk01" and corpus.fps == 30.0 and corpus.phone_set == "tr29"
+    assert corpus.speakers == {"spk01": ids, "spk02": ids}
+    n_test = int(np.floor(0.25 * 7 + 0.5))                                # last 25 %, rounded half up
+    assert corpus.test_ids == ids[-n_test:] and corpus.train_ids == ids[:-n_test]
+    paths = corpus.utterance_paths("spk02", "u003")
+    assert paths.wav.is_file() and not paths.has_c3d and not paths.has_textgrid
+    assert corpus.utterance_paths("spk01", "u003").has_c3d
+    assert corpus.transcript("u001") == "Çiğ köfte."
+    assert corpus.markers_path == (tmp_path / "corpus" / "markers.toml").resolve()
+
+
+@pytest.mark.parametrize("n", [1, 2, 4, 8, 10, 41])
+def test_default_split_is_the_last_quarter_of_sorted_ids(n):
+    rng = np.random.default_rng(n)
+    ids = [f"u{k:03d}" for k in rng.permutation(n)]
+    train, test = default_split(ids)
+    assert train + test == tuple(sorted(ids)) and len(test) == int(np.floor(n / 4 + 0.5))
+
+
+def test_split_files_round_trip(tmp_path):
+    folder = make_corpus(tmp_path / "corpus")
+    write_split(folder, train_ids=["u002", "u003", "u004"], test_ids=["u001", "u005"])
+    corpus = read_corpus(folder)
+    assert corpus.train_ids == ("u002", "u003", "u004") and corpus.test_ids == ("u001", "u005")
+    assert (folder / "test.txt").read_text(encoding="utf-8") == "u001\nu005\n"
+    raw = tomllib.loads((folder / "corpus.toml").read_text(encoding="utf-8"))
+    assert raw == {"format": "facelab-corpus/1", "language": "tr", "phone_set": "tr29", "av_speaker": "spk01",
+                   "markers": "markers.toml", "fps": 30.0}
+
+
+def test_split_ids_must_exist(tmp_path):
+    folder = make_corpus(tmp_path / "corpus")
+    write_split(folder, train_ids=["u001", "u099"], test_ids=["u002"])
+    with pytest.raises(FacelabError, match="does not have: u099") as info:
+        read_corpus(folder)
+    assert info.value.path.endswith("train.txt")
+
+
+def test_av_speaker_folder_and_neutral(tmp_path):
+    folder = make_corpus(tmp_path / "corpus")
+    (folder / "spk01" / "neutral.c3d").unlink()
+    with pytest.raises(FacelabError, match="no neutral.c3d"):
+        read_corpus(folder)
+    write_corpus_manifest(folder, av_speaker="spk09", fps=30.0)
+    with pytest.raises(FacelabError, match="no folder spk09/") as info:
+        read_corpus(folder)
+    assert info.value.field == "av_speaker" and info.value.path.endswith("corpus.toml")
+
+
+def test_every_wav_needs_its_txt_and_texts_agree(tmp_path):
+    folder = make_corpus(tmp_path / "corpus")
+    (folder / "spk02" / "u004.txt").unlink()
+    with pytest.raises(FacelabError, match="no transcript u004.txt") as info:
+        read_corpus(folder)
+    assert info.value.path.endswith("u004.wav")
+    (folder / "spk02" / "u004.txt").write_text("Başka bir cümle.\n", encoding="utf-8")
+    with pytest.raises(FacelabError, match="same id must be the same sentence"):
+        read_corpus(folder)
+
+
+def test_manifest_refusals(tmp_path):
+    folder = make_corpus(tmp_path / "corpus")
+    text = (folder / "corpus.toml").read_text(encoding="utf-8")
+    (folder / "corpus.toml").write_text(text.replace("facelab-corpus/1", "facelab-corpus/2"), encoding="utf-8")
+    with pytest.raises(FacelabError, match="version 2"):
+        read_corpus(folder)
+    (folder / "corpus.toml").write_text(text.replace('"tr29"', '"arpabet"'), encoding="utf-8")
+    with pytest.raises(FacelabError, match="'arpabet'") as info:
+        read_corpus(folder)
+    assert info.value.field == "phone_set"
+    with pytest.raises(FacelabError, match="does not exist"):
+        read_corpus(tmp_path / "nothing")
