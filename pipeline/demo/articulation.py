@@ -352,12 +352,12 @@ def simulate_articulation(phones: Sequence, *, times_s: np.ndarray, layout: Mark
     _add_pause_events(params, col, grid, labels, start, end, style, rng)
 
     out = _resample(grid, params, times)
-    disp = _displacements(out, geometry, style)
-    disp += _micro_movements(geometry, style, rng, grid, times)
+    shape = (times.size, len(layout.markers), 3)
     noise = _resample(grid, style.noise_mm * _smooth_noise(
-        rng, (grid.size, disp.shape[1] * 3), cutoff_hz=3.0, dt=dt), times).reshape(disp.shape)
-    disp = enforce_lip_contact(disp + noise * geometry.speech_mask[None, :, None],
-                                          geometry)
+        rng, (grid.size, shape[1] * 3), cutoff_hz=3.0, dt=dt), times).reshape(shape)
+    tissue = _micro_movements(geometry, style, rng, grid, times) \
+        + noise * geometry.speech_mask[None, :, None]
+    disp = enforce_lip_contact(_displacements(out, geometry, style, tissue), geometry)
     return Motion(times_s=times, displacement_mm=disp, params=out, param_names=PARAM_NAMES)
 
 
@@ -511,8 +511,12 @@ def _face_geometry(layout: MarkerLayout) -> _Geometry:
                      distance_to_mouth=np.linalg.norm(p - mouth, axis=1))
 
 
-def _displacements(params: np.ndarray, g: _Geometry, style: SpeakerStyle) -> np.ndarray:
-    """(T, M, 3) displacements from (T, P) parameter tracks, before lip contact is enforced."""
+def _displacements(params: np.ndarray, g: _Geometry, style: SpeakerStyle,
+                   tissue: np.ndarray) -> np.ndarray:
+    """(T, M, 3) displacements from (T, P) parameter tracks, before lip contact is enforced.
+
+    ``tissue`` (T, M, 3) holds the minor movements and noise, added before the lips close.
+    """
     col = {name: i for i, name in enumerate(PARAM_NAMES)}
     theta = JAW_RAD_PER_UNIT * params[:, col["jaw_open"], None]              # (T, 1)
     r = g.neutral_mm - g.pivot_mm                                            # (M, 3)
@@ -526,6 +530,7 @@ def _displacements(params: np.ndarray, g: _Geometry, style: SpeakerStyle) -> np.
     amount["round_protrude"] = params[:, col["lip_round"]] * params[:, col["lip_protrude"]]
     for name, a in amount.items():
         disp += a[:, None, None] * g.bases[name][None]
+    disp += tissue
     # Labiodental contact: the lower lip rises to the upper teeth, leaving a 2 mm gap.
     gap = disp[:, g.upper, 1] - disp[:, g.lower, 1]                          # (T, K)
     rise = params[:, col["labiodental"], None] * 0.9 * np.maximum(gap - 2.0, 0.0)

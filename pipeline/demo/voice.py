@@ -263,15 +263,44 @@ def _prosody(factor: float) -> tuple[str, str]:
 
 
 def _ssml(words: Sequence[str], emphasis: Sequence[float]) -> tuple[str, list[tuple[int, int]]]:
-    """The SSML text and each word's [start, end) character span in it (0-based)."""
+    """The SSML text and each word's [start, end) character span in it (0-based).
+
+    Factors are rounded to 0.05 and neighbouring words with the same factor share one
+    ``<prosody>`` element, as each element costs room in espeak's clause buffer.
+    """
+    factors = [round(f * 20) / 20 for f in emphasis]
     text, spans = "<speak>", []
-    for i, (word, factor) in enumerate(zip(words, emphasis)):
+    for i, (word, factor) in enumerate(zip(words, factors)):
         opening, closing = _prosody(factor)
         spoken = html.escape(word.replace("'", "").replace("’", ""), quote=False)
+        if i and factors[i - 1] == factor:
+            opening = ""
+        if i + 1 < len(words) and factors[i + 1] == factor:
+            closing = ""
         text += (" " if i else "") + opening
         spans.append((len(text), len(text) + len(spoken)))
         text += spoken + closing
     return text + ".</speak>", spans
+
+
+def _all_spoken(events, spans) -> bool:
+    """False when espeak skipped words: it drops the start of a clause whose SSML controls
+    overflow its clause buffer (seen with ~5 or more ``<prosody>`` elements)."""
+    starts = np.array([s for s, _ in spans])
+    seen = {int(np.searchsorted(starts, e[1] - 1, side="right")) - 1
+            for e in events if e[0] == _EVENT_WORD}
+    missing = sorted(set(range(len(spans))) - seen)
+    runs = np.diff(missing) if len(missing) > 1 else np.array([])
+    return 0 in seen and len(spans) - 1 in seen and not (runs == 1).any()
+
+
+def _fewer_emphases(emphasis: Sequence[float]):
+    """The emphasis patterns to try in turn: as asked, then fewer and fewer marked words."""
+    yield list(emphasis)
+    order = sorted(range(len(emphasis)), key=lambda i: -abs(emphasis[i] - 1.0))
+    for keep in (4, 2, 1, 0):
+        if keep < sum(abs(f - 1.0) >= 0.025 for f in emphasis):
+            yield [emphasis[i] if i in order[:keep] else 1.0 for i in range(len(emphasis))]
 
 
 def _espeak_phones(events, spans, n_samples: int):
@@ -523,7 +552,9 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
         One factor per word, 1.0 neutral (typical 0.8-1.4, allowed 0.5-2.0). A factor
         ``f`` wraps the word in SSML ``<prosody>`` with rate ``100/f`` %, pitch
         ``+60(f-1)`` % and volume ``+120(f-1)`` %: emphasised words are slower, higher
-        and louder.
+        and louder (factors rounded to 0.05). espeak skips words when a clause holds too
+        many ``<prosody>`` elements; then only the most emphasised 4, 2 or 1 words (or
+        none) keep their factor.
     rate_factor
         Scales the speaking rate of the whole utterance (``voice.rate_wpm * rate_factor``
         must lie in 80-450 wpm).
@@ -542,8 +573,11 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
     process gives identical results. Calls are serialised by a lock (the library is global).
     """
     emphasis = _check(words, voice, emphasis, rate_factor)
-    ssml, spans = _ssml(words, emphasis)
-    samples, events = _get_engine().synth(ssml, voice, round(voice.rate_wpm * rate_factor))
+    for pattern in _fewer_emphases(emphasis):
+        ssml, spans = _ssml(words, pattern)
+        samples, events = _get_engine().synth(ssml, voice, round(voice.rate_wpm * rate_factor))
+        if _all_spoken(events, spans):
+            break
     raw = _espeak_phones(events, spans, samples.shape[0])
     speech_idx = [k for k, p in enumerate(raw) if not p[0].startswith("_")]
     if not speech_idx:

@@ -1,0 +1,41 @@
+"""The ``facelab`` subcommands: one module each, with ``register(subparsers)``.
+
+A command module parses nothing itself: ``register`` adds its parser and sets ``func`` to a
+function ``(args) -> exit status`` that calls pipeline functions with a progress bar.
+"""
+from __future__ import annotations
+
+import contextlib
+import sys
+from typing import Callable, Iterator
+
+#: Modules whose ``register(subparsers)`` adds a subcommand, in the order ``--help`` lists them.
+COMMAND_MODULES = (
+    "app.commands.demo",
+    "app.commands.gui",
+    "app.commands.validate",
+)
+
+
+@contextlib.contextmanager
+def progress_bar(description: str) -> Iterator[Callable[[float, str], None]]:
+    """A tqdm bar on stderr driven by a pipeline ``progress(fraction, message)`` callback."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=1000, desc=description, unit="‰", leave=True, file=sys.stderr,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining} {postfix}",
+               disable=None)
+
+    def update(fraction: float, message: str = "") -> None:
+        target = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+        if target > bar.n:
+            bar.update(target - bar.n)
+        if message:
+            bar.set_postfix_str(message[:40], refresh=False)
+
+    try:
+        yield update
+    finally:
+        bar.close()
+
+

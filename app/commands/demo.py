@@ -1,0 +1,29 @@
+"""``facelab demo``: build the demo lab study."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from app.commands import progress_bar
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipeline.demo.build import build_demo, describe_demo
+
+    with progress_bar("demo lab") as progress:
+        study = build_demo(args.out, utterances=args.utterances, voices=args.voices,
+                           seed=args.seed, progress=progress, overwrite=args.force)
+    print(describe_demo(study))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="build the demo lab: recordings with known ground truth",
+                       description="Build a demo study (stereo video, audio, calibration board "
+                                   "views, audio-only voices and ground truth) from a seed.")
+    p.add_argument("--out", type=Path, default=Path("demo-study"), help="study folder to write")
+    p.add_argument("--utterances", type=int, default=40, help="sentences read (default 40)")
+    p.add_argument("--voices", type=int, default=4, help="audio-only voices (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--force", action="store_true", help="replace an existing demo study")
+    p.set_defaults(func=run)

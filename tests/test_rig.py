@@ -1,0 +1,128 @@
+"""The demo rig: plausible truth, exact per-pixel rays, and a ChArUco calibration that recovers it."""
+from __future__ import annotations
+
+import tomllib
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.demo import rig
+from tests.conftest import SEED
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    return rig.true_rig(np.random.default_rng(SEED))
+
+
+@pytest.fixture(scope="module")
+def views(calibration):
+    return rig.render_board_views(calibration, n_views=20, rng=np.random.default_rng(SEED + 1))
+
+
+def test_true_rig_is_plausible(calibration):
+    assert calibration.image_size == (640, 480)
+    for K, D in ((calibration.K1, calibration.D1), (calibration.K2, calibration.D2)):
+        assert 800 <= K[0, 0] <= 850 and 800 <= K[1, 1] <= 850
+        assert abs(K[0, 2] - 319.5) < 10 and abs(K[1, 2] - 239.5) < 10
+        assert -0.25 <= D[0] <= -0.1 and abs(D[1]) < 0.2 and np.all(np.abs(D[2:4]) < 1e-3)
+        assert D[4] == 0
+    assert calibration.K1[0, 0] != calibration.K2[0, 0]
+    np.testing.assert_allclose(calibration.R @ calibration.R.T, np.eye(3), atol=1e-12)
+    assert 118 <= np.linalg.norm(calibration.T_mm) <= 122
+    centre_right = -calibration.R.T @ calibration.T_mm          # in the left camera frame
+    assert centre_right[0] > 115                                  # baseline along +x
+    # Toe-in: the optical axes converge in front of the rig (1–3° each → 2–6° together).
+    axis_right = calibration.R.T @ np.array([0.0, 0.0, 1.0])
+    vergence = np.degrees(np.arctan2(-axis_right[0], axis_right[2]))
+    assert 2.0 <= vergence <= 6.0
+    other = rig.true_rig(np.random.default_rng(SEED + 7))
+    assert not np.allclose(other.K1, calibration.K1)
+
+
+def test_pixel_rays_invert_projection(calibration):
+    rays = rig.pixel_rays(calibration.K1, calibration.D1, (640, 480), supersample=2)
+    assert rays.shape == (960, 1280, 2)
+    pick = np.random.default_rng(SEED).integers(0, [960, 1280], size=(500, 2))
+    pts = np.concatenate([rays[pick[:, 0], pick[:, 1]], np.ones((500, 1))], axis=1)
+    px = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), calibration.K1, calibration.D1)[0]
+    expected = (pick[:, ::-1] + 0.5) / 2 - 0.5                    # sub-sample positions, px
+    np.testing.assert_allclose(px.reshape(-1, 2), expected, atol=1e-6)
+
+
+def test_board_spec_round_trip(tmp_path):
+    spec = rig.board_spec()
+    board = spec.opencv_board()
+    assert board.getChessboardSize() == (7, 5)
+    assert spec.description() == "charuco 7x5 30mm DICT_5X5_100"
+    path = tmp_path / "board.toml"
+    rig.write_board_spec(path)
+    table = tomllib.loads(path.read_text(encoding="utf-8"))
+    assert table == {"format": "facelab-board/1", "kind": "charuco", "squares_x": 7,
+                     "squares_y": 5, "square_mm": 30.0, "marker_mm": 22.0,
+                     "dictionary": "DICT_5X5_100"}
+    assert [p.name for p in tmp_path.iterdir()] == ["board.toml"]    # no temporary left over
+
+
+def _detect(views, board):
+    detector = cv2.aruco.CharucoDetector(board)
+    found = []
+    for left, right, pose in views:
+        per_camera = []
+        for image in (left, right):
+            assert image.shape == (480, 640, 3) and image.dtype == np.uint8
+            corners, ids, _, _ = detector.detectBoard(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
+            per_camera.append((corners.reshape(-1, 2), ids.ravel()))
+        found.append(per_camera)
+    return found
+
+
+def test_rendered_corners_match_true_projection(calibration, views):
+    """The rendering is exact: detected corners lie where the true pose projects them."""
+    board = rig.board_spec().opencv_board()
+    found = _detect(views, board)
+    intrinsics = [(calibration.K1, calibration.D1), (calibration.K2, calibration.D2)]
+    errors = []
+    for (_, _, (R_b, t_b)), per_camera in zip(views, found):
+        for (K, D), (R_c, t_c), (corners, ids) in zip(intrinsics, rig.camera_poses(calibration),
+                                                      per_camera):
+            assert len(ids) == 24                                   # the whole board in view
+            obj = board.getChessboardCorners()[ids]
+            cam = (obj @ R_b.T + t_b) @ R_c.T + t_c
+            px = cv2.projectPoints(cam, np.zeros(3), np.zeros(3), K, D)[0].reshape(-1, 2)
+            errors.append(np.linalg.norm(px - corners, axis=1))
+    errors = np.concatenate(errors)
+    assert np.sqrt(np.mean(errors ** 2)) < 0.15 and errors.max() < 0.6
+
+
+def test_calibration_recovers_the_rig(calibration, views):
+    board = rig.board_spec().opencv_board()
+    found = _detect(views, board)
+    estimates = []
+    for c in range(2):
+        obj, img = [], []
+        for per_camera in found:
+            corners, ids = per_camera[c]
+            o, i = board.matchImagePoints(corners, ids)
+            obj.append(o.reshape(-1, 3).astype(np.float32))
+            img.append(i.reshape(-1, 2).astype(np.float32))
+        rms, K, D, _, _ = cv2.calibrateCamera(obj, img, (640, 480), None, None)
+        assert rms <= 0.3
+        estimates.append((K, D))
+    for (K, _), K_true in zip(estimates, (calibration.K1, calibration.K2)):
+        np.testing.assert_allclose([K[0, 0], K[1, 1]], [K_true[0, 0], K_true[1, 1]], rtol=0.01)
+    obj, left, right = [], [], []
+    for (cl, il), (cr, ir) in found:
+        common = np.intersect1d(il, ir)
+        obj.append(board.getChessboardCorners()[common].astype(np.float32))
+        left.append(cl[[list(il).index(k) for k in common]].astype(np.float32))
+        right.append(cr[[list(ir).index(k) for k in common]].astype(np.float32))
+    rms, *_, R, T, _, _ = cv2.stereoCalibrate(
+        obj, left, right, estimates[0][0], estimates[0][1], estimates[1][0], estimates[1][1],
+        (640, 480), flags=cv2.CALIB_FIX_INTRINSIC)
+    assert rms <= 0.3
+    baseline = np.linalg.norm(calibration.T_mm)
+    assert abs(np.linalg.norm(T) - baseline) <= 0.005 * baseline
+    angle = np.degrees(np.linalg.norm(cv2.Rodrigues(R @ calibration.R.T)[0]))
+    assert angle < 0.25                                           # degrees
