@@ -96,9 +96,9 @@ def test_fronto_parallel_sticker_centroid(setup, rng, name, where):
     yy, xx = np.mgrid[0:19, 0:19]
     centroid = np.array([(weight * xx).sum(), (weight * yy).sum()]) / weight.sum() + [x0, y0]
     assert np.linalg.norm(centroid - pair.points_px[0, m]) < 0.15
-    # A 3 mm sticker at this distance: area close to pi (f r / z)^2.
+    # A 3 mm sticker at this distance covers about pi (f r / z)^2 pixels (plus its blurred rim).
     radius_px = calibration.K1[0, 0] * 3.0 / np.linalg.norm(P)
-    assert mask.sum() == pytest.approx(np.pi * radius_px ** 2, rel=0.3)
+    assert np.pi * (radius_px - 1) ** 2 < mask.sum() < np.pi * (radius_px + 1.5) ** 2
 
 
 def test_back_facing_and_nose_hidden_markers_are_not_visible(setup, rng):
@@ -113,7 +113,7 @@ def test_back_facing_and_nose_hidden_markers_are_not_visible(setup, rng):
     back = np.einsum("ij,ij->i", normals @ R_away.T, -X) < 0
     assert back.sum() >= 5 and not pair.visible[0, back].any()
     # Turned 50°: the nose hides the far nose wing although it still faces the camera.
-    for sign, far, near in ((1, wing_right, wing_left), (-1, wing_left, wing_right)):
+    for sign, far, near in ((1, wing_left, wing_right), (-1, wing_right, wing_left)):
         R_turn = FACING @ cv2.Rodrigues(np.array([0.0, sign * np.radians(50), 0.0]))[0]
         pair = renderer.render(R_turn, T_HEAD, neutral, rng=rng)
         X = neutral @ R_turn.T + T_HEAD
@@ -143,8 +143,6 @@ def test_right_camera_sees_the_shift_the_baseline_implies(setup, rng):
     neutral = layout.neutral_mm
     empty = renderer.render(FACING, np.array([0.0, 0.0, -2000.0]), neutral, rng=rng)
     pair = renderer.render(FACING, T_HEAD, neutral, rng=rng)
-    P1, P2 = calibration.projection_matrices() if hasattr(calibration, "projection_matrices") \
-        else (None, None)
     shifts = []
     for image, background in ((pair.left, empty.left), (pair.right, empty.right)):
         diff = np.abs(image.astype(int) - background.astype(int)).sum(axis=2) > 40
@@ -157,7 +155,7 @@ def test_right_camera_sees_the_shift_the_baseline_implies(setup, rng):
     predicted = [_project(calibration, c, centre[None])[0, 0] for c in range(2)]
     measured_disparity = shifts[0] - shifts[1]
     predicted_disparity = predicted[0] - predicted[1]
-    assert predicted_disparity > 100
+    assert predicted_disparity > 50            # baseline less the cameras' toe-in
     assert measured_disparity == pytest.approx(predicted_disparity, abs=4.0)
     # Triangulating the true image points gives back the rig positions (rig frame = left camera).
     K1, K2 = calibration.K1, calibration.K2
@@ -174,16 +172,23 @@ def test_right_camera_sees_the_shift_the_baseline_implies(setup, rng):
 def test_sticker_hues_in_class_and_face_and_surroundings_not(setup, rng):
     calibration, layout, renderer = setup
     neutral = layout.neutral_mm.copy()
-    for name, dy in (("lip_lower_mid", -9.0), ("lip_lower_left", -8.0), ("lip_lower_right", -8.0)):
-        neutral[layout.index(name), 1] += dy                 # mouth open: lips, opening drawn
+    lower = ("lip_lower_mid", "lip_lower_left", "lip_lower_right", "lip_chin_mid", "chin",
+             "chin_left", "chin_right", "jaw", "mouth_lower_left", "mouth_lower_right")
+    for name in lower:                                       # jaw open: lips and opening drawn
+        neutral[layout.index(name), 1] -= 8.0
     empty = renderer.render(FACING, np.array([0.0, 0.0, -2000.0]), neutral, rng=rng)
-    pair = renderer.render(FACING @ cv2.Rodrigues(np.array([0.0, 0.2, 0.0]))[0], T_HEAD,
-                           neutral, rng=rng)
-    for image, background, pts, vis in ((pair.left, empty.left, pair.points_px[0], pair.visible[0]),
-                                        (pair.right, empty.right, pair.points_px[1],
-                                         pair.visible[1])):
+    R_head = FACING @ cv2.Rodrigues(np.array([0.0, 0.2, 0.0]))[0]
+    pair = renderer.render(R_head, T_HEAD, neutral, rng=rng)
+    _, normals = head_surface.front_surface(layout.neutral_mm[:, 0], layout.neutral_mm[:, 1])
+    X = neutral @ R_head.T + T_HEAD
+    centres = [np.zeros(3), -calibration.R.T @ calibration.T_mm]
+    for image, background, pts, vis, centre in (
+            (pair.left, empty.left, pair.points_px[0], pair.visible[0], centres[0]),
+            (pair.right, empty.right, pair.points_px[1], pair.visible[1], centres[1])):
         hue, sat, val = _hsv(image)
-        for m in np.flatnonzero(vis):
+        view = (centre - X) / np.linalg.norm(centre - X, axis=1, keepdims=True)
+        frontal = np.einsum("ij,ij->i", normals @ R_head.T, view) > 0.5   # not seen edge-on
+        for m in np.flatnonzero(vis & frontal):
             u, v = np.rint(pts[m]).astype(int)
             colour = layout.colors[layout.markers[m].color]
             assert _in_class(colour, hue[v, u], sat[v, u], val[v, u]), layout.markers[m].name

@@ -174,6 +174,18 @@ def test_emphasis_makes_the_word_slower_louder_higher_and_leaves_neighbours():
     assert labels(loud) == labels(plain)
 
 
+def test_emphasis_on_every_word_of_a_long_sentence_keeps_every_word(rng):
+    words = words_of("Ördek yavruları annesinin peşinden yürüdü, bütün gün oynadılar")
+    emphasis = rng.uniform(0.8, 1.4, len(words))
+    speech = synthesize(words, VoiceSpec("spk04", "m5"), emphasis=emphasis)
+    assert_tiles(speech)
+    for index, word in enumerate(words):
+        assert [p.label for p in speech.phones if p.word_index == index] == \
+            letters_to_phones(word), word
+    plain = synthesize(words, VoiceSpec("spk04", "m5"))
+    assert speech_span_s(speech) != pytest.approx(speech_span_s(plain), rel=0.01)
+
+
 def test_numbers_and_unusual_words_do_not_crash():
     speech = synthesize(["saat", "3", "oldu", "2024", "e-posta", "Ali'nin", "<b>&"], PLAIN)
     assert_tiles(speech)

@@ -32,6 +32,8 @@ _LIGHT_RIG = _LIGHT_RIG / np.linalg.norm(_LIGHT_RIG)
 _AMBIENT, _DIFFUSE, _SPECULAR, _SHININESS = 0.38, 0.72, 0.10, 24.0
 _DEPTH_TOLERANCE_MM = 5.0                               # sticker vs ray-cast skin depth
 _OUTLINE_POINTS = 24
+_FACING_COS = 0.25                                      # a sticker seen beyond 75° is not visible
+_SUPER = 4                                              # sticker coverage supersampling
 _LIP_COLOUR_BGR = np.array([92.0, 84.0, 168.0])          # reddish, hue ≈ 356°
 _MOUTH_COLOUR_BGR = np.array([32.0, 26.0, 62.0])         # dark opening, hue ≈ 353°
 _OUTER_LIP_FDPS = ("8.1", "8.2", "8.3", "8.4", "8.5", "8.6", "8.7", "8.8")
@@ -169,8 +171,8 @@ def make_backdrop(rng, *, kind: str = "clutter"):
             else:
                 cv2.line(image, p0, p1, c, int(rng.integers(1, 5)), cv2.LINE_AA)
         for hue in (215.0, 125.0, 200.0, 140.0):   # blue and green things, far from the face
-            X = rng.choice([rng.uniform(-1200, -600), rng.uniform(650, 1300)])
-            Y = rng.uniform(-900, 700)
+            X = rng.choice([rng.uniform(-760, -600), rng.uniform(660, 800)])   # frame borders
+            Y = rng.uniform(-650, 450)
             size = rng.uniform(40, 160)
             if rng.uniform() < 0.5:
                 cv2.rectangle(image, to_px(X, Y), to_px(X + size, Y + size * 1.5), colour(hue), -1,
@@ -194,7 +196,7 @@ class RenderedPair:
     points_px : (2, M, 2) float64
         True distorted image positions of the sticker centres (OpenCV pixel convention).
     visible : (2, M) bool
-        The sticker faces the camera, is not hidden by the head or an occluder and its
+        The sticker faces the camera (within 75°), is not hidden by the head or an occluder and its
         centre lies inside the image.
     """
     left: np.ndarray
@@ -466,7 +468,8 @@ class StereoRenderer:
         centres = cv2.projectPoints(markers_head_mm.astype(np.float64), rvec, t_hc,
                                     cam.K, cam.D)[0].reshape(-1, 2)
         normals_cam = self._normals_head @ R_hc.T
-        facing = np.einsum("ij,ij->i", normals_cam, -m_cam) > 0.05 * np.linalg.norm(m_cam, axis=1)
+        facing = (np.einsum("ij,ij->i", normals_cam, -m_cam)          # within 75° of the view
+                  > _FACING_COS * np.linalg.norm(m_cam, axis=1))
         inside = ((m_cam[:, 2] > 1.0) & (centres[:, 0] >= 0) & (centres[:, 0] <= w - 1)
                   & (centres[:, 1] >= 0) & (centres[:, 1] <= h - 1))
         visible = facing & inside
@@ -491,11 +494,15 @@ class StereoRenderer:
             hi = np.minimum(hi, [w, h])
             if np.any(hi <= lo):
                 continue
-            mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
-            pts = np.rint((ring[j] - lo) * 16).astype(np.int32)
-            cv2.fillPoly(mask, [pts], 255, cv2.LINE_AA, shift=4)
+            # Coverage by 4×4 supersampling: pixel i spans sub-pixels 4i … 4i+3, its centre
+            # is at 4i + 1.5; the polygon goes in at 1/16 sub-pixel precision (shift=4).
+            size = (hi[0] - lo[0], hi[1] - lo[1])
+            fine = np.zeros((size[1] * _SUPER, size[0] * _SUPER), np.uint8)
+            pts = np.rint(((ring[j] - lo) * _SUPER + (_SUPER - 1) / 2) * 16).astype(np.int32)
+            cv2.fillPoly(fine, [pts], 255, cv2.LINE_AA, shift=4)
+            cover = cv2.resize(fine, size, interpolation=cv2.INTER_AREA)
             depth_ok = zbuf[lo[1]:hi[1], lo[0]:hi[0]] >= m_cam[m, 2] - _DEPTH_TOLERANCE_MM
-            a = (mask.astype(np.float32) * (depth_ok / 255.0))[..., None]
+            a = (cover.astype(np.float32) * (depth_ok / 255.0))[..., None]
             roi = image[lo[1]:hi[1], lo[0]:hi[0]]
             roi[:] = np.rint(roi * (1 - a) + bgr[j].astype(np.float32) * a).astype(np.uint8)
         return centres, visible, m_cam[:, 2]

@@ -33,11 +33,12 @@ _ _: _!      sp     pauses (``sil`` at the ends of the utterance)
 Stress marks (``'``, ``,``) and the length mark ``:`` are dropped. ğ after a vowel is
 mostly not realised as a phone of its own: espeak lengthens the vowel ("dağ", "sığ") or
 merges a vowel–ğ–vowel run into one vowel ("ağabey"), or drops it ("soğuk", "öğle").
-Every word's espeak phones are aligned (edit distance) to its letters; where a letter
-got no espeak phone and is a ğ or repeats its neighbour (geminates "hatta", merged
-"ağa"), the neighbouring phone's interval is split evenly between them, so the sequence
-is one phone per letter. A genuine substitution keeps espeak's phone (the audio has it);
-an espeak phone without a letter is merged into the phone before it.
+All espeak phones of the utterance are aligned (edit distance) to all its letters; a
+letter that got no espeak phone (a ğ, one half of a geminate "hatta", a merged "ağa")
+shares the interval of the neighbouring phone, split evenly, so the sequence is one phone
+per letter. A genuine substitution would keep espeak's phone (the audio has it; none was
+seen over the sentence list); an espeak phone without a letter is merged into the phone
+it touches. Numbers have no letters and keep espeak's phones (it spells them out).
 """
 from __future__ import annotations
 
@@ -369,17 +370,16 @@ def _align(letters: Sequence[str], labels: Sequence[str | None]) -> list[tuple]:
     return pairs[::-1]
 
 
-def _group_phones(letters: Sequence[tuple[str, int]], raw: Sequence[Sequence], word: int):
-    """tr29 phones of a run of words from the espeak phones espeak gave for it.
+def _group_phones(letters: Sequence[tuple[str, int]], raw: Sequence[Sequence]):
+    """tr29 phones of words from the espeak phones espeak gave for them.
 
     Parameters
     ----------
     letters
         (tr29 label, word index) per letter of the words; empty for a number.
     raw
-        (mnemonic, start, end) espeak phones (samples), pauses left out.
-    word
-        Word index for phones without a letter.
+        (mnemonic, start, end, word index) espeak phones (samples), pauses left out; the
+        word index (from espeak's word events) is used for phones without a letter.
 
     Returns
     -------
@@ -403,7 +403,7 @@ def _group_phones(letters: Sequence[tuple[str, int]], raw: Sequence[Sequence], w
         elif j is not None:
             counts["inserted"] += bool(letters)
             kind = "phone" if not letters and labels[j] is not None else "ins"
-            items.append([kind, labels[j], raw[j][1], raw[j][2], word])
+            items.append([kind, labels[j], raw[j][1], raw[j][2], max(raw[j][3], 0)])
         else:
             counts["deleted"] += 1
             items.append(["del", letters[i][0], None, None, letters[i][1]])
@@ -439,12 +439,23 @@ def _alone(ins: list) -> list:
         ["phone", SHORT_PAUSE, ins[2], ins[3], -1]
 
 
+def _fit(letter: list, donor: list | None) -> float:
+    """How well a left-out letter fits inside ``donor``'s interval (0: no donor)."""
+    if donor is None:
+        return 0.0
+    if letter[1] == donor[1] or (letter[1] == "G1" and donor[1] in VOWELS):
+        return 3.0                                # the same sound, or ğ lengthening a vowel
+    return 2.0 if letter[4] == donor[4] else 1.0  # prefer a phone of the same word
+
+
 def _split_deletions(items: list[list], counts: dict) -> list[list]:
     """Share a neighbour's interval with the letters espeak left out.
 
-    A left-out letter shares the interval of the phone before or after it when it has that
-    phone's label (geminates "gitti", merged vowels "ağa") or is a ğ next to a vowel
-    (the lengthening); any other left-out letter is dropped.
+    A left-out letter shares the interval of the phone before or after it, preferring one
+    with its label (geminates "gitti", merged vowels "ağa"), a vowel for ğ (the
+    lengthening), then a phone of its own word. espeak leaves out only those, except that
+    after a ``<prosody>`` change it now and then loses a phoneme event (the sound is in the
+    audio, inside the next phone). A letter is dropped only when espeak gave no phone.
     """
     phones = [it for it in items if it[0] == "phone"]
     runs: list[list] = [[] for _ in range(len(phones) + 1)]
@@ -459,18 +470,14 @@ def _split_deletions(items: list[list], counts: dict) -> list[list]:
     for k, run in enumerate(runs):
         prev = phones[k - 1] if k > 0 else None
         nxt = phones[k] if k < len(phones) else None
-
-        def fits(letter: str, donor) -> bool:
-            return donor is not None and (letter == donor[1] or
-                                          (letter == "G1" and donor[1] in VOWELS))
-        kept = [sum(fits(d[1], prev) for d in run[:s]) + sum(fits(d[1], nxt) for d in run[s:])
-                for s in range(len(run) + 1)]
-        s = max(range(len(run) + 1), key=lambda s: (kept[s], s))
-        counts["dropped"] += len(run) - kept[s]
+        score = [sum(_fit(d, prev) for d in run[:s]) + sum(_fit(d, nxt) for d in run[s:])
+                 for s in range(len(run) + 1)]
+        s = max(range(len(run) + 1), key=lambda s: (score[s], s))
+        counts["dropped"] += sum(_fit(d, prev if i < s else nxt) == 0 for i, d in enumerate(run))
         if prev is not None:
-            after[k - 1] += [d for d in run[:s] if fits(d[1], prev)]
+            after[k - 1] += run[:s]
         if nxt is not None:
-            before[k] += [d for d in run[s:] if fits(d[1], nxt)]
+            before[k] += run[s:]
     result: list[list] = []
     for phone, first, last in zip(phones, before, after):
         parts = [*first, phone, *last]
@@ -592,17 +599,15 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
             timeline.append([SHORT_PAUSE, start, end, -1])
         else:                                     # too short: the phone before keeps it
             raw[k - 1][2] = end
+    # espeak's word events are not reliable word boundaries (none for the clitic "mi" in
+    # "ister misin", a coda or onset may sit on the wrong side), so all phones are aligned
+    # to all letters at once; only words without letters (numbers) keep espeak's phones.
     spoken = [p for p in raw if not p[0].startswith("_")]
-    # espeak gives no word event for some words (the clitic "mi" in "ister misin"): the
-    # phones after one word event are aligned to the letters of every word up to the next.
-    groups = sorted({p[3] for p in spoken})
-    for p in spoken:
-        p[3] = max(p[3], 0) if p[3] != groups[0] else 0
-    groups = sorted({0, *groups[1:]})
-    for a, b in zip(groups, groups[1:] + [len(words)]):
-        letters = [(x, w) for w in range(a, b) for x in letters_to_phones(words[w])]
-        phones, _ = _group_phones(letters, [p for p in spoken if p[3] == a], a)
-        timeline += phones
+    letterless = {w for w, word in enumerate(words) if not letters_to_phones(word)}
+    for w in letterless:
+        timeline += _group_phones([], [p for p in spoken if p[3] == w])[0]
+    letters = [(x, w) for w, word in enumerate(words) for x in letters_to_phones(word)]
+    timeline += _group_phones(letters, [p for p in spoken if p[3] not in letterless])[0]
     timeline.sort(key=lambda t: t[1])
     _widen_short(timeline, round(MIN_PHONE_S * SAMPLE_RATE))
     return _assemble(samples, timeline, first, last, words, events)
