@@ -186,6 +186,14 @@ def test_emphasis_on_every_word_of_a_long_sentence_keeps_every_word(rng):
     assert speech_span_s(speech) != pytest.approx(speech_span_s(plain), rel=0.01)
 
 
+def test_emphasis_survives_a_question_ending_in_a_clitic():
+    words = words_of("Bu akşam sinemaya gitmek ister misin")
+    plain = synthesize(words, PLAIN)
+    loud = synthesize(words, PLAIN, emphasis=[1.0, 1.0, 1.4, 1.0, 1.0, 1.0])
+    assert word_stats(loud, 2)[0] > 1.2 * word_stats(plain, 2)[0]
+    assert labels(loud) == labels(plain)
+
+
 def test_numbers_and_unusual_words_do_not_crash():
     speech = synthesize(["saat", "3", "oldu", "2024", "e-posta", "Ali'nin", "<b>&"], PLAIN)
     assert_tiles(speech)

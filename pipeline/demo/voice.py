@@ -284,15 +284,16 @@ def _ssml(words: Sequence[str], emphasis: Sequence[float]) -> tuple[str, list[tu
     return text + ".</speak>", spans
 
 
-def _all_spoken(events, spans) -> bool:
+def _all_spoken(events, spans, n_letters: int) -> bool:
     """False when espeak skipped words: it drops the start of a clause whose SSML controls
-    overflow its clause buffer (seen with ~5 or more ``<prosody>`` elements)."""
+    overflow its clause buffer (seen with ~5 or more ``<prosody>`` elements). A single
+    word without its own event (a clitic: "ister misin") is normal."""
     starts = np.array([s for s, _ in spans])
     seen = {int(np.searchsorted(starts, e[1] - 1, side="right")) - 1
             for e in events if e[0] == _EVENT_WORD}
     missing = sorted(set(range(len(spans))) - seen)
-    runs = np.diff(missing) if len(missing) > 1 else np.array([])
-    return 0 in seen and len(spans) - 1 in seen and not (runs == 1).any()
+    phones = sum(e[0] == _EVENT_PHONEME and not e[3].startswith("_") for e in events)
+    return 0 in seen and not (np.diff(missing) == 1).any() and phones >= 0.7 * n_letters
 
 
 def _fewer_emphases(emphasis: Sequence[float]):
@@ -583,7 +584,7 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
     for pattern in _fewer_emphases(emphasis):
         ssml, spans = _ssml(words, pattern)
         samples, events = _get_engine().synth(ssml, voice, round(voice.rate_wpm * rate_factor))
-        if _all_spoken(events, spans):
+        if _all_spoken(events, spans, sum(len(letters_to_phones(w)) for w in words)):
             break
     raw = _espeak_phones(events, spans, samples.shape[0])
     speech_idx = [k for k, p in enumerate(raw) if not p[0].startswith("_")]
