@@ -14,8 +14,9 @@ usable views and an RMS error above a threshold, listing the worst views so they
 """
 from __future__ import annotations
 
+import dataclasses
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
@@ -316,7 +317,7 @@ class CalibrationResult:
     views: ViewErrors
     repeatability: Repeatability | None
     skipped: tuple[tuple[str, str], ...] = ()
-    warnings: tuple[str, ...] = field(default_factory=tuple)
+    warnings: tuple[str, ...] = ()
 
     def report(self) -> dict:
         """A JSON-serialisable summary (the ``--report`` file)."""
@@ -351,3 +352,285 @@ def _plain(value):
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+# ----------------------------------------------------------------------------- calibration
+@dataclass(frozen=True)
+class _View:
+    name: str
+    left: Corners | None
+    right: Corners | None
+
+    def common(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(obj (N,3), left_px (N,2), right_px (N,2)) of the corners both cameras see."""
+        ids, li, ri = np.intersect1d(self.left.ids, self.right.ids, return_indices=True)
+        return self.left.board_mm[li], self.left.image_px[li], self.right.image_px[ri]
+
+
+def _calibrate_camera(views: Sequence[Corners], image_size, flags: int):
+    """(rms, K, D (5,), per-view rms (V,)) of one camera from its views' corners."""
+    obj = [c.board_mm for c in views]
+    img = [c.image_px for c in views]
+    rms, K, D, _, _, _, _, per_view = cv2.calibrateCameraExtended(
+        obj, img, image_size, None, None, flags=flags, criteria=_CRITERIA)
+    return rms, K, D.reshape(-1)[:5], per_view.reshape(-1)
+
+
+def _solve(views: Sequence[_View], image_size, flags: int):
+    """Intrinsics per camera, then the stereo calibration of ``views`` (all seen by both).
+
+    Returns (StereoCalibration without board, (V, 3) per-view rms).
+    """
+    left = _calibrate_camera([v.left for v in views], image_size, flags)
+    right = _calibrate_camera([v.right for v in views], image_size, flags)
+    obj, pl, pr = zip(*(v.common() for v in views))
+    rms, K1, D1, K2, D2, R, T, _, _, _, _, per_view = cv2.stereoCalibrateExtended(
+        list(obj), list(pl), list(pr), left[1], left[2], right[1], right[2], image_size,
+        None, None, flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS, criteria=_CRITERIA)
+    stereo = np.sqrt(np.mean(np.asarray(per_view, float).reshape(-1, 2) ** 2, axis=1))
+    cal = StereoCalibration(image_size=(int(image_size[0]), int(image_size[1])), K1=K1, D1=D1.ravel()[:5],
+                            K2=K2, D2=D2.ravel()[:5], R=R, T_mm=T.ravel(), rms_px=float(rms))
+    return cal, np.stack([left[3], right[3], stereo], axis=1)
+
+
+def _halves(views: Sequence[_View], image_size, flags: int) -> tuple[Repeatability | None, str | None]:
+    halves = (views[0::2], views[1::2])
+    if min(len(h) for h in halves) < MIN_HALF_VIEWS:
+        return None, (f"repeatability not checked: {len(views)} views make halves of fewer than "
+                      f"{MIN_HALF_VIEWS}")
+    try:
+        cals = [_solve(h, image_size, flags)[0] for h in halves]
+    except cv2.error as exc:
+        return None, f"repeatability not checked: a half of the views did not calibrate ({exc.err})"
+    rep = Repeatability(halves=tuple(tuple(v.name for v in h) for h in halves),
+                        baseline_mm=np.array([c.baseline_mm for c in cals]),
+                        focal_px=np.array([[c.K1[0, 0], c.K1[1, 1], c.K2[0, 0], c.K2[1, 1]]
+                                           for c in cals]),
+                        rms_px=np.array([c.rms_px for c in cals]))
+    baseline, focal = rep.relative_spreads()
+    if baseline > BASELINE_SPREAD_WARN or focal > FOCAL_SPREAD_WARN:
+        return rep, (f"the two halves of the views disagree: baselines {rep.baseline_mm[0]:.2f} and "
+                     f"{rep.baseline_mm[1]:.2f} mm ({100 * baseline:.2f} %), focal lengths differ by "
+                     f"up to {100 * focal:.2f} %; take more views with varied board poses")
+    return rep, None
+
+
+def _gate_rms(views: ViewErrors, rms: float, max_rms_px: float) -> None:
+    view_limit = VIEW_RMS_FACTOR * max_rms_px
+    bad = [(n, e) for n, e in views.worst(len(views.names)) if e > view_limit]
+    if rms <= max_rms_px and not bad:
+        return
+    worst = ", ".join(f"{n} ({e:.2f} px)" for n, e in views.worst(5))
+    drop = " ".join(n for n, _ in (bad or views.worst(1)))
+    what = (f"the stereo RMS reprojection error {rms:.3f} px is above the limit of {max_rms_px:g} px"
+            if rms > max_rms_px else
+            f"{len(bad)} view(s) have a stereo RMS error above {view_limit:g} px "
+            f"({VIEW_RMS_FACTOR:g} × the limit of {max_rms_px:g} px)")
+    raise FacelabError(f"{what}; worst views: {worst}. Drop bad views (e.g. --drop {drop}) or "
+                       "retake them", field="rms_px")
+
+
+def _calibrate_views(views: list[_View], board: CalibrationBoard, image_size, *, max_rms_px: float,
+                     min_views: int, drop: set[str], fix_k3: bool, progress, cancel) -> CalibrationResult:
+    skipped, usable = [], []
+    for v in views:
+        if v.name in drop:
+            skipped.append((v.name, "dropped"))
+        elif v.left is None or v.right is None:
+            side = "either image" if v.left is None and v.right is None else (
+                "the left image" if v.left is None else "the right image")
+            skipped.append((v.name, f"board not found in {side}"))
+        elif len(np.intersect1d(v.left.ids, v.right.ids)) < MIN_CORNERS:
+            skipped.append((v.name, f"fewer than {MIN_CORNERS} corners seen by both cameras"))
+        else:
+            usable.append(v)
+    warnings = [f"view {n}: {r}; left out" for n, r in skipped if r != "dropped"]
+    if len(usable) < min_views:
+        listing = "; ".join(f"{n}: {r}" for n, r in skipped if r != "dropped")
+        raise FacelabError(
+            f"the board was seen by both cameras in {len(usable)} usable view(s) "
+            f"({', '.join(v.name for v in usable) or 'none'}); at least {min_views} are needed"
+            + (f" (left out: {listing})" if listing else ""), field="views")
+    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    check_cancel(cancel)
+    try:
+        cal, per_view = _solve(usable, image_size, flags)
+    except cv2.error as exc:
+        raise FacelabError(f"OpenCV could not calibrate from these views: {exc.err}") from None
+    errors = ViewErrors(names=tuple(v.name for v in usable), rms_px=per_view,
+                        n_corners=np.array([len(v.common()[0]) for v in usable]))
+    _gate_rms(errors, cal.rms_px, max_rms_px)
+    if progress is not None:
+        progress(0.9, "repeatability")
+    check_cancel(cancel)
+    rep, warning = _halves(usable, image_size, flags)
+    if warning:
+        warnings.append(warning)
+    cal = dataclasses.replace(cal, board=board.description())
+    return CalibrationResult(calibration=cal, views=errors, repeatability=rep,
+                             skipped=tuple(skipped), warnings=tuple(warnings))
+
+
+def _detect(items, board: CalibrationBoard, progress, cancel):
+    """Corners of every (name, load_left, load_right) item; returns (views, image_size)."""
+    detector = cv2.aruco.CharucoDetector(board.opencv_board()) if board.kind == "charuco" else None
+    views, size = [], None
+    for k, (name, load_left, load_right) in enumerate(items):
+        check_cancel(cancel)
+        found = []
+        for side, load in (("left", load_left), ("right", load_right)):
+            image = load()
+            shape = (int(image.shape[1]), int(image.shape[0]))
+            if size is None:
+                size = shape
+            elif shape != size:
+                raise FacelabError(f"the {side} image is {shape[0]}×{shape[1]} px; the first image "
+                                   f"is {size[0]}×{size[1]} px", field=f"view {name}")
+            found.append(detect_corners(image, board, _detector=detector))
+        if found[0] is not None and found[1] is not None:
+            found[1] = _match_order(found[0], found[1], board)
+        views.append(_View(name, found[0], found[1]))
+        if progress is not None:
+            progress(0.8 * (k + 1) / len(items), f"view {name}")
+    return views, size
+
+
+def _check_options(max_rms_px: float, min_views: int) -> None:
+    if not (np.isfinite(max_rms_px) and max_rms_px > 0):
+        raise FacelabError(f"is {max_rms_px!r}; expected a number of pixels > 0", field="max_rms_px")
+    if not isinstance(min_views, (int, np.integer)) or min_views < 3:
+        raise FacelabError(f"is {min_views!r}; expected an integer >= 3", field="min_views")
+
+
+def _check_drop(drop: Iterable, names: Sequence[str]) -> set[str]:
+    by_number = {int(n): n for n in names if n.isdigit()}
+    out = set()
+    for item in drop:
+        text = str(item)
+        name = text if text in names else by_number.get(int(text)) if text.isdigit() else None
+        if name is None:
+            raise FacelabError(f"{text!r} is not a view; the views are {', '.join(names)}",
+                               field="drop")
+        out.add(name)
+    return out
+
+
+def calibrate_stereo_images(pairs: Sequence[tuple[np.ndarray, np.ndarray]], board, *,
+                            names: Sequence[str] | None = None, max_rms_px: float = 0.5,
+                            min_views: int = 8, drop: Iterable = (), fix_k3: bool = True,
+                            progress: Progress = None, cancel: Cancel = None) -> CalibrationResult:
+    """Calibrate a stereo rig from image pairs of a calibration board held in memory.
+
+    Parameters
+    ----------
+    pairs : sequence of (left, right) images, each (H, W) or (H, W, 3) uint8 (BGR), all one size.
+    board : CalibrationBoard, a ``board.toml`` path, a description string or a ``BoardSpec``.
+    names : view names (default ``"000"``, ``"001"``, …).
+    max_rms_px : the largest overall stereo RMS reprojection error accepted, pixels; a single
+        view may reach :data:`VIEW_RMS_FACTOR` times this.
+    min_views : the fewest views, seen by both cameras, accepted.
+    drop : view names (or numbers) to leave out.
+    fix_k3 : keep the sixth-order radial term k3 at 0 (advisable for lenses of ordinary field of view).
+    progress, cancel : see :mod:`pipeline.errors`.
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    FacelabError
+        Bad options, images of different sizes, too few usable views, an RMS error over the limit
+        (the message lists the worst views).
+    """
+    board = as_board(board)
+    _check_options(max_rms_px, min_views)
+    names = [f"{k:03d}" for k in range(len(pairs))] if names is None else [str(n) for n in names]
+    if len(names) != len(pairs) or len(set(names)) != len(names):
+        raise FacelabError(f"{len(names)} names for {len(pairs)} image pairs (names must be unique)",
+                           field="names")
+    dropped = _check_drop(drop, names)
+    items = [(n, (lambda im=left: im), (lambda im=right: im)) for n, (left, right) in zip(names, pairs)]
+    views, size = _detect(items, board, progress, cancel)
+    if size is None:
+        raise FacelabError("no image pairs were given", field="pairs")
+    result = _calibrate_views(views, board, size, max_rms_px=max_rms_px, min_views=min_views,
+                              drop=dropped, fix_k3=fix_k3, progress=progress, cancel=cancel)
+    if progress is not None:
+        progress(1.0, "done")
+    return result
+
+
+def find_image_pairs(images_dir: str | PathLike) -> list[tuple[str, Path, Path]]:
+    """The (name, left path, right path) of every ``left_NNN``/``right_NNN`` image pair in a folder.
+
+    Raises
+    ------
+    FacelabError
+        A missing folder, no images, or an image without its partner (all such are listed).
+    """
+    folder = Path(images_dir)
+    if not folder.is_dir():
+        raise FacelabError("calibration image folder not found", path=folder)
+    sides: dict[str, dict[str, Path]] = {"left": {}, "right": {}}
+    for path in sorted(folder.iterdir()):
+        match = _VIEW_RE.match(path.stem)
+        if match and path.suffix.lower() in IMAGE_SUFFIXES and path.is_file():
+            if match.group(2) in sides[match.group(1)]:
+                raise FacelabError(f"two {match.group(1)} images for view {match.group(2)}: "
+                                   f"{sides[match.group(1)][match.group(2)].name} and {path.name}",
+                                   path=folder)
+            sides[match.group(1)][match.group(2)] = path
+    left, right = sides["left"], sides["right"]
+    if not left and not right:
+        raise FacelabError("holds no calibration images (expected left_NNN.png and right_NNN.png)",
+                           path=folder)
+    lonely = [f"{p.name} has no right_{n}{p.suffix}" for n, p in left.items() if n not in right]
+    lonely += [f"{p.name} has no left_{n}{p.suffix}" for n, p in right.items() if n not in left]
+    if lonely:
+        raise FacelabError(f"{len(left)} left and {len(right)} right images do not pair up: "
+                           + "; ".join(sorted(lonely)), path=folder)
+    return [(n, left[n], right[n]) for n in sorted(left, key=lambda n: (int(n), n))]
+
+
+def _loader(path: Path):
+    def load() -> np.ndarray:
+        data = np.fromfile(path, dtype=np.uint8)
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+        if image is None:
+            raise FacelabError("cannot be read as an image (empty, truncated or not an image file)",
+                               path=path)
+        return image
+    return load
+
+
+def calibrate_stereo(images_dir: str | PathLike, *, board=None, max_rms_px: float = 0.5,
+                     min_views: int = 8, drop: Iterable = (), fix_k3: bool = True,
+                     progress: Progress = None, cancel: Cancel = None) -> CalibrationResult:
+    """Calibrate a stereo rig from the ``left_NNN.png`` / ``right_NNN.png`` pairs in a folder.
+
+    Parameters
+    ----------
+    images_dir : folder of image pairs and (unless ``board`` is given) ``board.toml``.
+    board : overrides ``board.toml``: anything :func:`as_board` takes.
+    max_rms_px, min_views, drop, fix_k3, progress, cancel : see :func:`calibrate_stereo_images`.
+
+    Returns
+    -------
+    CalibrationResult
+    """
+    items = find_image_pairs(images_dir)
+    board = read_board(Path(images_dir) / "board.toml") if board is None else as_board(board)
+    _check_options(max_rms_px, min_views)
+    names = [n for n, _, _ in items]
+    dropped = _check_drop(drop, names)
+    views, size = _detect([(n, _loader(lp), _loader(rp)) for n, lp, rp in items], board,
+                          progress, cancel)
+    try:
+        result = _calibrate_views(views, board, size, max_rms_px=max_rms_px, min_views=min_views,
+                                  drop=dropped, fix_k3=fix_k3, progress=progress, cancel=cancel)
+    except FacelabError as exc:
+        raise FacelabError(exc.message, path=images_dir, field=exc.field) from None
+    if progress is not None:
+        progress(1.0, "done")
+    return result

@@ -342,10 +342,13 @@ class StereoRenderer:
     def _init_noise(self, rng) -> None:
         w, h = self.image_size
         self._noise_pad = 48
-        table = rng.standard_normal((h + self._noise_pad, w + self._noise_pad, 3)) * 64.0
+        # Demosaiced sensor noise is mostly common to the three channels (luma), a little chroma.
+        shape = (h + self._noise_pad, w + self._noise_pad)
+        table = (rng.standard_normal(shape)[..., None] * 0.95
+                 + rng.standard_normal(shape + (3,)) * 0.31) * 64.0
         self._noise = np.clip(np.rint(table), -300, 300).astype(np.int16)
         level = np.arange(256, dtype=float)
-        sigma = np.sqrt(1.3 ** 2 + 0.025 * level)        # read noise + shot noise, grey levels
+        sigma = np.sqrt(0.7 ** 2 + 0.01 * level)         # read noise + shot noise, grey levels
         self._noise_gain = np.clip(np.rint(sigma * 32.0), 0, 255).astype(np.uint8)
 
     # ------------------------------------------------------------------ per frame
