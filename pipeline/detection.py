@@ -232,19 +232,25 @@ def detect_candidates(image_bgr: np.ndarray, layout: MarkerLayout, *, mask: np.n
     if mask.shape != image.shape[:2]:
         raise FacelabError(f"has shape {mask.shape}; the image is {image.shape[:2]}", field="mask")
     region = mask.astype(np.uint8)
+    if not region.any():
+        return Candidates.empty()
     m = int(params.mask_margin_px)
+    ys, xs = np.nonzero(region.any(axis=1))[0], np.nonzero(region.any(axis=0))[0]
+    y0, y1 = max(ys[0] - m - 1, 0), min(ys[-1] + m + 2, region.shape[0])
+    x0, x1 = max(xs[0] - m - 1, 0), min(xs[-1] + m + 2, region.shape[1])
+    region = region[y0:y1, x0:x1]                      # work inside the face's bounding box
     if m > 0:
         region = cv2.dilate(region, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1)))
-    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2HSV)
     sat = hsv[..., 1]
     parts = []
     for colour in layout.colors.values():
         binary = _threshold(hsv, colour.contains_hue, (colour.saturation_min, 1.0),
                             params.marker_value_min)
-        binary &= region * 255
-        binary = (binary > 0).astype(np.uint8)
-        weight = sat.astype(np.float32) - 255.0 * colour.saturation_min
+        binary = cv2.bitwise_and(binary, region)
+        weight = cv2.subtract(sat, int(round(255 * colour.saturation_min)))
         xy, area, circ = _components(binary, weight, params)
+        xy = xy + [x0, y0]
         order = np.argsort(xy[:, 1], kind="stable")
         parts.append((xy[order], np.full(len(order), colour.name), area[order], circ[order]))
     if not parts:

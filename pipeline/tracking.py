@@ -150,20 +150,13 @@ def _membership_luts(color: ColorClass, params: TrackingParams) -> tuple[np.ndar
     return tuple(np.ascontiguousarray(t, dtype=np.float32) for t in (lut_h, lut_s, lut_v))
 
 
-def _class_images(bgr: np.ndarray, luts, edge_gain: float) -> tuple[np.ndarray, np.ndarray]:
-    """Membership (h, w) float32 0–1 and its edge-enhanced version for one colour class."""
-    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV_FULL)
-    h, s, v = cv2.split(hsv)
-    member = cv2.LUT(h, luts[0])
-    member = cv2.multiply(member, cv2.LUT(s, luts[1]))
-    member = cv2.multiply(member, cv2.LUT(v, luts[2]))
-    if edge_gain <= 0:
-        return member, member
-    blur = cv2.GaussianBlur(member, (0, 0), 1.5)
-    return member, cv2.addWeighted(member, 1.0 + edge_gain, blur, -edge_gain, 0.0)
+def _class_images_all(bgr_roi: np.ndarray, lut_list, edge_gain: float) -> list:
+    """Per colour class: membership (h, w) float32 0–1 and its edge-enhanced search image.
 
-
-def _class_images_all(bgr_roi: np.ndarray, lut_list, edge_gain: float):
+    Membership = hue closeness × saturation ramp × brightness ramp (full-range HSV of the
+    region ``bgr_roi`` only); the search image adds ``edge_gain`` × (membership − its Gaussian
+    blur, σ 1.5 px), which sharpens the sticker's outline.
+    """
     hsv = cv2.cvtColor(bgr_roi, cv2.COLOR_BGR2HSV_FULL)
     h, s, v = cv2.split(hsv)
     out = []
@@ -199,12 +192,13 @@ def _blob(member: np.ndarray, cx: int, cy: int, radius: int, threshold: float):
 
 
 def _nan_median_rows(values: np.ndarray) -> np.ndarray:
-    """Median over axis 1 of (M, K, 2) ignoring NaN rows; NaN where a row has none (no warning)."""
-    out = np.full((values.shape[0], 2), np.nan)
-    ok = np.isfinite(values[..., 0])
-    for m in np.flatnonzero(ok.any(axis=1)):
-        out[m] = np.median(values[m, ok[m]], axis=0)
-    return out
+    """Median over axis 1 of (M, K, 2) ignoring NaN; NaN where a row has none (vectorised)."""
+    ordered = np.sort(values, axis=1)                       # NaN sort last
+    n = np.isfinite(ordered).sum(axis=1)                    # (M, 2)
+    lo = np.clip((n - 1) // 2, 0, None)[:, None, :]
+    hi = np.clip(n // 2, 0, values.shape[1] - 1)[:, None, :]
+    median = 0.5 * (np.take_along_axis(ordered, lo, 1) + np.take_along_axis(ordered, hi, 1))[:, 0]
+    return np.where(n > 0, median, np.nan)
 
 
 # ------------------------------------------------------------------------------ one camera
@@ -222,7 +216,7 @@ class _CameraTracker:
         self.vel = np.zeros((m, 2))
         self.lost = ~np.isfinite(self.pos).all(axis=1)
         self.templates: list[np.ndarray | None] = [None] * m
-        self.areas = np.full((m, params.area_memory), np.nan)
+        self.areas: list[list[int]] = [[] for _ in range(m)]   # recent good areas
         self.anchor = np.full((m, params.neighbours, 2), np.nan)  # neighbours when m was lost
         self.nbrs = self._neighbours(self.pos, params.neighbours)
         self.started = False
@@ -267,7 +261,7 @@ class _CameraTracker:
         _, score, _, loc = cv2.minMaxLoc(result)
         mx, my = x0c + loc[0] + t, y0c + loc[1] + t
         x, y, area = _blob(member, mx, my, self.p.centroid_radius_px, self.p.membership_threshold)
-        return x, y, area, float(np.clip(score, 0.0, 1.0))
+        return x, y, area, min(max(float(score), 0.0), 1.0)
 
     def _accept(self, images, m: int, x: float, y: float, area: int, score: float) -> None:
         _, enhanced = images[self.cls[m]]
@@ -277,15 +271,18 @@ class _CameraTracker:
                                               and self._area_off(m, area) <= 0.5)
         if renew and t <= cx < enhanced.shape[1] - t and t <= cy < enhanced.shape[0] - t:
             self.templates[m] = enhanced[cy - t:cy + t + 1, cx - t:cx + t + 1].copy()
-        self.areas[m] = np.roll(self.areas[m], 1)
-        self.areas[m, 0] = area
+        recent = self.areas[m]
+        recent.append(int(area))
+        if len(recent) > self.p.area_memory:
+            del recent[0]
 
     def _area_off(self, m: int, area: int) -> float:
         """|area − reference| in units of the allowed deviation (> 1: reject)."""
-        past = self.areas[m][np.isfinite(self.areas[m])]
-        if past.size == 0:
+        past = sorted(self.areas[m])
+        if not past:
             return 0.0 if area >= 3 else np.inf
-        ref = float(np.median(past))
+        n = len(past)
+        ref = 0.5 * (past[(n - 1) // 2] + past[n // 2])
         return abs(area - ref) / max(self.p.area_tolerance * ref, self.p.area_slack_px)
 
     def _start(self, frame: np.ndarray):
@@ -363,8 +360,8 @@ class _CameraTracker:
             if self.templates[m] is None:
                 continue
             nb = self.nbrs[m]
-            shift = np.nanmedian(new[nb] - self.anchor[m], axis=0) \
-                if np.isfinite(new[nb, 0] - self.anchor[m, :, 0]).any() else np.zeros(2)
+            shift = _nan_median_rows((new[nb] - self.anchor[m])[None])[0]
+            shift = np.where(np.isfinite(shift), shift, 0.0)
             centre = self.pos[m] + shift
             x, y, area, score = self._match(images, m, centre - (x0, y0), p.lost_search_radius_px)
             scores[m] = score

@@ -1,0 +1,289 @@
+"""Tests of pipeline/tracking.py: NCC marker tracking against the demo lab's truth.
+
+Data: a real demo take built with a seed the tracker was not tuned on (module fixture), a
+short clip rendered here with a pen sweeping across the mouth (occlusion and reacquisition),
+and analytic clips of discs at known sub-pixel positions.
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import CancelledError, FacelabError
+from pipeline.formats.markers import ColorClass, Marker, MarkerLayout, read_markers
+from pipeline.tracking import TrackingParams, TrackResult, _class_images_all, _membership_luts, \
+    track_recording
+from resources import resource_path
+
+BUILD_SEED = 913
+CLIP_SEED = 4711
+MAX_VALID_ERROR_PX = 2.0
+
+
+# ------------------------------------------------------------------------------ helpers
+
+def _read_truth(path: Path, names) -> tuple[np.ndarray, np.ndarray]:
+    """points2d.csv → positions (2, N, M, 2) and visible (2, N, M)."""
+    rows = list(csv.DictReader(open(path, newline="")))
+    n = max(int(r["frame"]) for r in rows) + 1
+    index = {name: i for i, name in enumerate(names)}
+    points = np.full((2, n, len(names), 2), np.nan)
+    visible = np.zeros((2, n, len(names)), bool)
+    for r in rows:
+        c, k, m = (0 if r["camera"] == "left" else 1), int(r["frame"]), index[r["marker"]]
+        points[c, k, m] = float(r["x_px"]), float(r["y_px"])
+        visible[c, k, m] = r["visible"] == "1"
+    return points, visible
+
+
+def _initial(points, visible):
+    return [np.where(visible[c, 0][:, None], points[c, 0], np.nan) for c in range(2)]
+
+
+def _write_video(path: Path, frames) -> None:
+    h, w = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (w, h))
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+
+
+def _errors(result: TrackResult, points: np.ndarray) -> np.ndarray:
+    """(2, N, M) distance to the truth, NaN where the tracker reports the marker missing."""
+    return np.stack([np.linalg.norm(result.left_px - points[0], axis=2),
+                     np.linalg.norm(result.right_px - points[1], axis=2)])
+
+
+def _check_against_truth(result: TrackResult, points, visible) -> dict:
+    """The accuracy contract: RMS, no wrong valid sample, and the figures for the report."""
+    err = _errors(result, points)
+    valid = np.isfinite(err)
+    lost = np.stack([result.lost_left, result.lost_right])
+    assert np.array_equal(lost, ~valid)
+    good = valid & visible
+    rms = float(np.sqrt(np.mean(err[good] ** 2)))
+    assert rms <= 0.2, f"2-D RMS error {rms:.3f} px"
+    assert np.all(err[valid] <= MAX_VALID_ERROR_PX), \
+        f"a valid sample is {np.nanmax(err):.2f} px off the truth"
+    # Markers visible in every frame of a camera are never lost there.
+    always = visible.all(axis=1)                                   # (2, M)
+    for c in range(2):
+        lost_always = ~valid[c][:, always[c]]
+        assert not lost_always.any(), \
+            f"camera {c}: always-visible markers lost in {lost_always.sum()} samples"
+    return {"rms_px": rms, "max_px": float(err[good].max()),
+            "coverage": float(good.sum() / visible.sum())}
+
+
+# ------------------------------------------------------------------------------ fixtures
+
+@pytest.fixture(scope="module")
+def demo_take(tmp_path_factory):
+    from pipeline.demo.build import build_demo
+
+    study = build_demo(tmp_path_factory.mktemp("tracking") / "study", utterances=1, voices=0,
+                       seed=BUILD_SEED, workers=1)
+    layout = read_markers(study / "markers.toml")
+    take = study / "recordings" / "take01"
+    points, visible = _read_truth(study / "truth" / "takes" / "take01" / "points2d.csv",
+                                  layout.names)
+    return take, layout, points, visible
+
+
+def _pen_clip(folder: Path, *, n_frames: int = 48, first: int = 14, length: int = 20):
+    """Render a short take with a pen sweeping across the mouth; return layout, truth."""
+    from pipeline.demo.articulation import phones_from_text, simulate_articulation
+    from pipeline.demo.head_motion import simulate_head_pose
+    from pipeline.demo.render import StereoRenderer
+    from pipeline.demo.rig import true_rig
+
+    rng = np.random.default_rng(CLIP_SEED)
+    layout = read_markers(resource_path("markers.toml"))
+    calibration = true_rig(rng)
+    times = np.arange(n_frames) / 30.0
+    motion = simulate_articulation(phones_from_text("ama bu oda", rng=rng), times_s=times,
+                                   layout=layout, rng=rng)
+    R, t = simulate_head_pose(times, rng=rng).matrices()
+    markers = layout.neutral_mm + motion.displacement_mm
+    mouth = layout.neutral_mm[[layout.index("lip_upper_mid"), layout.index("lip_lower_mid")]].mean(0)
+    renderer = StereoRenderer(calibration, layout, rng=rng)
+    frames, points, visible = ([], []), [], []
+    for k in range(n_frames):
+        occluders = ()
+        if first <= k < first + length:
+            s = (k - first) / (length - 1)
+            centre = R[k] @ mouth + t[k] + np.array([-70.0 + 140.0 * s, 0.0, -45.0])
+            occluders = ((centre + (0.0, -45.0, 0.0), centre + (8.0, 45.0, 0.0), 5.0),)
+        pair = renderer.render(R[k], t[k], markers[k], occluders=occluders, rng=rng)
+        frames[0].append(pair.left)
+        frames[1].append(pair.right)
+        points.append(pair.points_px)
+        visible.append(pair.visible)
+    paths = folder / "left.mkv", folder / "right.mkv"
+    for path, video in zip(paths, frames):
+        _write_video(path, video)
+    return paths, layout, np.stack(points, axis=1), np.stack(visible, axis=1)
+
+
+@pytest.fixture(scope="module")
+def pen_clip(tmp_path_factory):
+    return _pen_clip(tmp_path_factory.mktemp("pen"))
+
+
+def _disc_layout() -> MarkerLayout:
+    colors = {"blue": ColorClass("blue", (190.0, 250.0), 0.35),
+              "green": ColorClass("green", (90.0, 160.0), 0.35)}
+    markers = tuple(Marker(name=f"m{i}", color=("blue", "green")[i % 2], rigid=i < 3, fdp="",
+                           neutral_mm=np.zeros(3)) for i in range(4))
+    return MarkerLayout(colors=colors, markers=markers)
+
+
+def _disc_frames(rng, centres_px: np.ndarray, *, radius_px=3.6, size=(160, 120)):
+    """Skin-coloured noisy frames with blue/green anti-aliased discs at (N, M, 2) centres."""
+    w, h = size
+    colours = [(230, 120, 40), (60, 190, 50)]                   # BGR: blue, green stickers
+    frames = []
+    for centres in centres_px:
+        image = np.full((h, w, 3), (120, 150, 200), np.uint8)  # skin-like
+        for m, (x, y) in enumerate(centres):
+            cv2.circle(image, (int(round(x * 16)), int(round(y * 16))), int(round(radius_px * 16)),
+                       colours[m % 2], -1, cv2.LINE_AA, shift=4)
+        noise = rng.normal(0, 3.0, image.shape)
+        frames.append(np.clip(image + noise, 0, 255).astype(np.uint8))
+    return frames
+
+
+# ------------------------------------------------------------------------------ tests
+
+def test_demo_take_accuracy(demo_take):
+    take, layout, points, visible = demo_take
+    init = _initial(points, visible)
+    fractions = []
+    result = track_recording(take / "left.mkv", take / "right.mkv", init[0], init[1], layout,
+                             progress=lambda f, m: fractions.append(f))
+    n, m = points.shape[1:3]
+    assert result.left_px.shape == (n, m, 2) and result.score_right.shape == (n, m)
+    assert result.names == layout.names
+    figures = _check_against_truth(result, points, visible)
+    assert figures["coverage"] > 0.95, figures
+    scores = np.concatenate([result.score_left[~result.lost_left],
+                             result.score_right[~result.lost_right]])
+    assert np.all((scores >= TrackingParams().min_score) & (scores <= 1.0))
+    assert fractions == sorted(fractions) and 0 < fractions[-1] < 1
+
+
+def test_pen_occlusion_missing_then_found(pen_clip):
+    (left, right), layout, points, visible = pen_clip
+    init = _initial(points, visible)
+    result = track_recording(left, right, init[0], init[1], layout)
+    _check_against_truth(result, points, visible)
+    err = _errors(result, points)
+    occluded_markers = 0
+    for c in range(2):
+        for m in range(points.shape[2]):
+            vis = visible[c, :, m]
+            if vis.all() or not vis[0]:
+                continue
+            occluded_markers += 1
+            # Occluded: missing, or (a sliver of sticker still showing) within 2 px.
+            hidden = ~vis
+            assert np.all(~np.isfinite(err[c, hidden, m]) | (err[c, hidden, m] <= 2.0))
+            # Found again within 2 frames of every reappearance (and it stays found).
+            for k in np.flatnonzero(vis[1:] & ~vis[:-1]) + 1:
+                window = np.isfinite(err[c, k:k + 3, m])
+                assert window.any(), f"camera {c} {layout.names[m]}: not found after frame {k}"
+    assert occluded_markers >= 4            # the pen really hid the mouth markers
+
+
+def test_known_subpixel_motion(tmp_path):
+    """Discs moving along known sub-pixel paths are tracked within 0.1 px (analytic truth)."""
+    rng = np.random.default_rng(CLIP_SEED + 1)
+    n = 40
+    base = np.array([[40.0, 40.0], [70.3, 45.6], [100.7, 60.2], [60.4, 80.9]])
+    phase = np.linspace(0, 2 * np.pi, n)[:, None, None]
+    centres = base + np.concatenate([3.0 * np.sin(phase), 2.0 * np.cos(phase)], axis=2) \
+        * np.array([1.0, -0.5, 0.7, 1.2])[None, :, None]
+    frames = _disc_frames(rng, centres)
+    layout = _disc_layout()
+    tmp = tmp_path
+    _write_video(tmp / "l.mkv", frames)
+    _write_video(tmp / "r.mkv", frames[::-1])
+    result = track_recording(tmp / "l.mkv", tmp / "r.mkv", centres[0], centres[-1], layout)
+    assert not result.lost_left.any() and not result.lost_right.any()
+    assert np.abs(result.left_px - centres).max() < 0.1
+    assert np.abs(result.right_px - centres[::-1]).max() < 0.1
+
+
+def test_disappearing_disc_is_missing_not_wrong(tmp_path):
+    """A disc removed for 5 frames is NaN there and found on the frame it returns."""
+    rng = np.random.default_rng(CLIP_SEED + 2)
+    n = 30
+    base = np.array([[40.0, 40.0], [80.0, 50.0], [60.0, 90.0], [110.0, 70.0]])
+    centres = base + np.linspace(0, 6, n)[:, None, None] * np.array([1.0, 0.4])
+    frames = _disc_frames(rng, centres)
+    hidden = range(12, 17)
+    for k in hidden:                               # paint marker 1 over with skin
+        x, y = np.rint(centres[k, 1]).astype(int)
+        frames[k][y - 6:y + 7, x - 6:x + 7] = (120, 150, 200)
+    _write_video(tmp_path / "l.mkv", frames)
+    _write_video(tmp_path / "r.mkv", frames)
+    result = track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[0], centres[0],
+                             _disc_layout())
+    lost = result.lost_left[:, 1]
+    assert lost[list(hidden)].all() and not lost[:12].any() and not lost[17:].any()
+    assert np.abs(result.left_px[17:, 1] - centres[17:, 1]).max() < 0.1
+    assert not result.lost_left[:, [0, 2, 3]].any()
+
+
+def test_membership_agrees_with_colour_class():
+    """Membership is 1 for saturated pixels inside a class's hue range, 0 well outside it."""
+    rng = np.random.default_rng(CLIP_SEED + 3)
+    layout = read_markers(resource_path("markers.toml"))
+    params = TrackingParams()
+    hue = rng.uniform(0, 360, 4000)
+    hsv = np.stack([hue / 360 * 255.999, np.full_like(hue, 220), np.full_like(hue, 200)], -1)
+    bgr = cv2.cvtColor(hsv.astype(np.uint8).reshape(40, 100, 3), cv2.COLOR_HSV2BGR_FULL)
+    measured_hue = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV_FULL)[..., 0].ravel() * 360.0 / 256.0
+    luts = [_membership_luts(c, params) for c in layout.colors.values()]
+    for (member, _), colour in zip(_class_images_all(bgr, luts, 1.0), layout.colors.values()):
+        member = member.ravel()
+        inside = colour.contains_hue(measured_hue)
+        far = ~colour.contains_hue(measured_hue - params.hue_margin_deg) & \
+            ~colour.contains_hue(measured_hue + params.hue_margin_deg) & ~inside
+        assert np.all(member[inside] > 0.99) and np.all(member[far] == 0.0)
+
+
+def test_cancel(demo_take):
+    take, layout, points, visible = demo_take
+    init = _initial(points, visible)
+    calls = []
+    with pytest.raises(CancelledError):
+        track_recording(take / "left.mkv", take / "right.mkv", init[0], init[1], layout,
+                        cancel=lambda: calls.append(1) or len(calls) > 5)
+
+
+def test_bad_input(demo_take, tmp_path):
+    take, layout, points, visible = demo_take
+    init = _initial(points, visible)
+    with pytest.raises(FacelabError, match="shape"):
+        track_recording(take / "left.mkv", take / "right.mkv", init[0][:5], init[1], layout)
+    junk = tmp_path / "junk.mkv"
+    junk.write_bytes(b"not a video")
+    with pytest.raises(FacelabError, match="junk.mkv"):
+        track_recording(junk, take / "right.mkv", init[0], init[1], layout)
+    with pytest.raises(FacelabError, match="missing.mkv"):
+        track_recording(tmp_path / "missing.mkv", take / "right.mkv", init[0], init[1], layout)
+    # Left shorter than right: a clear message naming the short file.
+    cap = cv2.VideoCapture(str(take / "left.mkv"))
+    frames = [cap.read()[1] for _ in range(5)]
+    cap.release()
+    _write_video(tmp_path / "short.mkv", frames)
+    with pytest.raises(FacelabError, match="short.mkv.*same number of frames"):
+        track_recording(tmp_path / "short.mkv", take / "right.mkv", init[0], init[1], layout)
+    with pytest.raises(FacelabError, match="search_radius_px"):
+        track_recording(take / "left.mkv", take / "right.mkv", init[0], init[1], layout,
+                        params=TrackingParams(search_radius_px=0))
