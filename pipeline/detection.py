@@ -56,7 +56,7 @@ class DetectionParams:
     skin_value_min: float = 0.15
     skin_open_px: int = 5
     face_min_area_px: float = 2000.0
-    hole_area_px: tuple[float, float] = (8.0, 1500.0)
+    hole_area_px: tuple[float, float] = (20.0, 1500.0)
     mask_margin_px: int = 7
     marker_value_min: float = 0.12
     area_px: tuple[float, float] = (6.0, 250.0)
@@ -136,6 +136,9 @@ def _count_holes(blob: np.ndarray, area_range: tuple[float, float]) -> tuple[int
 def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParams()) -> np.ndarray:
     """The speaker's face in ``image_bgr``: skin-tone pixels, the face blob, holes filled.
 
+    The mask is computed at half resolution (for images at least 240 px high) and scaled up;
+    pixel parameters are given at full resolution.
+
     Parameters
     ----------
     image_bgr : (H, W, 3) uint8 BGR image.
@@ -148,28 +151,35 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
         least ``face_min_area_px`` is found.
     """
     image = _check_image(image_bgr)
-    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    f = 2 if min(image.shape[:2]) >= 240 else 1        # the mask is found at half resolution
+    small = cv2.resize(image, (image.shape[1] // f, image.shape[0] // f),
+                       interpolation=cv2.INTER_AREA) if f > 1 else image
+    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
     skin_hue = ColorClass("skin", tuple(params.skin_hue_deg), 0.0)
     skin = _threshold(hsv, skin_hue.contains_hue, params.skin_saturation, params.skin_value_min)
-    k = max(int(params.skin_open_px), 1)
+    k = max(int(round(params.skin_open_px / f)), 1)
     skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(skin, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        skin, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
+    holes_px = (params.hole_area_px[0] / f ** 2, params.hole_area_px[1] / f ** 2)
     best, best_key = None, None
     order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA])
     for i in order[:6]:                               # the largest few blobs
-        if stats[i, cv2.CC_STAT_AREA] < params.face_min_area_px:
+        if stats[i, cv2.CC_STAT_AREA] * f ** 2 < params.face_min_area_px:
             break
         x, y, w, h = stats[i, :4]
         blob = (labels[y:y + h, x:x + w] == i).astype(np.uint8)
-        holes, filled = _count_holes(blob, params.hole_area_px)
+        holes, filled = _count_holes(blob, holes_px)
         key = (holes, int(stats[i, cv2.CC_STAT_AREA]))
         if best_key is None or key > best_key:
             best, best_key = (x, y, w, h, filled), key
-    out = np.zeros(image.shape[:2], bool)
+    out = np.zeros(hsv.shape[:2], np.uint8)
     if best is not None:
         x, y, w, h, filled = best
-        out[y:y + h, x:x + w] = filled.astype(bool)
-    return out
+        out[y:y + h, x:x + w] = filled
+    if f > 1:
+        out = cv2.resize(out, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
+    return out.astype(bool)
 
 
 def _components(binary: np.ndarray, weight: np.ndarray, params: DetectionParams):

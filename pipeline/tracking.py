@@ -217,8 +217,8 @@ class _CameraTracker:
         self.lost = ~np.isfinite(self.pos).all(axis=1)
         self.templates: list[np.ndarray | None] = [None] * m
         self.areas: list[list[int]] = [[] for _ in range(m)]   # recent good areas
-        self.anchor = np.full((m, params.neighbours, 2), np.nan)  # neighbours when m was lost
         self.nbrs = self._neighbours(self.pos, params.neighbours)
+        self.anchor = np.full((m, self.nbrs.shape[1], 2), np.nan)  # neighbours when m was lost
         self.started = False
 
     @staticmethod

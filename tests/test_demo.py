@@ -88,15 +88,20 @@ def test_projected_3d_truth_equals_2d_truth(study):
 
 def test_head_frame_truth_equals_rig_truth_under_the_true_pose(study):
     take = study / "truth" / "takes" / "take01"
-    rig = read_c3d(take / "rig.c3d").positions_mm
-    head = read_c3d(take / "head.c3d").positions_mm
+    layout = read_markers(study / "markers.toml")
+    with open(take / "positions.csv", newline="") as handle:
+        rows = np.array([[float(v) for v in row[2:]] for row in list(csv.reader(handle))[1:]])
+    rows = rows.reshape(-1, len(layout.markers), 6)
+    rig, head = rows[..., :3], rows[..., 3:]
+    # the C3D files hold the same positions (as float32, C3D's type)
+    assert np.abs(read_c3d(take / "rig.c3d").positions_mm - rig).max() < 1e-3
+    assert np.abs(read_c3d(take / "head.c3d").positions_mm - head).max() < 1e-3
     with open(take / "head_pose.csv", newline="") as handle:
         pose = np.array([[float(v) for v in row[2:]] for row in list(csv.reader(handle))[1:]])
     R = Rotation.from_rotvec(pose[:, :3]).as_matrix()
     rebuilt = np.einsum("nij,nmj->nmi", R, head) + pose[:, None, 3:]
     assert np.abs(rebuilt - rig).max() < 1e-6
     # the head frame's origin is the centroid of the rigid markers of the neutral face
-    layout = read_markers(study / "markers.toml")
     assert np.abs(head[0, layout.rigid_indices].mean(axis=0)).max() < 1e-6
     assert np.abs(head[:, layout.rigid_indices] - head[0, layout.rigid_indices]).max() < 1e-9
 

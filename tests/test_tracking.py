@@ -28,7 +28,8 @@ MAX_VALID_ERROR_PX = 2.0
 
 def _read_truth(path: Path, names) -> tuple[np.ndarray, np.ndarray]:
     """points2d.csv → positions (2, N, M, 2) and visible (2, N, M)."""
-    rows = list(csv.DictReader(open(path, newline="")))
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
     n = max(int(r["frame"]) for r in rows) + 1
     index = {name: i for i, name in enumerate(names)}
     points = np.full((2, n, len(names), 2), np.nan)

@@ -131,6 +131,7 @@ def write_take_truth(study: Path, job, truth_2d, *, layout) -> None:
     rig = np.einsum("nij,nmj->nmi", job.R_head, job.markers_head_mm) + job.t_head_mm[:, None]
     write_c3d(Trajectories(labels, rig, 30.0), folder / "rig.c3d")
     write_c3d(Trajectories(labels, job.markers_head_mm, 30.0), folder / "head.c3d")
+    _write_positions(folder / "positions.csv", rig, job.markers_head_mm, labels)
     _write_points(folder / "points2d.csv", truth_2d, labels)
     _write_pose(folder / "head_pose.csv", job)
     _write_params(folder / "articulation.csv", job)
@@ -159,6 +160,16 @@ def write_audio_only(study: Path, speaker: str, spec, speech, motion, *, layout)
     write_text_atomic(folder / f"{spec.uid}.txt", spec.text + "\n")
     positions = layout.neutral_mm[None] + motion.displacement_mm
     _write_utterance_truth(study, speaker, spec.uid, speech, positions, layout.names)
+
+
+def _write_positions(path: Path, rig: np.ndarray, head: np.ndarray, labels) -> None:
+    """Full-precision 3-D truth (C3D stores float32): one row per frame and marker."""
+    lines = ["frame,marker,rig_x_mm,rig_y_mm,rig_z_mm,head_x_mm,head_y_mm,head_z_mm"]
+    for k in range(len(rig)):
+        for m, label in enumerate(labels):
+            values = (*rig[k, m], *head[k, m])
+            lines.append(f"{k},{label}," + ",".join(repr(float(v)) for v in values))
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def _write_points(path: Path, truth_2d, labels) -> None:

@@ -1,0 +1,202 @@
+"""Marker detection: face mask, hue/area/circularity candidates and sub-pixel centroids.
+
+References: the demo renderer's exact sticker centres (``cv2.projectPoints`` through the true
+lens), its head silhouette (a frame minus the same frame without the head), and discs drawn at
+known sub-pixel centres with OpenCV.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.demo import rig
+from pipeline.demo.articulation import SpeakerStyle, phones_from_text, simulate_articulation
+from pipeline.demo.head_motion import base_pose
+from pipeline.demo.render import StereoRenderer
+from pipeline.detection import Candidates, DetectionParams, detect_candidates, face_mask
+from pipeline.errors import FacelabError
+from pipeline.formats.markers import ColorClass, MarkerLayout, read_markers
+from tests.conftest import SEED
+
+LAYOUT_PATH = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
+FAR_AWAY = np.array([0.0, 0.0, -2000.0])       # behind the rig: an empty frame
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A random demo rig and renderer, and random frames: head poses and speech displacements."""
+    calibration: object
+    layout: MarkerLayout
+    renderer: StereoRenderer
+    poses: list          # (R_head (3, 3), t_head (3,), markers_head_mm (M, 3))
+
+
+def speech_frames(layout: MarkerLayout, rng: np.random.Generator, n: int, *,
+                  max_mm: float = 4.0) -> np.ndarray:
+    """(n, M, 3) head-frame positions of speech frames whose largest displacement is 1.5–max_mm."""
+    phones = phones_from_text("bu sabah ofise gitmeden önce bir bardak kahve içtim", rng=rng)
+    times = np.arange(0.3, phones[-1].end_s - 0.3, 1 / 30)
+    disp = simulate_articulation(phones, times_s=times, layout=layout,
+                                 style=SpeakerStyle.random(rng), rng=rng).displacement_mm
+    size = np.linalg.norm(disp, axis=2).max(axis=1)
+    pick = rng.choice(np.flatnonzero((size >= 1.5) & (size <= max_mm)), size=n, replace=False)
+    return layout.neutral_mm + disp[pick]
+
+
+def random_pose(rng: np.random.Generator, *, max_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """A face looking at the rig, turned by up to ±max_deg about each rig axis, moved ±15 mm."""
+    R_base, t_base = base_pose()
+    turn = cv2.Rodrigues(rng.uniform(-1, 1, 3) * np.radians(max_deg))[0]
+    return turn @ R_base, t_base + rng.uniform(-15, 15, 3)
+
+
+def make_scene(seed: int, n_frames: int) -> Scene:
+    rng = np.random.default_rng(seed)
+    calibration = rig.true_rig(rng)
+    layout = read_markers(LAYOUT_PATH)
+    renderer = StereoRenderer(calibration, layout, rng=rng)
+    markers = speech_frames(layout, rng, n_frames)
+    poses = [(*random_pose(rng), markers[k]) for k in range(n_frames)]
+    return Scene(calibration, layout, renderer, poses)
+
+
+@pytest.fixture(scope="module")
+def scene() -> Scene:
+    return make_scene(SEED + 11, 4)
+
+
+def _render(scene: Scene, k: int, rng, **kwargs):
+    R, t, markers = scene.poses[k]
+    return scene.renderer.render(R, t, markers, rng=rng, **kwargs)
+
+
+def _silhouette(image, empty) -> np.ndarray:
+    """The head as the renderer drew it: where the frame differs from the empty frame."""
+    diff = (np.abs(image.astype(int) - empty.astype(int)).sum(axis=2) > 40).astype(np.uint8)
+    diff = cv2.morphologyEx(diff, cv2.MORPH_CLOSE, np.ones((9, 9), np.uint8))
+    return cv2.morphologyEx(diff, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8)).astype(bool)
+
+
+def _in_any_class(image, layout) -> np.ndarray:
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV).astype(float)
+    hue, sat, val = hsv[..., 0] * 2, hsv[..., 1] / 255, hsv[..., 2] / 255
+    return np.any([c.contains_hue(hue) & (sat >= c.saturation_min) & (val >= 0.12)
+                   for c in layout.colors.values()], axis=0)
+
+
+def test_face_mask_is_the_face_not_the_background(scene, rng):
+    empty = scene.renderer.render(np.eye(3), FAR_AWAY, scene.layout.neutral_mm, rng=rng)
+    for k in range(len(scene.poses)):
+        pair = _render(scene, k, rng)
+        for image, background in ((pair.left, empty.left), (pair.right, empty.right)):
+            truth = _silhouette(image, background)
+            mask = face_mask(image)
+            assert mask.shape == image.shape[:2] and mask.dtype == bool
+            iou = (mask & truth).sum() / (mask | truth).sum()
+            assert iou > 0.85, iou
+            # The background's saturated blue and green objects stay outside the mask.
+            coloured = _in_any_class(background, scene.layout) & ~cv2.dilate(
+                truth.astype(np.uint8), np.ones((25, 25), np.uint8)).astype(bool)
+            assert coloured.sum() > 200              # there are such objects
+            assert not (mask & coloured).any()
+
+
+def test_candidates_are_the_stickers_with_subpixel_centroids(scene, rng):
+    errors = []
+    for k in range(len(scene.poses)):
+        pair = _render(scene, k, rng)
+        for camera, image in enumerate((pair.left, pair.right)):
+            found = detect_candidates(image, scene.layout)
+            truth, visible = pair.points_px[camera], pair.visible[camera]
+            dist = np.linalg.norm(found.xy_px[:, None] - truth[None], axis=2)
+            nearest = dist.argmin(axis=1)
+            # No false candidate: each is within 1 px of a sticker of its colour, one per sticker.
+            assert dist.min(axis=1).max() < 1.0
+            assert len(set(nearest.tolist())) == len(found)
+            colours = np.array([scene.layout.markers[m].color for m in nearest])
+            assert (colours == found.color).all()
+            # Every visible sticker is found.
+            assert set(np.flatnonzero(visible).tolist()) <= set(nearest.tolist())
+            errors.extend(dist.min(axis=1))
+            assert ((found.area_px >= 6) & (found.area_px <= 250)).all()
+            assert (found.circularity >= DetectionParams().circularity_min).all()
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    assert rms < 0.15, rms
+
+
+def test_background_objects_are_found_without_the_mask_and_not_with_it(scene, rng):
+    pair = _render(scene, 0, rng)
+    empty = scene.renderer.render(np.eye(3), FAR_AWAY, scene.layout.neutral_mm, rng=rng)
+    loose = DetectionParams(area_px=(6.0, 1e6), circularity_min=0.0)
+    everywhere = detect_candidates(empty.left, scene.layout, mask=np.ones((480, 640), bool),
+                                   params=loose)
+    assert len(everywhere) >= 1                         # the wall has blue/green objects
+    on_face = detect_candidates(pair.left, scene.layout, params=loose)
+    dist = np.linalg.norm(on_face.xy_px[:, None] - pair.points_px[0][None], axis=2).min(axis=1)
+    assert dist.max() < 2.0
+    # An empty frame has no face, hence no candidates.
+    assert len(detect_candidates(empty.left, scene.layout)) == 0
+
+
+def _disc_image(centres, radii_px, hsv_colour, *, size=(200, 300), ellipse=None):
+    """Grey skin-like image with anti-aliased discs at sub-pixel centres (and one ellipse)."""
+    image = np.full((size[0], size[1], 3), (120, 140, 170), np.uint8)
+    bgr = tuple(int(v) for v in cv2.cvtColor(np.uint8([[hsv_colour]]), cv2.COLOR_HSV2BGR)[0, 0])
+    for (x, y), r in zip(centres, radii_px):
+        cv2.circle(image, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), bgr, -1,
+                   cv2.LINE_AA, shift=4)
+    if ellipse is not None:
+        cv2.ellipse(image, ellipse, bgr, -1, cv2.LINE_AA)
+    return image
+
+
+def test_wrapping_hue_range_area_and_circularity(rng):
+    red = ColorClass("red", (340.0, 20.0), 0.4)          # wraps through 0°
+    layout = replace(read_markers(LAYOUT_PATH), colors={"red": red})
+    grid = np.array([(x, y) for x in (120.0, 170.0, 220.0, 270.0) for y in (40.0, 100.0, 160.0)])
+    centres = grid + rng.uniform(-0.5, 0.5, grid.shape)    # sub-pixel centres, well apart
+    radii = rng.uniform(3.0, 5.0, len(centres))
+    for hue_cv in (175, 5):                                # 350° and 10°: both sides of the wrap
+        image = _disc_image(centres, radii, (hue_cv, 200, 200),
+                            ellipse=((50, 160), (40, 6), 30.0))    # a 7:1 streak, not a sticker
+        colour = tuple(int(v) for v in image[int(round(centres[0][1])), int(round(centres[0][0]))])
+        cv2.circle(image, (45, 60), 30, colour, -1)        # too large for a sticker
+        found = detect_candidates(image, layout, mask=np.ones(image.shape[:2], bool))
+        dist = np.linalg.norm(found.xy_px[:, None] - centres[None], axis=2)
+        assert len(found) == len(centres)                  # streak and big blob rejected
+        assert dist.min(axis=0).max() < 0.1               # OpenCV draws at 1/16 px
+        assert (found.color == "red").all()
+        assert (found.circularity > 4).all()
+    green = _disc_image(centres, radii, (60, 200, 200))   # 120°: outside the red class
+    assert len(detect_candidates(green, layout, mask=np.ones(green.shape[:2], bool))) == 0
+
+
+def test_circularity_separates_discs_from_elongated_blobs():
+    layout = replace(read_markers(LAYOUT_PATH), colors={"blue": ColorClass("blue", (200, 240), 0.4)})
+    params = DetectionParams(circularity_min=0.0, area_px=(1, 1e5))
+    circ = {}
+    for name, axes in (("disc", (5, 5)), ("ellipse2", (8, 4)), ("ellipse4", (12, 3)),
+                       ("streak", (25, 2))):
+        image = np.full((80, 80, 3), (120, 140, 170), np.uint8)
+        cv2.ellipse(image, ((40.3, 39.6), (2 * axes[0], 2 * axes[1]), 20.0), (200, 80, 30), -1)
+        found = detect_candidates(image, layout, mask=np.ones((80, 80), bool), params=params)
+        assert len(found) == 1
+        circ[name] = float(found.circularity[0])
+    assert circ["disc"] > circ["ellipse2"] > circ["ellipse4"] > circ["streak"]
+    assert circ["disc"] > 5 and circ["ellipse4"] < DetectionParams().circularity_min < circ["ellipse2"]
+
+
+def test_bad_inputs_are_refused(scene):
+    with pytest.raises(FacelabError, match="image_bgr"):
+        face_mask(np.zeros((480, 640), np.uint8))
+    with pytest.raises(FacelabError, match="image_bgr"):
+        detect_candidates(np.zeros((480, 640, 3), np.float32), scene.layout)
+    with pytest.raises(FacelabError, match="mask"):
+        detect_candidates(np.zeros((480, 640, 3), np.uint8), scene.layout,
+                          mask=np.ones((100, 100), bool))
+    empty = Candidates.empty()
+    assert len(empty) == 0 and empty.of_color("blue").size == 0
