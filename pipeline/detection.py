@@ -48,8 +48,9 @@ class DetectionParams:
     marker_value_min : minimum HSV value of a sticker pixel, 0–1.
     area_px : (lo, hi) accepted sticker area, px².
     circularity_min : smallest accepted Shapiro–Stockman circularity (mean/std of the radial
-        distance of the boundary); a digital disc of radius 4 px scores about 10, a sticker seen
-        at 70° from its normal about 2, a 4:1 ellipse or a ragged blob below 1.5.
+        distance of the boundary); a digital disc of radius 4 px scores about 13, a 2:1 ellipse
+        about 4, a 4:1 ellipse (a sticker seen 75° from its normal) about 2.4, and a long streak
+        tends to √3 ≈ 1.73 (the radial distance is then uniform).
     """
     skin_hue_deg: tuple[float, float] = (6.0, 30.0)
     skin_saturation: tuple[float, float] = (0.2, 0.62)
@@ -60,7 +61,7 @@ class DetectionParams:
     mask_margin_px: int = 7
     marker_value_min: float = 0.12
     area_px: tuple[float, float] = (6.0, 250.0)
-    circularity_min: float = 1.5
+    circularity_min: float = 1.9
 
 
 @dataclass(frozen=True)

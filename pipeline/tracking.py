@@ -55,7 +55,7 @@ class TrackingParams:
     min_score : NCC below which a tracked sample is rejected.
     reacquire_score : NCC a lost marker needs to be found again.
     area_tolerance, area_slack_px : a blob's area (pixels above the threshold) may differ from
-        the median of the marker's recent areas by ``max(area_tolerance × median, area_slack_px)``.
+        the median of the marker's recent areas (sums of membership) by ``max(area_tolerance × median, area_slack_px)``.
     template_score : the template is renewed from a sample only when its score reaches this and
         its area is within half the area tolerance (a partly hidden sticker makes a bad template).
     max_jump_px : largest difference between a marker's motion and its neighbours' median motion.
@@ -67,7 +67,7 @@ class TrackingParams:
     search_radius_px: int = 8
     lost_search_radius_px: int = 10
     template_radius_px: int = 6
-    centroid_radius_px: int = 5
+    centroid_radius_px: int = 6
     membership_threshold: float = 0.3
     hue_margin_deg: float = 12.0
     saturation_ramp: float = 0.2
@@ -75,7 +75,7 @@ class TrackingParams:
     edge_gain: float = 1.0
     min_score: float = 0.6
     reacquire_score: float = 0.75
-    area_tolerance: float = 0.2
+    area_tolerance: float = 0.25
     area_slack_px: float = 3.0
     template_score: float = 0.8
     max_jump_px: float = 6.0
@@ -173,22 +173,31 @@ def _class_images_all(bgr_roi: np.ndarray, lut_list, edge_gain: float) -> list:
 
 
 def _blob(member: np.ndarray, cx: int, cy: int, radius: int, threshold: float):
-    """Membership-weighted centroid (x, y) and area (pixels) of the thresholded blob at (cx, cy).
+    """Membership-weighted centroid (x, y) and area of the thresholded blob at (cx, cy).
 
-    Coordinates are those of ``member``; returns (nan, nan, 0) when nothing passes.
+    The centroid is taken twice, the second time in a window re-centred on the first, so a
+    match one pixel off does not clip the blob. The area is the sum of the memberships above
+    the threshold (pixels, continuous). Coordinates are those of ``member``; returns
+    (nan, nan, 0) when nothing passes.
     """
     h, w = member.shape
-    x0, y0 = max(cx - radius, 0), max(cy - radius, 0)
-    x1, y1 = min(cx + radius + 1, w), min(cy + radius + 1, h)
-    if x1 <= x0 or y1 <= y0:
-        return np.nan, np.nan, 0
-    patch = member[y0:y1, x0:x1]
-    _, weights = cv2.threshold(patch, threshold, 0.0, cv2.THRESH_TOZERO)
-    moments = cv2.moments(weights)
-    if moments["m00"] <= 1e-6:
-        return np.nan, np.nan, 0
-    area = cv2.countNonZero(weights)
-    return x0 + moments["m10"] / moments["m00"], y0 + moments["m01"] / moments["m00"], area
+    x = y = np.nan
+    area = 0.0
+    for _ in range(2):
+        x0, y0 = max(cx - radius, 0), max(cy - radius, 0)
+        x1, y1 = min(cx + radius + 1, w), min(cy + radius + 1, h)
+        if x1 <= x0 or y1 <= y0:
+            return np.nan, np.nan, 0.0
+        _, weights = cv2.threshold(member[y0:y1, x0:x1], threshold, 0.0, cv2.THRESH_TOZERO)
+        moments = cv2.moments(weights)
+        area = moments["m00"]
+        if area <= 1e-6:
+            return np.nan, np.nan, 0.0
+        x, y = x0 + moments["m10"] / area, y0 + moments["m01"] / area
+        if int(round(x)) == cx and int(round(y)) == cy:
+            break
+        cx, cy = int(round(x)), int(round(y))
+    return x, y, area
 
 
 def _nan_median_rows(values: np.ndarray) -> np.ndarray:
@@ -216,7 +225,7 @@ class _CameraTracker:
         self.vel = np.zeros((m, 2))
         self.lost = ~np.isfinite(self.pos).all(axis=1)
         self.templates: list[np.ndarray | None] = [None] * m
-        self.areas: list[list[int]] = [[] for _ in range(m)]   # recent good areas
+        self.areas: list[list[float]] = [[] for _ in range(m)]   # recent good areas
         self.nbrs = self._neighbours(self.pos, params.neighbours)
         self.anchor = np.full((m, self.nbrs.shape[1], 2), np.nan)  # neighbours when m was lost
         self.started = False
@@ -263,7 +272,7 @@ class _CameraTracker:
         x, y, area = _blob(member, mx, my, self.p.centroid_radius_px, self.p.membership_threshold)
         return x, y, area, min(max(float(score), 0.0), 1.0)
 
-    def _accept(self, images, m: int, x: float, y: float, area: int, score: float) -> None:
+    def _accept(self, images, m: int, x: float, y: float, area: float, score: float) -> None:
         _, enhanced = images[self.cls[m]]
         t = self.p.template_radius_px
         cx, cy = int(round(x)), int(round(y))
@@ -272,11 +281,11 @@ class _CameraTracker:
         if renew and t <= cx < enhanced.shape[1] - t and t <= cy < enhanced.shape[0] - t:
             self.templates[m] = enhanced[cy - t:cy + t + 1, cx - t:cx + t + 1].copy()
         recent = self.areas[m]
-        recent.append(int(area))
+        recent.append(float(area))
         if len(recent) > self.p.area_memory:
             del recent[0]
 
-    def _area_off(self, m: int, area: int) -> float:
+    def _area_off(self, m: int, area: float) -> float:
         """|area − reference| in units of the allowed deviation (> 1: reject)."""
         past = sorted(self.areas[m])
         if not past:
@@ -328,7 +337,7 @@ class _CameraTracker:
         images = _class_images_all(roi, self.luts, p.edge_gain)
         m_count = len(prev)
         new = np.full((m_count, 2), np.nan)
-        areas = np.zeros(m_count, dtype=int)
+        areas = np.zeros(m_count)
         scores = np.full(m_count, np.nan)
         for m in np.flatnonzero(~prev_lost):
             x, y, area, score = self._match(images, m, predicted[m] - (x0, y0), p.search_radius_px)

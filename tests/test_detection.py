@@ -37,13 +37,16 @@ class Scene:
 
 def speech_frames(layout: MarkerLayout, rng: np.random.Generator, n: int, *,
                   max_mm: float = 4.0) -> np.ndarray:
-    """(n, M, 3) head-frame positions of speech frames whose largest displacement is 1.5–max_mm."""
+    """(n, M, 3) head-frame positions of speech frames whose largest displacement is at most
+    ``max_mm`` (and at least 1.5 mm where there are enough such frames)."""
     phones = phones_from_text("bu sabah ofise gitmeden önce bir bardak kahve içtim", rng=rng)
     times = np.arange(0.3, phones[-1].end_s - 0.3, 1 / 30)
     disp = simulate_articulation(phones, times_s=times, layout=layout,
                                  style=SpeakerStyle.random(rng), rng=rng).displacement_mm
     size = np.linalg.norm(disp, axis=2).max(axis=1)
-    pick = rng.choice(np.flatnonzero((size >= 1.5) & (size <= max_mm)), size=n, replace=False)
+    eligible = np.flatnonzero(size <= max_mm)
+    speaking = eligible[size[eligible] >= 1.5]
+    pick = rng.choice(speaking if len(speaking) >= n else eligible, size=n, replace=False)
     return layout.neutral_mm + disp[pick]
 
 
@@ -187,7 +190,9 @@ def test_circularity_separates_discs_from_elongated_blobs():
         assert len(found) == 1
         circ[name] = float(found.circularity[0])
     assert circ["disc"] > circ["ellipse2"] > circ["ellipse4"] > circ["streak"]
-    assert circ["disc"] > 5 and circ["ellipse4"] < DetectionParams().circularity_min < circ["ellipse2"]
+    # Haralick's measure: a line's radial distance is uniform, mean/std → √3.
+    assert circ["disc"] > 10 and circ["streak"] < DetectionParams().circularity_min < circ["ellipse4"]
+    assert circ["streak"] > np.sqrt(3) - 0.05
 
 
 def test_bad_inputs_are_refused(scene):

@@ -11,11 +11,13 @@ from typing import Callable, Iterator
 
 #: Modules whose ``register(subparsers)`` adds a subcommand, in the order ``--help`` lists them.
 COMMAND_MODULES = (
-    "app.commands.calibrate",
     "app.commands.demo",
     "app.commands.gui",
-    "app.commands.record",
     "app.commands.validate",
+    "app.commands.calibrate",
+    "app.commands.record",
+    "app.commands.track",
+    "app.commands.corpus",
 )
 
 

@@ -1,0 +1,152 @@
+"""One take from stereo video to head-frame marker trajectories (the paper's section 2, whole).
+
+Consumes a recording folder (FORMATS.md §3); produces, in an output folder (FORMATS.md §4):
+``NAME.raw.c3d`` (rig frame), ``NAME.c3d`` (head frame, head motion removed), ``NAME.quality.csv``,
+``NAME.head_pose.csv`` (frame, rotation vector, translation mm, fit residual mm) and ``NAME.wav``
+(the take's audio: the C3D frames are at k / fps on its clock), where NAME is the take's folder
+name. Stages: detection and labeling of the first frame → NCC tracking → triangulation →
+head-motion removal (Arun) → resampling onto the audio clock.
+"""
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.atomic import atomic_path
+from pipeline.errors import FacelabError, check_cancel
+from pipeline.formats.calibration import read_calibration
+from pipeline.formats.markers import read_markers
+from pipeline.formats.recording import read_recording
+from pipeline.formats.trajectories import Quality, Trajectories, write_c3d, write_quality_csv
+
+
+@dataclass(frozen=True)
+class TakeTracking:
+    """What :func:`track_take` wrote and measured."""
+    name: str
+    out_dir: Path
+    n_frames: int
+    labeled_confidence: np.ndarray     # (M,) first-frame labeling confidence
+    missing_fraction: float            # share of head-frame samples that are missing
+    median_reproj_px: float
+    median_rigid_residual_mm: float
+
+    @property
+    def paths(self) -> dict[str, Path]:
+        stem = self.out_dir / self.name
+        return {"raw": stem.with_suffix(".raw.c3d"), "head": stem.with_suffix(".c3d"),
+                "quality": stem.with_suffix(".quality.csv"),
+                "pose": stem.with_suffix(".head_pose.csv"), "audio": stem.with_suffix(".wav")}
+
+
+def _first_frames(recording) -> tuple[np.ndarray, np.ndarray]:
+    frames = []
+    for path in (recording.left_path, recording.right_path):
+        cap = cv2.VideoCapture(str(path))
+        ok, frame = cap.read()
+        cap.release()
+        if not ok:
+            raise FacelabError("could not read the first frame", path=path)
+        frames.append(frame)
+    return frames[0], frames[1]
+
+
+def label_first_frame(recording, calibration, layout):
+    """Detect and label the markers in the first frame pair; refuse a layout that isn't seen."""
+    from pipeline.detection import detect_candidates
+    from pipeline.labeling import label_markers
+
+    left, right = _first_frames(recording)
+    labeling = label_markers(detect_candidates(left, layout), detect_candidates(right, layout),
+                             calibration, layout)
+    both = labeling.labeled.all(axis=0)
+    rigid_ok = both[layout.rigid_indices].sum()
+    if rigid_ok < 3:
+        raise FacelabError(
+            f"only {rigid_ok} rigid markers could be labeled in the first frame (3 are needed); "
+            f"unlabeled: {', '.join(labeling.unlabeled) or 'none'} — does the layout match "
+            "what the cameras see?", path=recording.markers_path)
+    return labeling
+
+
+def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
+               progress=None, cancel=None) -> TakeTracking:
+    """Track one take and write its trajectories (see the module docstring).
+
+    Parameters
+    ----------
+    recording_dir
+        A recording folder (FORMATS.md §3).
+    out_dir
+        Folder for the outputs (created).
+    labeling
+        First-frame labels (:class:`pipeline.labeling.Labeling`), e.g. corrected by a person;
+        detected automatically when None. Markers left unlabeled stay missing.
+    progress, cancel
+        ``progress(fraction, message)``, ``cancel() -> bool``.
+    """
+    from pipeline.head_motion import remove_head_motion, write_head_pose_csv
+    from pipeline.resample import resample_nearest, resample_positions
+    from pipeline.tracking import track_recording
+    from pipeline.triangulation import triangulate
+
+    report = progress or (lambda f, m="": None)
+    recording = read_recording(recording_dir)
+    calibration = read_calibration(recording.calibration_path)
+    layout = read_markers(recording.markers_path)
+    name = Path(recording.folder).name
+    report(0.0, f"{name}: labeling")
+    if labeling is None:
+        labeling = label_first_frame(recording, calibration, layout)
+    check_cancel(cancel)
+    tracked = track_recording(recording.left_path, recording.right_path, labeling.left_px,
+                              labeling.right_px, layout, cancel=cancel,
+                              progress=lambda f, m="": report(0.02 + 0.93 * f, f"{name}: tracking"))
+    report(0.95, f"{name}: triangulation")
+    tri = triangulate(calibration, tracked.left_px, tracked.right_px)
+    neutral = int(recording.manifest.neutral_frame)
+    if not 0 <= neutral < tracked.n_frames:
+        raise FacelabError(f"is {neutral}, but the take has {tracked.n_frames} frames",
+                           path=recording.folder / "recording.toml", field="neutral_frame")
+    head = remove_head_motion(tri.positions_mm, layout.rigid_indices, neutral_frame=neutral,
+                              layout_neutral_mm=layout.neutral_mm)
+    times = recording.frame_times_s
+    fps = float(recording.manifest.fps)
+    n_out = int(np.floor(recording.n_audio_samples / recording.audio_rate_hz * fps)) + 1
+    raw = resample_positions(tri.positions_mm, times, fps=fps, n_frames=n_out)
+    stab = resample_positions(head.positions_head_mm, times, fps=fps, n_frames=n_out)
+    score = np.fmin(tracked.score_left, tracked.score_right)
+    quality = Quality(score=np.clip(resample_nearest(score, times, fps=fps, n_frames=n_out), 0, 1),
+                      reproj_px=resample_nearest(tri.reproj_px, times, fps=fps, n_frames=n_out),
+                      source=np.where(np.isfinite(stab.positions_mm).all(axis=2),
+                                      "tracked", "missing"),
+                      labels=layout.names)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / name
+    write_c3d(Trajectories(layout.names, raw.positions_mm, fps), stem.with_suffix(".raw.c3d"))
+    write_c3d(Trajectories(layout.names, stab.positions_mm, fps), stem.with_suffix(".c3d"))
+    write_quality_csv(quality, stem.with_suffix(".quality.csv"), labels=layout.names)
+    write_head_pose_csv(stem.with_suffix(".head_pose.csv"), head)
+    with atomic_path(stem.with_suffix(".wav")) as tmp:
+        shutil.copyfile(recording.audio_path, tmp)
+    report(1.0, f"{name}: done")
+    valid = np.isfinite(stab.positions_mm).all(axis=2)
+    return TakeTracking(name, out, tracked.n_frames, labeling.confidence,
+                        float(1.0 - valid.mean()), float(np.nanmedian(tri.reproj_px)),
+                        float(np.nanmedian(head.residual_mm)))
+
+
+def track_takes(recording_dirs, out_dir, *, progress=None, cancel=None) -> list[TakeTracking]:
+    """:func:`track_take` for several takes, one after the other, with one progress bar."""
+    report = progress or (lambda f, m="": None)
+    results = []
+    n = len(recording_dirs)
+    for i, folder in enumerate(recording_dirs):
+        results.append(track_take(folder, out_dir, cancel=cancel,
+                                  progress=lambda f, m="", i=i: report((i + f) / n, m)))
+    return results
