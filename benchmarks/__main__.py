@@ -17,7 +17,7 @@ from pathlib import Path
 
 from benchmarks.common import Row
 
-BENCHMARKS = ("bench_calibration", "bench_demo", "bench_render")
+BENCHMARKS = ("bench_calibration", "bench_demo", "bench_render", "bench_tracking")
 
 
 def main(argv=None) -> int:

@@ -55,7 +55,7 @@ class DetectionParams:
     skin_hue_deg: tuple[float, float] = (6.0, 30.0)
     skin_saturation: tuple[float, float] = (0.2, 0.62)
     skin_value_min: float = 0.15
-    skin_open_px: int = 5
+    skin_open_px: int = 9
     face_min_area_px: float = 2000.0
     hole_area_px: tuple[float, float] = (20.0, 1500.0)
     mask_margin_px: int = 7
@@ -158,7 +158,7 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
     skin_hue = ColorClass("skin", tuple(params.skin_hue_deg), 0.0)
     skin = _threshold(hsv, skin_hue.contains_hue, params.skin_saturation, params.skin_value_min)
-    k = max(int(round(params.skin_open_px / f)), 1)
+    k = 2 * int(round((params.skin_open_px / f - 1) / 2)) + 1      # odd, at least 1
     skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
     n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
         skin, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)

@@ -75,7 +75,7 @@ class TrackingParams:
     edge_gain: float = 1.0
     min_score: float = 0.6
     reacquire_score: float = 0.75
-    area_tolerance: float = 0.25
+    area_tolerance: float = 0.35
     area_slack_px: float = 3.0
     template_score: float = 0.8
     max_jump_px: float = 6.0

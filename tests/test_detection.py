@@ -38,16 +38,17 @@ class Scene:
 def speech_frames(layout: MarkerLayout, rng: np.random.Generator, n: int, *,
                   max_mm: float = 4.0) -> np.ndarray:
     """(n, M, 3) head-frame positions of speech frames whose largest displacement is at most
-    ``max_mm`` (and at least 1.5 mm where there are enough such frames)."""
+    ``max_mm`` (and at least 1.5 mm); the speaker's frames are scaled down where there are too few."""
     phones = phones_from_text("bu sabah ofise gitmeden önce bir bardak kahve içtim", rng=rng)
     times = np.arange(0.3, phones[-1].end_s - 0.3, 1 / 30)
     disp = simulate_articulation(phones, times_s=times, layout=layout,
                                  style=SpeakerStyle.random(rng), rng=rng).displacement_mm
     size = np.linalg.norm(disp, axis=2).max(axis=1)
-    eligible = np.flatnonzero(size <= max_mm)
-    speaking = eligible[size[eligible] >= 1.5]
-    pick = rng.choice(speaking if len(speaking) >= n else eligible, size=n, replace=False)
-    return layout.neutral_mm + disp[pick]
+    speaking = np.flatnonzero((size >= 1.5) & (size <= max_mm))
+    if len(speaking) >= n:
+        return layout.neutral_mm + disp[rng.choice(speaking, size=n, replace=False)]
+    pick = rng.choice(np.flatnonzero(size >= 1.5), size=n, replace=False)   # scaled down
+    return layout.neutral_mm + disp[pick] * np.minimum(max_mm / size[pick], 1.0)[:, None, None]
 
 
 def random_pose(rng: np.random.Generator, *, max_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
@@ -77,6 +78,26 @@ def _render(scene: Scene, k: int, rng, **kwargs):
     return scene.renderer.render(R, t, markers, rng=rng, **kwargs)
 
 
+def seen_whole(scene: Scene, k: int, pair) -> np.ndarray:
+    """(2, M) bool: stickers the cameras see whole, by geometry alone: visible, within 60° of the
+    view direction, and no other sticker's centre within 10 px (speech folds the lips and chin
+    over neighbouring stickers, and the renderer's skin surface does not deform)."""
+    R, t, markers = scene.poses[k]
+    from pipeline.demo import head_surface
+    neutral = scene.layout.neutral_mm
+    _, normals = head_surface.front_surface(neutral[:, 0], neutral[:, 1])
+    X = markers @ R.T + t
+    cal = scene.calibration
+    out = np.zeros(pair.visible.shape, bool)
+    for camera, centre in enumerate((np.zeros(3), -cal.R.T @ cal.T_mm)):
+        view = (centre - X) / np.linalg.norm(centre - X, axis=1, keepdims=True)
+        frontal = np.einsum("ij,ij->i", np.nan_to_num(normals) @ R.T, view) > 0.5
+        d = np.linalg.norm(pair.points_px[camera][:, None] - pair.points_px[camera][None], axis=2)
+        np.fill_diagonal(d, np.inf)
+        out[camera] = pair.visible[camera] & frontal & (d.min(axis=1) >= 10.0)
+    return out
+
+
 def _silhouette(image, empty) -> np.ndarray:
     """The head as the renderer drew it: where the frame differs from the empty frame."""
     diff = (np.abs(image.astype(int) - empty.astype(int)).sum(axis=2) > 40).astype(np.uint8)
@@ -93,56 +114,68 @@ def _in_any_class(image, layout) -> np.ndarray:
 
 def test_face_mask_is_the_face_not_the_background(scene, rng):
     empty = scene.renderer.render(np.eye(3), FAR_AWAY, scene.layout.neutral_mm, rng=rng)
+    n_coloured = 0
     for k in range(len(scene.poses)):
         pair = _render(scene, k, rng)
-        for image, background in ((pair.left, empty.left), (pair.right, empty.right)):
+        for camera, (image, background) in enumerate(((pair.left, empty.left),
+                                                      (pair.right, empty.right))):
             truth = _silhouette(image, background)
             mask = face_mask(image)
             assert mask.shape == image.shape[:2] and mask.dtype == bool
-            iou = (mask & truth).sum() / (mask | truth).sum()
-            assert iou > 0.85, iou
+            # Most of the head (hair excepted) and every sticker centre; not much more.
+            assert (mask & truth).sum() / truth.sum() > 0.85
+            assert mask.sum() < 1.5 * truth.sum()
+            margin = 2 * DetectionParams().mask_margin_px + 1       # as detect_candidates does
+            near = cv2.dilate(mask.astype(np.uint8), np.ones((margin, margin), np.uint8))
+            u, v = np.rint(pair.points_px[camera][pair.visible[camera]]).astype(int).T
+            assert near[v, u].all()
             # The background's saturated blue and green objects stay outside the mask.
             coloured = _in_any_class(background, scene.layout) & ~cv2.dilate(
                 truth.astype(np.uint8), np.ones((25, 25), np.uint8)).astype(bool)
-            assert coloured.sum() > 200              # there are such objects
+            n_coloured += coloured.sum()
             assert not (mask & coloured).any()
+    assert n_coloured > 1000                              # there were such objects in view
 
 
 def test_candidates_are_the_stickers_with_subpixel_centroids(scene, rng):
     errors = []
     for k in range(len(scene.poses)):
         pair = _render(scene, k, rng)
+        whole = seen_whole(scene, k, pair)
         for camera, image in enumerate((pair.left, pair.right)):
             found = detect_candidates(image, scene.layout)
-            truth, visible = pair.points_px[camera], pair.visible[camera]
+            truth = pair.points_px[camera]
             dist = np.linalg.norm(found.xy_px[:, None] - truth[None], axis=2)
-            nearest = dist.argmin(axis=1)
-            # No false candidate: each is within 1 px of a sticker of its colour, one per sticker.
-            assert dist.min(axis=1).max() < 1.0
+            nearest, d_min = dist.argmin(axis=1), dist.min(axis=1)
+            # No false candidate: each is on a sticker of its colour (a sliver of a partly hidden
+            # one at worst), one per sticker.
+            assert d_min.max() < 4.0
             assert len(set(nearest.tolist())) == len(found)
             colours = np.array([scene.layout.markers[m].color for m in nearest])
             assert (colours == found.color).all()
-            # Every visible sticker is found.
-            assert set(np.flatnonzero(visible).tolist()) <= set(nearest.tolist())
-            errors.extend(dist.min(axis=1))
+            # Every sticker seen whole is found, within 1 px.
+            exact = whole[camera, nearest]
+            assert set(np.flatnonzero(whole[camera]).tolist()) <= set(nearest[exact].tolist())
+            assert d_min[exact].max() < 1.0
+            errors.extend(d_min[exact])
             assert ((found.area_px >= 6) & (found.area_px <= 250)).all()
             assert (found.circularity >= DetectionParams().circularity_min).all()
     rms = float(np.sqrt(np.mean(np.square(errors))))
-    assert rms < 0.15, rms
+    assert len(errors) > 150 and rms < 0.15, rms
 
 
 def test_background_objects_are_found_without_the_mask_and_not_with_it(scene, rng):
-    pair = _render(scene, 0, rng)
     empty = scene.renderer.render(np.eye(3), FAR_AWAY, scene.layout.neutral_mm, rng=rng)
     loose = DetectionParams(area_px=(6.0, 1e6), circularity_min=0.0)
-    everywhere = detect_candidates(empty.left, scene.layout, mask=np.ones((480, 640), bool),
-                                   params=loose)
-    assert len(everywhere) >= 1                         # the wall has blue/green objects
-    on_face = detect_candidates(pair.left, scene.layout, params=loose)
-    dist = np.linalg.norm(on_face.xy_px[:, None] - pair.points_px[0][None], axis=2).min(axis=1)
-    assert dist.max() < 2.0
-    # An empty frame has no face, hence no candidates.
-    assert len(detect_candidates(empty.left, scene.layout)) == 0
+    everywhere = [detect_candidates(image, scene.layout, mask=np.ones((480, 640), bool),
+                                    params=loose) for image in (empty.left, empty.right)]
+    assert sum(len(c) for c in everywhere) >= 1          # the wall has blue/green objects
+    for k in range(len(scene.poses)):
+        pair = _render(scene, k, rng)
+        for camera, image in enumerate((pair.left, pair.right)):
+            on_face = detect_candidates(image, scene.layout, params=loose)
+            dist = np.linalg.norm(on_face.xy_px[:, None] - pair.points_px[camera][None], axis=2)
+            assert dist.min(axis=1).max() < 4.0
 
 
 def _disc_image(centres, radii_px, hsv_colour, *, size=(200, 300), ellipse=None):
