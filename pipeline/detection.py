@@ -9,7 +9,9 @@ The steps are the paper's:
 
 1. face mask: skin-tone thresholding in HSV, morphological opening, connected components; the
    face is the large skin blob enclosing the most non-skin spots (stickers, eyes, nostrils;
-   a flat background object encloses none), with its holes filled;
+   a flat background object encloses none), with its holes filled, plus the skin pieces
+   centred within its bounding box (cut off by an occluder). A skin-coloured background
+   object that touches the face merges with it (colour cannot separate them);
 2. per colour class: hue thresholding (``ColorClass.hue_deg``, wrapping ranges allowed) with
    the class's minimum saturation, inside the face mask dilated by a few pixels so that stickers
    at the face's edge count;
@@ -43,6 +45,8 @@ class DetectionParams:
     skin_value_min : minimum HSV value (brightness) of skin, 0–1.
     skin_open_px : diameter of the opening that removes skin-coloured specks and rims, px.
     face_min_area_px : smallest face blob, px².
+    face_piece_min_area_px : smallest skin blob, centred within the face's bounding box, that
+        is added to the face (a piece cut off by an occluder), px².
     hole_area_px : (lo, hi) area of an enclosed non-skin spot that counts toward "face", px².
     mask_margin_px : the face mask is dilated by this much before looking for stickers, px.
     marker_value_min : minimum HSV value of a sticker pixel, 0–1.
@@ -57,6 +61,7 @@ class DetectionParams:
     skin_value_min: float = 0.15
     skin_open_px: int = 9
     face_min_area_px: float = 2000.0
+    face_piece_min_area_px: float = 150.0
     hole_area_px: tuple[float, float] = (20.0, 1500.0)
     mask_margin_px: int = 7
     marker_value_min: float = 0.12
@@ -160,7 +165,7 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
     skin = _threshold(hsv, skin_hue.contains_hue, params.skin_saturation, params.skin_value_min)
     k = 2 * int(round((params.skin_open_px / f - 1) / 2)) + 1      # odd, at least 1
     skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+    n, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
         skin, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
     holes_px = (params.hole_area_px[0] / f ** 2, params.hole_area_px[1] / f ** 2)
     best, best_key = None, None
@@ -178,6 +183,16 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
     if best is not None:
         x, y, w, h, filled = best
         out[y:y + h, x:x + w] = filled
+        # Pieces of the face cut off by an occluder (a hand, a pen): sizeable skin blobs whose
+        # centre lies within the face's bounding box.
+        pieces = ((centroids[:, 0] >= x) & (centroids[:, 0] < x + w) & (centroids[:, 1] >= y)
+                  & (centroids[:, 1] < y + h) & (stats[:, cv2.CC_STAT_AREA] * f ** 2
+                                                  >= params.face_piece_min_area_px))
+        pieces[0] = False
+        for i in np.flatnonzero(pieces):
+            px, py, pw, ph = stats[i, :4]
+            out[py:py + ph, px:px + pw] |= _fill_holes((labels[py:py + ph, px:px + pw] == i)
+                                                       .astype(np.uint8))
     if f > 1:
         out = cv2.resize(out, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
     return out.astype(bool)

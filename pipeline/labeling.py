@@ -74,7 +74,7 @@ class LabelingParams:
     scale_range: tuple[float, float] = (0.85, 1.15)
     init_turn_deg: float = 10.0
     sigma_mm: tuple[float, float] = (7.0, 4.0)
-    single_view_gate_px: float = 8.0
+    single_view_gate_px: float = 12.0
     single_view_factor: float = 0.6
     confidence_min: float = 0.3
 

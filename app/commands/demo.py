@@ -10,9 +10,17 @@ from app.commands import progress_bar
 def run(args: argparse.Namespace) -> int:
     from pipeline.demo.build import build_demo, describe_demo
 
+    from pipeline.workflow import run_all_stages
+
     with progress_bar("demo lab") as progress:
         study = build_demo(args.out, utterances=args.utterances, voices=args.voices,
                            seed=args.seed, progress=progress, overwrite=args.force)
+    if not args.no_stages:
+        with progress_bar("pipeline") as progress:
+            result = run_all_stages(study, progress=progress)
+        missing = sum(t.missing_fraction for t in result.tracking) / len(result.tracking)
+        print(f"Tracked {len(result.tracking)} takes into {study / 'results' / 'tracking'} "
+              f"({100 * missing:.1f} % of samples missing); corpus in {result.corpus}")
     print(describe_demo(study))
     return 0
 
@@ -26,4 +34,6 @@ def register(sub) -> None:
     p.add_argument("--voices", type=int, default=4, help="audio-only voices (default 4)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--force", action="store_true", help="replace an existing demo study")
+    p.add_argument("--no-stages", action="store_true",
+                   help="only build the study; don't run tracking and the corpus on it")
     p.set_defaults(func=run)
