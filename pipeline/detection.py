@@ -10,7 +10,8 @@ The steps are the paper's:
 1. face mask: skin-tone thresholding in HSV, morphological opening, connected components; the
    face is the large skin blob enclosing the most non-skin spots (stickers, eyes, nostrils;
    a flat background object encloses none), with its holes filled, plus the skin pieces
-   centred within its bounding box (cut off by an occluder). A skin-coloured background
+   centred within its widened bounding box (the chin below open lips, parts cut off by an
+   occluder). A skin-coloured background
    object that touches the face merges with it (colour cannot separate them);
 2. per colour class: hue thresholding (``ColorClass.hue_deg``, wrapping ranges allowed) with
    the class's minimum saturation, inside the face mask dilated by a few pixels so that stickers
@@ -45,8 +46,9 @@ class DetectionParams:
     skin_value_min : minimum HSV value (brightness) of skin, 0–1.
     skin_open_px : diameter of the opening that removes skin-coloured specks and rims, px.
     face_min_area_px : smallest face blob, px².
-    face_piece_min_area_px : smallest skin blob, centred within the face's bounding box, that
-        is added to the face (a piece cut off by an occluder), px².
+    face_piece_min_area_px : smallest skin blob, centred within the face's bounding box
+        (widened by 10 % sideways, 30 % up and down), that is added to the face (a piece cut off
+        by an occluder or by the lips), px².
     hole_area_px : (lo, hi) area of an enclosed non-skin spot that counts toward "face", px².
     mask_margin_px : the face mask is dilated by this much before looking for stickers, px.
     marker_value_min : minimum HSV value of a sticker pixel, 0–1.
@@ -183,11 +185,12 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
     if best is not None:
         x, y, w, h, filled = best
         out[y:y + h, x:x + w] = filled
-        # Pieces of the face cut off by an occluder (a hand, a pen): sizeable skin blobs whose
-        # centre lies within the face's bounding box.
-        pieces = ((centroids[:, 0] >= x) & (centroids[:, 0] < x + w) & (centroids[:, 1] >= y)
-                  & (centroids[:, 1] < y + h) & (stats[:, cv2.CC_STAT_AREA] * f ** 2
-                                                  >= params.face_piece_min_area_px))
+        # Pieces of the face cut off by an occluder (a hand, a pen) or by open lips: sizeable
+        # skin blobs whose centre lies within the face's bounding box, widened.
+        gx, gy = 0.1 * w, 0.3 * h                      # the chin may lie beyond the lips
+        pieces = ((centroids[:, 0] >= x - gx) & (centroids[:, 0] < x + w + gx)
+                  & (centroids[:, 1] >= y - gy) & (centroids[:, 1] < y + h + gy)
+                  & (stats[:, cv2.CC_STAT_AREA] * f ** 2 >= params.face_piece_min_area_px))
         pieces[0] = False
         for i in np.flatnonzero(pieces):
             px, py, pw, ph = stats[i, :4]

@@ -59,3 +59,22 @@ def config_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.Mon
     folder = tmp_path_factory.mktemp("facelab-config")
     monkeypatch.setenv("FACELAB_CONFIG_DIR", str(folder))
     return folder
+
+
+@pytest.fixture(scope="session")
+def demo_study(tmp_path_factory: pytest.TempPathFactory):
+    """A small demo study (6 sentences in two takes, one audio-only voice), built once.
+
+    Seed 11 is not one any stage was tuned on. Tests that write into it write only under
+    ``results/`` and ``corpus/``; the progress fractions it reported are kept as an attribute.
+    """
+    from pipeline.demo.build import build_demo
+
+    out = tmp_path_factory.mktemp("demo") / "study"
+    build_demo(out, utterances=6, voices=1, seed=11,
+               progress=lambda f, m="": DEMO_PROGRESS.append(f))
+    return out
+
+
+#: The progress fractions the session's demo build reported.
+DEMO_PROGRESS: list[float] = []

@@ -27,12 +27,14 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("demo") / "study"
-    seen = []
-    build_demo(out, utterances=6, voices=1, seed=11, progress=lambda f, m="": seen.append(f))
+def study(demo_study) -> Path:
+    return demo_study
+
+
+def test_progress_rises_to_one(demo_study):
+    from tests.conftest import DEMO_PROGRESS as seen
+
     assert seen[-1] == 1.0 and all(b >= a - 1e-9 for a, b in zip(seen, seen[1:]))
-    return out
 
 
 def _points(path: Path) -> dict:

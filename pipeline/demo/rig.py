@@ -1,7 +1,10 @@
-"""The demo lab's stereo rig: a Bumblebee-like camera pair and ChArUco views for calibrating it.
+"""The demo lab's stereo rig: a wide stereo camera pair and ChArUco views for calibrating it.
 
 Stands in for the paper's capture hardware (section 2): two 640×480 cameras, 30 fps, about
-120 mm apart along +x, slightly toed in toward a head 600 mm away, with OpenCV lens distortion.
+200 mm apart along +x, toed in toward the speaker's head 600 mm in front of them, with OpenCV
+lens distortion (like the wide pair of a Bumblebee XB3). The rays from the two cameras to a
+marker meet at about 19°, so that depth is measured well enough for the head pose (a 120 mm
+baseline left the head rotation noisy).
 
 Consumes a numpy random generator; produces
 
@@ -39,8 +42,10 @@ def true_rig(rng: np.random.Generator):
 
     Both cameras are 640×480 with focal lengths of 800–850 px, principal points within a
     few pixels of the centre and barrel distortion (k1 ≈ −0.1…−0.25). The right camera sits
-    about 120 mm to the right of the left one; each is toed in by 1–3° toward a point about
-    600 mm in front of the rig.
+    198–202 mm to the right of the left one; each is toed in by 4.5–6.5° (a vergence of 9–13°)
+    toward the head, so that a head 600 mm in front of the rig and anywhere between the two
+    cameras' axes (:func:`pipeline.demo.head_motion.base_pose` puts it 60 mm right of the left
+    camera's axis) is imaged well inside both pictures, turned by ±10° or moved by ±15 mm.
 
     Parameters
     ----------
@@ -63,8 +68,8 @@ def true_rig(rng: np.random.Generator):
         D = np.array([rng.uniform(-0.25, -0.1), rng.uniform(0.02, 0.12),
                       rng.uniform(-2e-4, 2e-4), rng.uniform(-2e-4, 2e-4), 0.0])
         cams.append((K, D))
-    baseline = rng.uniform(118.0, 122.0)
-    toe_left, toe_right = rng.uniform(1.0, 3.0, size=2) * np.pi / 180.0
+    baseline = rng.uniform(198.0, 202.0)
+    toe_left, toe_right = rng.uniform(4.5, 6.5, size=2) * np.pi / 180.0
     # Rig body frame: x along the baseline, cameras at ±baseline/2, each camera rotated about
     # its y axis toward the centre line (left camera turns right: +angle about y).
     R_left = _rotation_y(toe_left).T            # body -> left camera
