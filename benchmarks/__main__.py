@@ -17,7 +17,7 @@ from pathlib import Path
 
 from benchmarks.common import Row
 
-BENCHMARKS = ("bench_calibration", "bench_demo", "bench_render", "bench_tracking")
+BENCHMARKS = ("bench_demo", "bench_render", "bench_calibration", "bench_tracking", "bench_capture")
 
 
 def main(argv=None) -> int:

@@ -72,5 +72,20 @@ def main() -> None:
     print(f"  {'other':16s} {1e3 * (total - accounted) / args.frames:6.2f} ms per pair")
 
 
+def run(quick: bool = False) -> list:
+    """For `python -m benchmarks`: frame pairs/s of the renderer on one core."""
+    import re
+    import subprocess
+    import sys
+
+    from benchmarks.common import Row
+
+    frames = 60 if quick else 200
+    proc = subprocess.run([sys.executable, __file__, "--frames", str(frames)], check=True,
+                          capture_output=True, text=True)
+    fps = float(re.search(r"([0-9.]+) frame pairs/s", proc.stdout).group(1))
+    return [Row("demo renderer: stereo frame pairs/s (one core)", fps, "pairs/s", ">= 40", fps >= 40)]
+
+
 if __name__ == "__main__":
     main()

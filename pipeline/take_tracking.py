@@ -2,9 +2,10 @@
 
 Consumes a recording folder (FORMATS.md §3); produces, in an output folder (FORMATS.md §4):
 ``NAME.raw.c3d`` (rig frame), ``NAME.c3d`` (head frame, head motion removed), ``NAME.quality.csv``,
-``NAME.head_pose.csv`` (frame, rotation vector, translation mm, fit residual mm) and ``NAME.wav``
+``NAME.head_pose.csv`` (frame, rotation vector, translation mm, fit residual mm), ``NAME.wav``
 (the take's audio: the C3D frames are at k / fps on its clock), where NAME is the take's folder
-name. Stages: detection and labeling of the first frame → NCC tracking → triangulation →
+name, and the 2-D tracks for review (``NAME.tracks2d.npz/.json``, :mod:`pipeline.track_store`).
+Stages: detection and labeling of the first frame → NCC tracking → triangulation →
 head-motion removal (Arun) → resampling onto the audio clock.
 """
 from __future__ import annotations
@@ -89,10 +90,8 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     progress, cancel
         ``progress(fraction, message)``, ``cancel() -> bool``.
     """
-    from pipeline.head_motion import remove_head_motion, write_head_pose_csv
-    from pipeline.resample import resample_nearest, resample_positions
+    from pipeline.track_store import from_track_result, write_tracks
     from pipeline.tracking import track_recording
-    from pipeline.triangulation import triangulate
 
     report = progress or (lambda f, m="": None)
     recording = read_recording(recording_dir)
@@ -107,11 +106,46 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
                               labeling.right_px, layout, cancel=cancel,
                               progress=lambda f, m="": report(0.02 + 0.93 * f, f"{name}: tracking"))
     report(0.95, f"{name}: triangulation")
-    tri = triangulate(calibration, tracked.left_px, tracked.right_px)
+    tracks = from_track_result(tracked, confidence=labeling.confidence,
+                               recording=str(Path(recording.folder).resolve()))
+    result = write_products(recording, tracks, out_dir, calibration=calibration, layout=layout)
+    write_tracks(tracks, Path(out_dir) / name)
+    report(1.0, f"{name}: done")
+    return result
+
+
+def _combined_source(tracks, valid) -> np.ndarray:
+    """(N, M) quality source of a 3-D sample from the two cameras' 2-D sources."""
+    from pipeline.track_store import SOURCES
+
+    names = np.array(SOURCES)[tracks.source]            # (2, N, M)
+    out = np.full(names.shape[1:], "tracked", dtype=object)
+    for label in ("interpolated", "manual"):             # manual wins over interpolated
+        out[(names == label).any(axis=0)] = label
+    out[~valid] = "missing"
+    return out.astype(str)
+
+
+def write_products(recording, tracks, out_dir, *, calibration=None, layout=None) -> TakeTracking:
+    """Triangulate 2-D tracks, remove head motion, resample and write the take's files.
+
+    Used by :func:`track_take` and again after manual corrections (the review tab's export).
+    """
+    from pipeline.head_motion import remove_head_motion, write_head_pose_csv
+    from pipeline.resample import resample_nearest, resample_positions
+    from pipeline.triangulation import triangulate
+
+    calibration = calibration or read_calibration(recording.calibration_path)
+    layout = layout or read_markers(recording.markers_path)
+    name = Path(recording.folder).name
+    if tracks.names != layout.names:
+        raise FacelabError("the tracks' markers differ from the layout's",
+                           path=recording.markers_path)
+    tri = triangulate(calibration, tracks.px[0], tracks.px[1])
     neutral = int(recording.manifest.neutral_frame)
-    if not 0 <= neutral < tracked.n_frames:
-        raise FacelabError(f"is {neutral}, but the take has {tracked.n_frames} frames",
-                           path=recording.folder / "recording.toml", field="neutral_frame")
+    if not 0 <= neutral < tracks.n_frames:
+        raise FacelabError(f"is {neutral}, but the take has {tracks.n_frames} frames",
+                           path=Path(recording.folder) / "recording.toml", field="neutral_frame")
     head = remove_head_motion(tri.positions_mm, layout.rigid_indices, neutral_frame=neutral,
                               layout_neutral_mm=layout.neutral_mm)
     times = recording.frame_times_s
@@ -119,12 +153,13 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     n_out = int(np.floor(recording.n_audio_samples / recording.audio_rate_hz * fps)) + 1
     raw = resample_positions(tri.positions_mm, times, fps=fps, n_frames=n_out)
     stab = resample_positions(head.positions_head_mm, times, fps=fps, n_frames=n_out)
-    score = np.fmin(tracked.score_left, tracked.score_right)
+    valid = np.isfinite(stab.positions_mm).all(axis=2)
+    score = np.fmin(tracks.score[0], tracks.score[1])
+    source = resample_nearest(_combined_source(tracks, np.isfinite(tri.positions_mm).all(axis=2)),
+                              times, fps=fps, n_frames=n_out, fill="missing")
     quality = Quality(score=np.clip(resample_nearest(score, times, fps=fps, n_frames=n_out), 0, 1),
                       reproj_px=resample_nearest(tri.reproj_px, times, fps=fps, n_frames=n_out),
-                      source=np.where(np.isfinite(stab.positions_mm).all(axis=2),
-                                      "tracked", "missing"),
-                      labels=layout.names)
+                      source=np.where(valid, source, "missing"), labels=layout.names)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / name
@@ -134,9 +169,7 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     write_head_pose_csv(stem.with_suffix(".head_pose.csv"), head)
     with atomic_path(stem.with_suffix(".wav")) as tmp:
         shutil.copyfile(recording.audio_path, tmp)
-    report(1.0, f"{name}: done")
-    valid = np.isfinite(stab.positions_mm).all(axis=2)
-    return TakeTracking(name, out, tracked.n_frames, labeling.confidence,
+    return TakeTracking(name, out, tracks.n_frames, tracks.confidence,
                         float(1.0 - valid.mean()), float(np.nanmedian(tri.reproj_px)),
                         float(np.nanmedian(head.residual_mm)))
 

@@ -45,7 +45,7 @@ def test_speech_and_rigid_counts_and_fdp(doc):
     speech = [m for m in doc["marker"] if not m["rigid"]]
     rigid = [m for m in doc["marker"] if m["rigid"]]
     assert len(speech) == 29
-    assert 3 <= len(rigid) <= 5
+    assert 6 <= len(rigid) <= 8
     fdps = [m["fdp"] for m in doc["marker"] if m["fdp"]]
     assert len(set(fdps)) == len(fdps)
     assert REQUIRED_FDP <= {m["fdp"] for m in speech}

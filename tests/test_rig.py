@@ -30,13 +30,22 @@ def test_true_rig_is_plausible(calibration):
         assert D[4] == 0
     assert calibration.K1[0, 0] != calibration.K2[0, 0]
     np.testing.assert_allclose(calibration.R @ calibration.R.T, np.eye(3), atol=1e-12)
-    assert 118 <= np.linalg.norm(calibration.T_mm) <= 122
+    assert 198 <= np.linalg.norm(calibration.T_mm) <= 202
     centre_right = -calibration.R.T @ calibration.T_mm          # in the left camera frame
-    assert centre_right[0] > 115                                  # baseline along +x
-    # Toe-in: the optical axes converge in front of the rig (1–3° each → 2–6° together).
+    assert centre_right[0] > 195                                  # baseline along +x
+    # Toe-in: the optical axes converge in front of the rig (4.5–6.5° each → 9–13° together).
     axis_right = calibration.R.T @ np.array([0.0, 0.0, 1.0])
     vergence = np.degrees(np.arctan2(-axis_right[0], axis_right[2]))
-    assert 2.0 <= vergence <= 6.0
+    assert 9.0 <= vergence <= 13.0
+    # The axes cross in front of the rig, beyond the head (600 mm): solve c_r + s a_r = (0, 0, z).
+    s = -centre_right[0] / axis_right[0]
+    assert 700 < centre_right[2] + s * axis_right[2] < 1500
+    # A head 600 mm away between the cameras is seen by both rays at 15–25°.
+    head = np.array([60.0, 0.0, 600.0])
+    to_left, to_right = -head, centre_right - head
+    meet = np.degrees(np.arccos(to_left @ to_right / np.linalg.norm(to_left)
+                                / np.linalg.norm(to_right)))
+    assert 15.0 <= meet <= 25.0
     other = rig.true_rig(np.random.default_rng(SEED + 7))
     assert not np.allclose(other.K1, calibration.K1)
 

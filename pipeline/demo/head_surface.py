@@ -20,16 +20,17 @@ class Ellipsoid:
 
 
 #: The skull/face ellipsoid and the nose; values are tuned with markers.toml (keep them in step).
-#: The face is 150 mm wide and 220 mm tall; the origin is the centroid of the four rigid markers
-#: (three on the forehead, one on the nose bridge, all on HEAD), so HEAD's z centre is the exact
-#: value that puts their mean z at 0. The eye line is at y = -41 mm, the mouth line at y = -105 mm.
-HEAD = Ellipsoid(centre_mm=(0.0, -51.0, -76.8626216173591), semi_axes_mm=(75.0, 110.0, 95.0))
+#: The face is 150 mm wide and 220 mm tall; the origin is the centroid of the seven rigid markers
+#: (three on the forehead and two on the temples, all on HEAD; one on the nose bridge, on HEAD,
+#: and one on the nasal bone, on NOSE), so the ellipsoids' common z offset is the exact value
+#: that puts their mean z at 0. The eye line is at y = -41 mm, the mouth line at y = -105 mm.
+HEAD = Ellipsoid(centre_mm=(0.0, -51.0, -75.49777824042292), semi_axes_mm=(75.0, 110.0, 95.0))
 #: Nose: tip about 20 mm proud of the face, from below the bridge (y = -38) to the nostrils (-88).
-NOSE = Ellipsoid(centre_mm=(0.0, -63.0, 11.1), semi_axes_mm=(15.0, 25.0, 27.0))
+NOSE = Ellipsoid(centre_mm=(0.0, -63.0, 12.464843376936184), semi_axes_mm=(15.0, 25.0, 27.0))
 #: The muzzle over the teeth: the lips stand a few millimetres in front of the face.
-MOUTH = Ellipsoid(centre_mm=(0.0, -103.0, -18.9), semi_axes_mm=(38.0, 26.0, 32.0))
+MOUTH = Ellipsoid(centre_mm=(0.0, -103.0, -17.535156623063813), semi_axes_mm=(38.0, 26.0, 32.0))
 #: The chin boss, in front of the receding lower face of HEAD.
-CHIN = Ellipsoid(centre_mm=(0.0, -135.0, -18.9), semi_axes_mm=(24.0, 17.0, 20.0))
+CHIN = Ellipsoid(centre_mm=(0.0, -135.0, -17.535156623063813), semi_axes_mm=(24.0, 17.0, 20.0))
 ELLIPSOIDS: tuple[Ellipsoid, ...] = (HEAD, NOSE, MOUTH, CHIN)
 
 
