@@ -104,3 +104,36 @@ def test_face_proportions():
     a, b, c = HEAD.semi_axes_mm
     face = HEAD.centre_mm[2] + c * np.sqrt(1 - ((NOSE.centre_mm[1] - HEAD.centre_mm[1]) / b) ** 2)
     assert 15 <= tip - face <= 25
+
+
+def test_rigid_markers_spread_in_three_dimensions(doc, positions):
+    """Forehead, temples and nasal bone: a wide, deep set, far from coplanar."""
+    rigid = positions[np.array([m["rigid"] for m in doc["marker"]])]
+    spread = np.ptp(rigid, axis=0)
+    assert spread[0] >= 70 and spread[1] >= 70 and spread[2] >= 40      # mm
+    singular = np.linalg.svd(rigid - rigid.mean(axis=0), compute_uv=False)
+    assert singular[-1] / np.sqrt(len(rigid)) >= 15.0                  # rms off the best plane, mm
+
+
+def test_rigid_markers_fix_the_head_rotation(doc, positions):
+    """With 0.1 mm of 3-D noise per coordinate the fitted rotation is off by well under 0.15°.
+
+    The analytic small-noise error of a least-squares rigid fit, ``σ √trace(J⁻¹)`` with
+    ``J = Σ (|r|² I − r rᵀ)``, is checked against scipy's independent fit on noisy copies.
+    """
+    from scipy.spatial.transform import Rotation
+
+    rigid = positions[np.array([m["rigid"] for m in doc["marker"]])]
+    r = rigid - rigid.mean(axis=0)
+    J = sum(v @ v * np.eye(3) - np.outer(v, v) for v in r)
+    sigma = 0.1
+    predicted = np.degrees(sigma * np.sqrt(np.trace(np.linalg.inv(J))))
+    rng = np.random.default_rng(7)
+    angles = []
+    for _ in range(400):
+        noisy = r + rng.normal(0.0, sigma, r.shape)
+        fitted, _ = Rotation.align_vectors(noisy - noisy.mean(axis=0), r)
+        angles.append(fitted.magnitude())
+    measured = np.degrees(np.sqrt(np.mean(np.square(angles))))
+    assert measured == pytest.approx(predicted, rel=0.15)
+    assert predicted <= 0.15

@@ -121,6 +121,26 @@ def test_back_facing_and_nose_hidden_markers_are_not_visible(setup, rng):
         assert facing and not pair.visible[0, far] and pair.visible[0, near]
 
 
+def test_rigid_markers_seen_by_both_cameras_as_the_head_turns(setup, rng):
+    """Head-motion removal needs every rigid marker in both pictures: at the demo's base pose,
+    turned ±10°, and nodding ±6° while moved ±15 mm sideways."""
+    from pipeline.demo.head_motion import base_pose
+
+    calibration, layout, renderer = setup
+    R_base, t_base = base_pose()
+    poses = [((0, 0, 0), (0, 0, 0)), ((0, 10, 0), (0, 0, 0)), ((0, -10, 0), (0, 0, 0)),
+             ((6, 6, 0), (15, 0, 0)), ((-6, -6, 0), (-15, 0, 0)), ((6, -6, 4), (15, 10, 0))]
+    for degrees, shift in poses:
+        R_head = cv2.Rodrigues(np.radians(np.array(degrees, float)))[0] @ R_base
+        pair = renderer.render(R_head, t_base + shift, layout.neutral_mm, rng=rng)
+        hidden = [layout.markers[m].name for m in layout.rigid_indices
+                  if not pair.visible[:, m].all()]
+        assert not hidden, (degrees, shift, hidden)
+        inside = (pair.points_px[:, layout.rigid_indices] > 20).all() and \
+            (pair.points_px[:, layout.rigid_indices] < [620, 460]).all()
+        assert inside
+
+
 def test_occluder_hides_stickers_behind_it(setup, rng):
     calibration, layout, renderer = setup
     neutral = layout.neutral_mm
@@ -156,6 +176,7 @@ def test_right_camera_sees_the_shift_the_baseline_implies(setup, rng):
     measured_disparity = shifts[0] - shifts[1]
     predicted_disparity = predicted[0] - predicted[1]
     assert predicted_disparity > 50            # baseline less the cameras' toe-in
+
     assert measured_disparity == pytest.approx(predicted_disparity, abs=4.0)
     # Triangulating the true image points gives back the rig positions (rig frame = left camera).
     K1, K2 = calibration.K1, calibration.K2
