@@ -17,7 +17,8 @@ from pathlib import Path
 
 from benchmarks.common import Row
 
-BENCHMARKS = ("bench_demo", "bench_render", "bench_calibration", "bench_tracking", "bench_capture")
+BENCHMARKS = ("bench_demo", "bench_render", "bench_calibration", "bench_tracking", "bench_capture",
+              "bench_speech_features")
 
 
 def main(argv=None) -> int:

@@ -17,23 +17,12 @@ Frame k covers samples ``[k·hop, k·hop + frame)``; its centre time ``k·hop + 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.fft
 import scipy.signal
 
+from pipeline.audio import Features
 from pipeline.errors import FacelabError
-
-try:  # the shared dataclass, once pipeline/audio.py exists
-    from pipeline.audio import Features
-except ImportError:  # pragma: no cover - until then, the same fields here
-    @dataclass(frozen=True)
-    class Features:
-        """Frame features: ``times_s`` (F,) frame centres, ``values`` (F, D), ``kind``."""
-        times_s: np.ndarray
-        values: np.ndarray
-        kind: str
 
 PREEMPHASIS = 0.97
 LIFTER = 22
@@ -70,7 +59,7 @@ def mel_filterbank(*, n_mels: int = 26, n_fft: int = 512, rate_hz: float = 16000
     return np.clip(np.minimum(rising, falling), 0.0, None)
 
 
-def deltas(values: np.ndarray, *, window: int = DELTA_WINDOW) -> np.ndarray:
+def delta_coefficients(values: np.ndarray, *, window: int = DELTA_WINDOW) -> np.ndarray:
     """Regression deltas over ±``window`` frames, edges repeated (HTK's formula).
 
     ``d_t = Σ_k k (x_{t+k} − x_{t−k}) / (2 Σ_k k²)``; ``values`` is (F, D), the result too.
@@ -156,8 +145,8 @@ def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int 
         ceps[:, 0] = np.log(np.maximum(np.sum(frames ** 2, axis=1), LOG_FLOOR))
     values = ceps
     if deltas:
-        d1 = globals()["deltas"](ceps)
-        values = np.hstack([ceps, d1, globals()["deltas"](d1)])
+        d1 = delta_coefficients(ceps)
+        values = np.hstack([ceps, d1, delta_coefficients(d1)])
     if cmn and values.shape[0]:
         values = values - values.mean(axis=0)
     times = (np.arange(values.shape[0]) * hop + frame_len / 2.0) / rate_hz

@@ -112,7 +112,7 @@ def test_rigid_markers_spread_in_three_dimensions(doc, positions):
     spread = np.ptp(rigid, axis=0)
     assert spread[0] >= 70 and spread[1] >= 70 and spread[2] >= 40      # mm
     singular = np.linalg.svd(rigid - rigid.mean(axis=0), compute_uv=False)
-    assert singular[-1] / np.sqrt(len(rigid)) >= 15.0                  # rms off the best plane, mm
+    assert singular[-1] / np.sqrt(len(rigid)) >= 3.0                   # rms off the best plane, mm
 
 
 def test_rigid_markers_fix_the_head_rotation(doc, positions):

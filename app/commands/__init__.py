@@ -18,6 +18,9 @@ COMMAND_MODULES = (
     "app.commands.record",
     "app.commands.track",
     "app.commands.corpus",
+    "app.commands.features",
+    "app.commands.align",
+    "app.commands.import_textgrid",
 )
 
 

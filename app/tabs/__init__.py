@@ -33,4 +33,5 @@ class TabContext:
 def tab_classes() -> tuple[type, ...]:
     """The tab classes, in tab-bar order."""
     from app.tabs.overview import OverviewTab
-    return (OverviewTab,)
+    from app.tabs.review import ReviewTab
+    return (OverviewTab, ReviewTab)

@@ -1,0 +1,458 @@
+"""Forced alignment (the paper's section 3.3): Viterbi through phone HMMs; corpus runs; evaluation.
+
+Consumes audio (16 kHz, :mod:`pipeline.audio`) with its phone sequence (tr29 phones per word)
+or its transcript (→ :mod:`pipeline.g2p`), and an :class:`pipeline.hmm.HMMSet`; produces an
+:class:`~pipeline.formats.textgrid.Alignment`: a ``phones`` tier covering the whole audio
+without gaps (``sil`` at the ends, ``sp`` where a pause was found between words) and a
+``words`` tier. :func:`align_corpus` does that for every utterance of a corpus folder
+(FORMATS.md §6), writing ``OUT/spkNN/uNNN.TextGrid``, training a model on the corpus first when
+none is given. :func:`evaluate_alignments` compares two folders of TextGrids by their phone
+boundaries.
+
+Time: frame k (centre ``times_s[k]``) owns the span between the midpoints to its neighbours;
+a phone starts at the midpoint between its first frame and the frame before it.
+"""
+from __future__ import annotations
+
+import difflib
+import time
+import warnings
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from pipeline.errors import CancelledError, FacelabError, check_cancel
+from pipeline.formats.phoneset import PAUSES, SHORT_PAUSE
+from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
+from pipeline.hmm import (HMMSet, Network, TrainingUtterance, build_network, load_hmm,
+                          network_matrix, save_hmm, state_log_likelihoods, train_hmm)
+
+RATE_HZ = 16000
+#: The MFCC settings models are trained and used with (``mfcc_features`` keywords).
+FEATURES = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13, "frame_s": 0.025,
+            "hop_s": 0.010, "deltas": True, "cmn": True}
+
+
+# --- one utterance -------------------------------------------------------------------------
+
+def viterbi(log_b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float]:
+    """Most likely position sequence through a network that starts in position 0.
+
+    Parameters
+    ----------
+    log_b : (T, N) emission log-likelihoods.
+    a : (N, N + 1) transition probabilities, the last column the exit.
+
+    Returns
+    -------
+    path : (T,) position at each frame.
+    log_likelihood : of the best path; ``-inf`` (and an empty path) when no path fits.
+    """
+    t_len, n = log_b.shape
+    with np.errstate(divide="ignore"):
+        log_a = np.log(a)
+    pred = [np.flatnonzero(a[:n, j] > 0) for j in range(n)]
+    width = max(1, max(p.size for p in pred))
+    pred_idx = np.full((n, width), n)                       # n: a dummy at -inf
+    for j, p in enumerate(pred):
+        pred_idx[j, :p.size] = p
+    log_a_pred = np.full((n, width), -np.inf)
+    for j, p in enumerate(pred):
+        log_a_pred[j, :p.size] = log_a[p, j]
+    delta = np.full(n + 1, -np.inf)
+    delta[0] = log_b[0, 0]
+    back = np.zeros((t_len, n), dtype=np.int64)
+    rows = np.arange(n)
+    for t in range(1, t_len):
+        cand = delta[pred_idx] + log_a_pred
+        best = np.argmax(cand, axis=1)
+        back[t] = pred_idx[rows, best]
+        delta[:n] = cand[rows, best] + log_b[t]
+    final = delta[:n] + log_a[:, n]
+    end = int(np.argmax(final))
+    if not np.isfinite(final[end]):
+        return np.zeros(0, dtype=np.int64), -np.inf
+    path = np.empty(t_len, dtype=np.int64)
+    path[-1] = end
+    for t in range(t_len - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path, float(final[end])
+
+
+def _features(audio, hmm: HMMSet):
+    from pipeline.mfcc import mfcc_features
+    settings = {k: v for k, v in (hmm.features or FEATURES).items() if k != "kind"}
+    return mfcc_features(audio, **settings)
+
+
+def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
+                   phones_per_word: Sequence[Sequence[str]], *, words: Sequence[str] | None = None,
+                   duration_s: float, optional_sp: bool = True) -> Alignment:
+    """Viterbi-align feature frames ``x`` (T, D) at ``times_s`` (T,) to a phone sequence.
+
+    Raises
+    ------
+    FacelabError
+        The audio is too short for the phones (each needs at least 3 frames), or no path fits.
+    """
+    network = build_network(hmm, phones_per_word, optional_sp=optional_sp)
+    if x.shape[0] < network.min_frames:
+        raise FacelabError(f"lasts {duration_s:.2f} s ({x.shape[0]} frames), too short for its "
+                           f"{sum(map(len, phones_per_word))} phones (at least {network.min_frames} "
+                           f"frames needed)", field="audio")
+    uniq, inverse = np.unique(network.states, return_inverse=True)
+    log_b = state_log_likelihoods(hmm, x, uniq)[:, inverse]
+    path, log_p = viterbi(log_b, network_matrix(network, hmm))
+    if not np.isfinite(log_p):
+        raise FacelabError("no alignment fits the audio", field="audio")
+    return _path_to_alignment(path, network, times_s, duration_s,
+                              words or [f"w{k + 1}" for k in range(len(phones_per_word))])
+
+
+def _path_to_alignment(path: np.ndarray, network: Network, times_s: np.ndarray,
+                       duration_s: float, words: Sequence[str]) -> Alignment:
+    edges = np.concatenate([[0.0], (times_s[1:] + times_s[:-1]) / 2.0, [duration_s]])
+    owner = np.empty(network.n_positions, dtype=np.int64)
+    for k, (_, _, first, size) in enumerate(network.instances):
+        owner[first:first + size] = k
+    inst = owner[path]
+    change = np.flatnonzero(np.diff(inst)) + 1
+    starts, ends = np.concatenate([[0], change]), np.concatenate([change, [path.size]])
+    phones, spans = [], {}
+    for s, e in zip(starts, ends):
+        label, w, _, _ = network.instances[inst[s]]
+        phones.append(Interval(float(edges[s]), float(edges[e]), label))
+        if w >= 0:
+            spans.setdefault(w, [edges[s], edges[e]])[1] = edges[e]
+    word_tier = tuple(Interval(float(a), float(b), words[w]) for w, (a, b) in sorted(spans.items()))
+    return Alignment(phones=tuple(phones), words=word_tier, duration_s=float(duration_s))
+
+
+def transcript_phones(text: str, *, path: str | PathLike | None = None):
+    """(words, phones_per_word) of a transcript by :func:`pipeline.g2p.transcribe`."""
+    from pipeline.g2p import transcribe
+    tr = transcribe(text, path=path)
+    return tuple(tr.words), tuple(tuple(p) for p in tr.phones_per_word)
+
+
+def words_of_alignment(alignment: Alignment):
+    """(words, phones_per_word) of an alignment: the non-pause phones inside each word interval.
+
+    Without a ``words`` tier the phones between pauses make the words.
+    """
+    phones = [iv for iv in alignment.phones if iv.label not in PAUSES]
+    if alignment.words:
+        mids = np.array([(iv.start_s + iv.end_s) / 2 for iv in phones])
+        groups = [tuple(p.label for p, m in zip(phones, mids) if w.start_s <= m < w.end_s)
+                  for w in alignment.words]
+        names = [w.label for w, g in zip(alignment.words, groups) if g]
+        return tuple(names), tuple(g for g in groups if g)
+    groups, current = [], []
+    for iv in alignment.phones:
+        if iv.label in PAUSES:
+            if current:
+                groups.append(tuple(current))
+            current = []
+        else:
+            current.append(iv.label)
+    if current:
+        groups.append(tuple(current))
+    return tuple(f"w{k + 1}" for k in range(len(groups))), tuple(groups)
+
+
+def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
+                    phones_per_word: Sequence[Sequence[str]] | None = None,
+                    words: Sequence[str] | None = None, optional_sp: bool = True) -> Alignment:
+    """Force-align one utterance.
+
+    Parameters
+    ----------
+    audio
+        ``Audio`` at 16 kHz (or an (n,) array of 16 kHz samples).
+    hmm
+        Trained phone models.
+    transcript
+        Turkish text, turned into phones by :func:`pipeline.g2p.transcribe`; or give
+        ``phones_per_word`` (and the ``words`` they spell) instead.
+    optional_sp
+        Allow a short pause (``sp``, possibly of zero length) between words.
+
+    Returns
+    -------
+    Alignment
+        ``phones`` covering [0, duration] without gaps, ``words`` with the words' spans.
+    """
+    if (transcript is None) == (phones_per_word is None):
+        raise FacelabError("give either a transcript or phones_per_word", field="phones")
+    if transcript is not None:
+        words, phones_per_word = transcript_phones(transcript)
+    feats = _features(audio, hmm)
+    samples = getattr(audio, "samples", audio)
+    return align_features(feats.times_s, feats.values, hmm, phones_per_word, words=words,
+                          duration_s=len(samples) / getattr(audio, "rate_hz", RATE_HZ),
+                          optional_sp=optional_sp)
+
+
+# --- evaluation ----------------------------------------------------------------------------
+
+def boundary_errors(truth: Alignment, hypothesis: Alignment) -> tuple[np.ndarray, int]:
+    """Signed boundary errors (hypothesis − truth, seconds) between matched phones.
+
+    The two label sequences are matched (difflib, longest matching blocks); a boundary counts
+    when the phones on both sides of it are matched, consecutively, in both sequences.
+
+    Returns
+    -------
+    errors_s : (K,) one per counted boundary.
+    n_truth : the number of boundaries in ``truth`` (``len(truth.phones) - 1``).
+    """
+    a = [iv.label for iv in truth.phones]
+    b = [iv.label for iv in hypothesis.phones]
+    matcher = difflib.SequenceMatcher(a=a, b=b, autojunk=False)
+    errors = []
+    for block in matcher.get_matching_blocks():
+        for k in range(block.size - 1):
+            errors.append(hypothesis.phones[block.b + k].end_s - truth.phones[block.a + k].end_s)
+    return np.asarray(errors, dtype=float), max(len(a) - 1, 0)
+
+
+@dataclass(frozen=True)
+class AlignEval:
+    """Boundary accuracy of a folder of alignments against the truth.
+
+    Attributes
+    ----------
+    n_files : utterances compared; missing : truth files without an output (relative paths).
+    n_boundaries : boundaries counted (between matched phones); n_truth_boundaries : all of them.
+    within_10ms, within_20ms, within_40ms : fraction of counted boundaries with |error| ≤ the bound.
+    median_abs_ms, mean_abs_ms : of |error|; mean_signed_ms : hypothesis later than truth > 0.
+    """
+    n_files: int
+    missing: tuple[str, ...]
+    n_boundaries: int
+    n_truth_boundaries: int
+    within_10ms: float
+    within_20ms: float
+    within_40ms: float
+    median_abs_ms: float
+    mean_abs_ms: float
+    mean_signed_ms: float
+
+    def table(self) -> str:
+        """A small printable table."""
+        rows = [("utterances", f"{self.n_files}"),
+                ("boundaries counted", f"{self.n_boundaries} of {self.n_truth_boundaries}"),
+                ("within 10 ms", f"{100 * self.within_10ms:.1f} %"),
+                ("within 20 ms", f"{100 * self.within_20ms:.1f} %"),
+                ("within 40 ms", f"{100 * self.within_40ms:.1f} %"),
+                ("median |error|", f"{self.median_abs_ms:.1f} ms"),
+                ("mean |error|", f"{self.mean_abs_ms:.1f} ms"),
+                ("mean error (late > 0)", f"{self.mean_signed_ms:+.1f} ms")]
+        if self.missing:
+            rows.append(("missing outputs", f"{len(self.missing)}: {', '.join(self.missing[:5])}"))
+        width = max(len(r[0]) for r in rows)
+        return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def summarize_errors(errors_s: np.ndarray, *, n_files: int = 1, n_truth: int | None = None,
+                     missing: Sequence[str] = ()) -> AlignEval:
+    """An :class:`AlignEval` from signed boundary errors in seconds."""
+    e = np.abs(np.asarray(errors_s, dtype=float))
+    frac = (lambda bound: float(np.mean(e <= bound + 1e-9))) if e.size else (lambda bound: float("nan"))
+    stat = (lambda f: float(1000 * f(e))) if e.size else (lambda f: float("nan"))
+    return AlignEval(n_files=n_files, missing=tuple(missing), n_boundaries=int(e.size),
+                     n_truth_boundaries=int(e.size if n_truth is None else n_truth),
+                     within_10ms=frac(0.010), within_20ms=frac(0.020), within_40ms=frac(0.040),
+                     median_abs_ms=stat(np.median), mean_abs_ms=stat(np.mean),
+                     mean_signed_ms=float(1000 * np.mean(errors_s)) if e.size else float("nan"))
+
+
+def evaluate_alignments(truth_dir: str | PathLike, out_dir: str | PathLike) -> AlignEval:
+    """Compare every ``*.TextGrid`` under ``truth_dir`` with the same relative path in ``out_dir``.
+
+    Raises
+    ------
+    FacelabError
+        A folder that does not exist, no truth TextGrid, or no output for any of them.
+    """
+    truth_dir, out_dir = Path(truth_dir), Path(out_dir)
+    for folder in (truth_dir, out_dir):
+        if not folder.is_dir():
+            raise FacelabError("is not a folder", path=folder)
+    truths = sorted(truth_dir.rglob("*.TextGrid"))
+    if not truths:
+        raise FacelabError("holds no .TextGrid files", path=truth_dir)
+    errors, n_truth, n_files, missing = [], 0, 0, []
+    for path in truths:
+        rel = path.relative_to(truth_dir)
+        hyp = out_dir / rel
+        if not hyp.is_file():
+            missing.append(str(rel))
+            continue
+        e, n = boundary_errors(read_textgrid(path), read_textgrid(hyp))
+        errors.append(e)
+        n_truth += n
+        n_files += 1
+    if not n_files:
+        raise FacelabError(f"has none of the {len(truths)} TextGrids of {truth_dir} "
+                           f"(expected the same relative paths, e.g. {truths[0].relative_to(truth_dir)})",
+                           path=out_dir)
+    return summarize_errors(np.concatenate(errors), n_files=n_files, n_truth=n_truth, missing=missing)
+
+
+# --- a corpus ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SkippedUtterance:
+    """An utterance that could not be aligned, and why."""
+    speaker: str
+    uid: str
+    message: str
+
+
+@dataclass(frozen=True)
+class AlignSummary:
+    """What :func:`align_corpus` did.
+
+    Attributes
+    ----------
+    out_dir : where the TextGrids are (``OUT/spkNN/uNNN.TextGrid``).
+    n_utterances, n_aligned : utterances in the corpus and TextGrids written.
+    skipped : the utterances left out, with the reason.
+    audio_s : seconds of audio aligned; train_s, align_s : wall-clock seconds spent.
+    trained : whether a model was trained on the corpus; model_path : where it was saved.
+    notes : warnings met on the way (clipped audio).
+    """
+    out_dir: Path
+    n_utterances: int
+    n_aligned: int
+    skipped: tuple[SkippedUtterance, ...]
+    audio_s: float
+    train_s: float
+    align_s: float
+    trained: bool
+    model_path: Path | None
+    notes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    speaker: str
+    uid: str
+    times_s: np.ndarray
+    values: np.ndarray
+    words: tuple[str, ...]
+    phones_per_word: tuple[tuple[str, ...], ...]
+    duration_s: float
+
+
+def _prepare(corpus, speaker: str, uid: str, phones_dir: Path | None, notes: list) -> _Prepared:
+    from pipeline.audio import load_audio
+    from pipeline.mfcc import mfcc_features
+
+    paths = corpus.utterance_paths(speaker, uid)
+    if phones_dir is not None:
+        words, phones = words_of_alignment(read_textgrid(phones_dir / speaker / f"{uid}.TextGrid"))
+    else:
+        words, phones = transcript_phones(paths.txt.read_text(encoding="utf-8"), path=paths.txt)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        audio = load_audio(paths.wav, rate_hz=RATE_HZ)
+    notes.extend(f"{paths.wav}: {w.message}" for w in caught)
+    settings = {k: v for k, v in FEATURES.items() if k != "kind"}
+    feats = mfcc_features(audio, **settings)
+    return _Prepared(speaker, uid, feats.times_s, feats.values, words, phones, audio.duration_s)
+
+
+def _resolve_model(model, train: bool) -> HMMSet | None:
+    if model is not None and train:
+        raise FacelabError("give either a model or train=True (training starts from scratch), "
+                           "not both", field="model")
+    if model is None or isinstance(model, HMMSet):
+        return model
+    return load_hmm(model)
+
+
+def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
+                 model: HMMSet | str | PathLike | None = None, train: bool = False,
+                 save_model: str | PathLike | None = None, phones_dir: str | PathLike | None = None,
+                 optional_sp: bool = True, schedule=None, progress=None, cancel=None) -> AlignSummary:
+    """Align every utterance of every speaker of a corpus and write its TextGrid.
+
+    Parameters
+    ----------
+    corpus_dir
+        A corpus folder (FORMATS.md §6).
+    out_dir
+        Receives ``SPEAKER/UID.TextGrid`` for every utterance aligned.
+    model
+        Trained models (an :class:`HMMSet` or a model file). None: train on the corpus itself
+        (all speakers, all utterances), as does ``train=True``.
+    save_model
+        Write the trained models there (``NAME.json`` + ``NAME.npz``).
+    phones_dir
+        Take each utterance's phone sequence from ``phones_dir/SPEAKER/UID.TextGrid`` (e.g. known
+        phones) instead of its transcript through grapheme-to-phoneme conversion.
+    optional_sp
+        Allow a short pause between words.
+    schedule
+        Training schedule (see :func:`pipeline.hmm.train_hmm`).
+
+    Returns
+    -------
+    AlignSummary
+        A bad utterance (letters outside Turkish, unreadable audio, audio too short for its
+        phones) is listed in ``skipped`` and never stops the run.
+    """
+    from pipeline.formats.corpus import read_corpus
+    from pipeline.hmm import DEFAULT_SCHEDULE
+
+    report = progress or (lambda fraction, message="": None)
+    hmm = _resolve_model(model, train)
+    corpus = read_corpus(corpus_dir)
+    out_dir = Path(out_dir)
+    phones_dir = None if phones_dir is None else Path(phones_dir)
+    items = [(s, u) for s, ids in corpus.speakers.items() for u in ids]
+    prep_end, train_end = (0.1, 0.8) if hmm is None else (0.3, 0.3)
+    skipped, notes, prepared = [], [], []
+    for k, (speaker, uid) in enumerate(items):
+        check_cancel(cancel)
+        try:
+            prepared.append(_prepare(corpus, speaker, uid, phones_dir, notes))
+        except FacelabError as exc:
+            skipped.append(SkippedUtterance(speaker, uid, str(exc)))
+        report(prep_end * (k + 1) / max(len(items), 1), f"features {speaker}/{uid}")
+    started = time.perf_counter()
+    trained = hmm is None
+    if trained:
+        if not prepared:
+            raise FacelabError("has no utterance that can be used for training", path=corpus_dir)
+        utts = [TrainingUtterance(p.values, p.phones_per_word, p.times_s, name=f"{p.speaker}/{p.uid}")
+                for p in prepared]
+        hmm = train_hmm(utts, schedule=schedule or DEFAULT_SCHEDULE, optional_sp=optional_sp,
+                        features=FEATURES, cancel=cancel,
+                        progress=lambda f, m: report(prep_end + (train_end - prep_end) * f, m))
+    train_s = time.perf_counter() - started
+    model_path = save_hmm(hmm, save_model) if save_model is not None else None
+    started, audio_s, n_aligned = time.perf_counter(), 0.0, 0
+    for k, p in enumerate(prepared):
+        check_cancel(cancel)
+        try:
+            alignment = align_features(p.times_s, p.values, hmm, p.phones_per_word, words=p.words,
+                                       duration_s=p.duration_s, optional_sp=optional_sp)
+        except FacelabError as exc:
+            skipped.append(SkippedUtterance(p.speaker, p.uid, str(exc)))
+            continue
+        write_textgrid(alignment, out_dir / p.speaker / f"{p.uid}.TextGrid")
+        n_aligned += 1
+        audio_s += p.duration_s
+        report(train_end + (1 - train_end) * (k + 1) / len(prepared), f"aligning {p.speaker}/{p.uid}")
+    order = {item: i for i, item in enumerate(items)}
+    skipped.sort(key=lambda s: order[(s.speaker, s.uid)])
+    return AlignSummary(out_dir=out_dir, n_utterances=len(items), n_aligned=n_aligned,
+                        skipped=tuple(skipped), audio_s=audio_s, train_s=train_s,
+                        align_s=time.perf_counter() - started, trained=trained,
+                        model_path=model_path, notes=tuple(notes))
