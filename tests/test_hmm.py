@@ -108,7 +108,7 @@ def _synthetic_utterances(rng, n: int = 12):
     centres = {m: rng.normal(0, 4, (3, 3)) for m in phones + ["sil"]}
     utts, truth = [], []
     for _ in range(n):
-        words = [tuple(rng.choice(phones, rng.integers(2, 4))) for _ in range(2)]
+        words = [tuple(str(p) for p in rng.choice(phones, rng.integers(2, 4))) for _ in range(2)]
         seq = ["sil"] + list(words[0]) + list(words[1]) + ["sil"]
         frames, bounds = [], []
         for label in seq:
@@ -127,13 +127,14 @@ def test_training_raises_the_likelihood_and_recovers_the_segmentation(rng):
     passes = [p["log_likelihood_per_frame"] for p in hmm.report["passes"]]
     assert all(b >= a - 1e-6 for a, b in zip(passes[:3], passes[1:4]))   # EM at one mixture
     assert passes[-1] > passes[0] and hmm.n_mixtures == 2
-    hits = []
+    errors = []
     for u, bounds in zip(utts, truth):
         al = align_features(u.times_s, u.features, hmm, u.phones_per_word, duration_s=u.times_s[-1] + 0.005,
                             optional_sp=False)
-        ends = [round(iv.end_s * 100) for iv in al.phones[:-1]]
-        hits.append(ends == bounds)
-    assert np.mean(hits) >= 0.9
+        assert [iv.label for iv in al.phones] == ["sil", *sum(u.phones_per_word, ()), "sil"]
+        errors += [round(iv.end_s * 100) - b for iv, b in zip(al.phones[:-1], bounds)]
+    errors = np.abs(errors)
+    assert np.mean(errors == 0) >= 0.9 and np.mean(errors <= 1) >= 0.95
 
 
 def test_model_file_round_trips_and_refuses_another_version(tmp_path, tiny_hmm):

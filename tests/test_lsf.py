@@ -299,3 +299,4 @@ def test_features_command_mfcc(tmp_path, speech, capsys):
     header, table = read_csv(out)
     assert header[0] == "t_s" and header[1] == "mfcc1"
     assert table.shape[1] == len(header) and np.all(np.isfinite(table))
+    np.testing.assert_allclose(np.diff(table[:, 0]), 0.010, atol=1e-9)

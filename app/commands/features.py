@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,8 @@ def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
         return extractor(audio)
     if not fps > 0:
         raise FacelabError(f"--fps must be positive, got {fps!r}")
+    if "frame_times_s" not in inspect.signature(extractor).parameters:
+        raise FacelabError(f"--fps is not available for --kind {kind} (frames every 10 ms only)")
     times = np.arange(int(np.floor(audio.duration_s * fps)) + 1) / fps
     return extractor(audio, frame_times_s=times)
 

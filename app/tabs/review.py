@@ -110,6 +110,7 @@ class ReviewTab(QWidget):
         top.setStretchFactor(0, 4)
         top.setStretchFactor(1, 1)
         self.timeline = Timeline(self)
+        self.timeline.setMinimumHeight(200)
         self.timeline.frameSelected.connect(self.show_frame)
         body = QSplitter(Qt.Orientation.Vertical, self)
         body.addWidget(top)
