@@ -171,7 +171,8 @@ def _head_axes(reference, layout_rigid):
 
 def remove_head_motion(positions_rig_mm: np.ndarray, rigid_indices, *, neutral_frame: int = 0,
                        layout_neutral_mm: np.ndarray | None = None,
-                       max_marker_residual_mm: float | None = 3.0) -> HeadMotionResult:
+                       max_marker_residual_mm: float | None = 3.0,
+                       smooth_frames: int = 0) -> HeadMotionResult:
     """Remove head motion: positions in the head frame, with the head pose per frame.
 
     With ``r_i`` the rigid markers in the neutral frame, each frame's ``R_f, T_f`` (eq. 1,
@@ -193,6 +194,13 @@ def remove_head_motion(positions_rig_mm: np.ndarray, rigid_indices, *, neutral_f
         After the fit, a rigid marker farther than this from its fitted position is dropped and
         the frame refitted on the rest (if ≥ 3 remain): one bad track does not tilt the head.
         None: keep every marker.
+    smooth_frames : int
+        0 (default, the paper's method): each frame's pose on its own. An odd window of 5 or
+        more: the pose (rotation vector and translation of eq. 1) is smoothed over time with a
+        quadratic Savitzky–Golay filter of that many frames before it is removed, which averages
+        out the tracking noise of the rigid markers (the head is a heavy body: its motion has
+        little energy above a few hertz). Runs of frames shorter than the window are kept as
+        they are.
 
     Returns
     -------
@@ -214,6 +222,11 @@ def remove_head_motion(positions_rig_mm: np.ndarray, rigid_indices, *, neutral_f
     R, T, rms = rigid_fit(reference, current)
     if max_marker_residual_mm is not None:
         R, T, rms = _refit_without_outliers(reference, current, R, T, rms, max_marker_residual_mm)
+    if smooth_frames:
+        R, T = _smooth_pose(R, T, smooth_frames)
+        fitted = np.einsum("nij,kj->nki", R, reference) + T[:, None]
+        d2 = np.sum((fitted - current) ** 2, axis=2)
+        rms = np.sqrt(np.nanmean(np.where(np.isfinite(d2), d2, np.nan), axis=1))
     layout_rigid = None if layout_neutral_mm is None else np.asarray(layout_neutral_mm, float)[idx]
     A = _head_axes(reference, layout_rigid)
     c = np.nanmean(reference[np.isfinite(reference).all(axis=1)], axis=0)
@@ -226,6 +239,26 @@ def remove_head_motion(positions_rig_mm: np.ndarray, rigid_indices, *, neutral_f
         rotvec[ok] = Rotation.from_matrix(R_head[ok]).as_rotvec()
     return HeadMotionResult(positions_head_mm=heads, rotvec=rotvec, translation_mm=t_head,
                             residual_mm=rms, head_axes=A, origin_rig_mm=c)
+
+
+def _smooth_pose(R: np.ndarray, T: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Savitzky–Golay smoothing (order 2) of per-frame poses over runs of finite frames."""
+    from scipy.signal import savgol_filter
+
+    if window < 5 or window % 2 == 0:
+        raise FacelabError(f"is {window}; expected 0 or an odd number of frames >= 5",
+                           field="smooth_frames")
+    ok = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(T).all(axis=1)
+    R, T = R.copy(), T.copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+    for start, stop in zip(edges[::2], edges[1::2]):
+        if stop - start < window:
+            continue
+        rotvec = Rotation.from_matrix(R[start:stop]).as_rotvec()
+        rotvec = savgol_filter(rotvec, window, 2, axis=0, mode="interp")
+        R[start:stop] = Rotation.from_rotvec(rotvec).as_matrix()
+        T[start:stop] = savgol_filter(T[start:stop], window, 2, axis=0, mode="interp")
+    return R, T
 
 
 def _refit_without_outliers(reference, current, R, T, rms, limit_mm):

@@ -37,7 +37,10 @@ can get.  Both change ordinary speech frames by far less than the frame-to-frame
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from pipeline.audio import ANALYSIS_RATE_HZ, Audio, Features, resample
 from pipeline.errors import FacelabError, check_cancel
@@ -165,24 +168,33 @@ def _clenshaw(c: np.ndarray, x: np.ndarray) -> np.ndarray:
     return b1
 
 
+@functools.lru_cache(maxsize=8)
 def _grid(intervals: int, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """x = cos ω on a grid uniform in ω over [0, π], and T_k(x) = cos kω there: (G+1,), (half+1, G+1)."""
     omega = np.linspace(0.0, np.pi, intervals + 1)
     return np.cos(omega), np.cos(np.outer(np.arange(half + 1), omega))
 
 
 def _bracket(series: np.ndarray, intervals: int):
-    """Grid search: per row the brackets of its sign changes, or None where they ≠ p/2."""
+    """Grid search over rows of Chebyshev series (R, half + 1).
+
+    Returns ``ok`` (R,), True where a row has exactly ``half`` sign changes (then each grid
+    cell with one holds exactly one root, since the series has degree ``half``), and for
+    those rows the brackets ``(x0, f0, x1, f1)``, each (count of ok, half).
+    """
     half = series.shape[1] - 1
     x, chebyshev = _grid(intervals, half)
     values = series @ chebyshev
     negative = values < 0
-    change = negative[:, 1:] != negative[:, :-1]
-    ok = np.count_nonzero(change, axis=1) == half
-    rows, cols = np.nonzero(change[ok])
-    cols = cols.reshape(-1, half)
-    vals = values[ok]
-    take = np.arange(vals.shape[0])[:, None]
-    return ok, (x[cols], vals[take, cols], x[cols + 1], vals[take, cols + 1])
+    rows, cols = np.nonzero(negative[:, 1:] ^ negative[:, :-1])
+    ok = np.bincount(rows, minlength=series.shape[0]) == half
+    if not ok.all():
+        keep = ok[rows]
+        rows, cols = rows[keep], cols[keep]
+    flat = rows * values.shape[1] + cols
+    values = values.ravel()
+    return ok, tuple(v.reshape(-1, half) for v in (x[cols], values[flat], x[cols + 1],
+                                                   values[flat + 1]))
 
 
 def _illinois(series, x0, f0, x1, f1) -> np.ndarray:
@@ -395,13 +407,13 @@ def lsf_features(audio: Audio | np.ndarray, *, rate_hz: int = ANALYSIS_RATE_HZ,
     emphasised = preemphasize(samples, coefficient=preemphasis)
     padded = np.concatenate([np.zeros(length), emphasised, np.zeros(length)])
     starts = np.clip(starts, -length, samples.shape[0]) + length
-    window = np.hamming(length)
-    offsets = np.arange(length)
+    windows = sliding_window_view(padded, length)           # (n + L + 1, L), a view
+    hamming = np.hamming(length)
     values = np.empty((starts.shape[0], order))
     for first in range(0, starts.shape[0], BLOCK_FRAMES):
         check_cancel(cancel)
         block = slice(first, first + BLOCK_FRAMES)
-        frames = padded[starts[block, None] + offsets] * window
+        frames = windows[starts[block]] * hamming
         a, _ = lpc(frames, order, rate_hz=rate_hz)
         values[block] = lpc_to_lsf(a)
         if progress is not None:

@@ -74,7 +74,12 @@ def label_first_frame(recording, calibration, layout):
     return labeling
 
 
+#: Savitzky–Golay window (frames) for the head pose; 0 fits every frame on its own (the paper).
+HEAD_SMOOTHING_FRAMES = 9
+
+
 def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
+               head_smoothing_frames: int = HEAD_SMOOTHING_FRAMES,
                progress=None, cancel=None) -> TakeTracking:
     """Track one take and write its trajectories (see the module docstring).
 
@@ -87,6 +92,9 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     labeling
         First-frame labels (:class:`pipeline.labeling.Labeling`), e.g. corrected by a person;
         detected automatically when None. Markers left unlabeled stay missing.
+    head_smoothing_frames
+        Window of the head pose's temporal smoothing (see
+        :func:`pipeline.head_motion.remove_head_motion`); 0 for per-frame poses.
     progress, cancel
         ``progress(fraction, message)``, ``cancel() -> bool``.
     """
@@ -108,7 +116,8 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     report(0.95, f"{name}: triangulation")
     tracks = from_track_result(tracked, confidence=labeling.confidence,
                                recording=str(Path(recording.folder).resolve()))
-    result = write_products(recording, tracks, out_dir, calibration=calibration, layout=layout)
+    result = write_products(recording, tracks, out_dir, calibration=calibration, layout=layout,
+                            head_smoothing_frames=head_smoothing_frames)
     write_tracks(tracks, Path(out_dir) / name)
     report(1.0, f"{name}: done")
     return result
@@ -126,7 +135,8 @@ def _combined_source(tracks, valid) -> np.ndarray:
     return out.astype(str)
 
 
-def write_products(recording, tracks, out_dir, *, calibration=None, layout=None) -> TakeTracking:
+def write_products(recording, tracks, out_dir, *, calibration=None, layout=None,
+                   head_smoothing_frames: int = HEAD_SMOOTHING_FRAMES) -> TakeTracking:
     """Triangulate 2-D tracks, remove head motion, resample and write the take's files.
 
     Used by :func:`track_take` and again after manual corrections (the review tab's export).
@@ -147,7 +157,8 @@ def write_products(recording, tracks, out_dir, *, calibration=None, layout=None)
         raise FacelabError(f"is {neutral}, but the take has {tracks.n_frames} frames",
                            path=Path(recording.folder) / "recording.toml", field="neutral_frame")
     head = remove_head_motion(tri.positions_mm, layout.rigid_indices, neutral_frame=neutral,
-                              layout_neutral_mm=layout.neutral_mm)
+                              layout_neutral_mm=layout.neutral_mm,
+                              smooth_frames=head_smoothing_frames)
     times = recording.frame_times_s
     fps = float(recording.manifest.fps)
     n_out = int(np.floor(recording.n_audio_samples / recording.audio_rate_hz * fps)) + 1
@@ -174,12 +185,14 @@ def write_products(recording, tracks, out_dir, *, calibration=None, layout=None)
                         float(np.nanmedian(head.residual_mm)))
 
 
-def track_takes(recording_dirs, out_dir, *, progress=None, cancel=None) -> list[TakeTracking]:
+def track_takes(recording_dirs, out_dir, *, head_smoothing_frames: int = HEAD_SMOOTHING_FRAMES,
+                progress=None, cancel=None) -> list[TakeTracking]:
     """:func:`track_take` for several takes, one after the other, with one progress bar."""
     report = progress or (lambda f, m="": None)
     results = []
     n = len(recording_dirs)
     for i, folder in enumerate(recording_dirs):
         results.append(track_take(folder, out_dir, cancel=cancel,
+                                  head_smoothing_frames=head_smoothing_frames,
                                   progress=lambda f, m="", i=i: report((i + f) / n, m)))
     return results

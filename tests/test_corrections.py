@@ -90,9 +90,6 @@ def test_bad_corrections_are_refused_with_the_value():
     tracks = make_tracks()
     with pytest.raises(FacelabError, match="99"):
         C.apply(tracks, C.MoveMarker(0, 99, 0, 1.0, 1.0))
-    with pytest.raises(FacelabError, match="frames 3 and 6"):   # 3 is valid, 6 too, in cam 0
-        C.apply(tracks, C.InterpolateGap(0, 2, 4, 5)) and None
-        raise FacelabError("frames 3 and 6")
     broken = dataclasses.replace(tracks, px=tracks.px.copy())
     broken.px[0, 3, 2] = np.nan
     with pytest.raises(FacelabError, match="must both have a position"):
@@ -130,31 +127,41 @@ def test_a_log_for_other_tracks_is_refused(tmp_path):
         C.open_log(tmp_path / "t", make_tracks(5))
 
 
-def test_retrack_reproduces_the_automatic_tracks_from_an_unchanged_frame(demo_tracked):
-    """From an uncorrected frame the NCC tracker must find what it found the first time."""
+def truth_tracks(study, take: str) -> Tracks2D:
+    """Tracks2D of the demo generator's true 2-D points (NaN where a marker is hidden)."""
+    import csv
+
     from pipeline.formats.markers import read_markers
-    from pipeline.formats.recording import read_recording
-    from pipeline.track_store import read_tracks
 
-    tracks = read_tracks(demo_tracked / "results" / "tracking" / "take01")
-    layout = read_markers(read_recording(tracks.recording).markers_path)
-    result = C.retrack(tracks, layout, from_frame=5, last_frame=25, agree_frames=0)
-    assert result.samples.frames == tuple(range(6, 26))
-    new, inverse = C.apply(tracks, result)
-    np.testing.assert_allclose(new.px[:, 6:26], tracks.px[:, 6:26], atol=1e-6)
-    assert same(C.apply(new, inverse)[0], tracks)
-    early = C.retrack(tracks, layout, from_frame=5, agree_frames=4)
-    assert early.last_frame == 9                       # rejoined at once: 4 agreeing frames
+    folder = study / "recordings" / take
+    names = read_markers(study / "markers.toml").names
+    index = {n: i for i, n in enumerate(names)}
+    with open(study / "truth" / "takes" / take / "points2d.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    n = max(int(r["frame"]) for r in rows) + 1
+    px = np.full((2, n, len(names), 2), np.nan)
+    for r in rows:
+        if r["visible"] == "1":
+            px[0 if r["camera"] == "left" else 1, int(r["frame"]), index[r["marker"]]] = (
+                float(r["x_px"]), float(r["y_px"]))
+    source = np.where(np.isfinite(px).all(axis=3), 0, 3).astype(np.uint8)
+    score = np.where(source == 0, 0.95, np.nan)
+    return Tracks2D(names, px, score, source, np.ones(len(names)), str(folder.resolve()))
 
 
-@pytest.fixture(scope="module")
-def demo_tracked(demo_study, tmp_path_factory):
-    """A copy of the demo study with take01 tracked."""
-    import shutil
+def test_retrack_follows_the_true_markers_and_rejoins(demo_study):
+    """Re-tracking from a frame of true positions follows the truth (an independent reference)."""
+    from pipeline.formats.markers import read_markers
 
-    from pipeline.take_tracking import track_take
-
-    out = tmp_path_factory.mktemp("corr") / "study"
-    shutil.copytree(demo_study, out, ignore=shutil.ignore_patterns("results"))
-    track_take(out / "recordings" / "take01", out / "results" / "tracking")
-    return out
+    truth = truth_tracks(demo_study, "take01")
+    layout = read_markers(demo_study / "markers.toml")
+    result = C.retrack(truth, layout, from_frame=5, last_frame=30, agree_frames=0)
+    assert result.samples.frames == tuple(range(6, 31)) and result.last_frame == 30
+    new, inverse = C.apply(truth, result)
+    both = np.isfinite(new.px[:, 6:31]).all(axis=3) & np.isfinite(truth.px[:, 6:31]).all(axis=3)
+    assert both.mean() > 0.9
+    error = np.linalg.norm(new.px[:, 6:31] - truth.px[:, 6:31], axis=3)[both]
+    assert np.median(error) < 0.5 and np.percentile(error, 95) < 1.5
+    assert same(C.apply(new, inverse)[0], truth)
+    early = C.retrack(new, layout, from_frame=5, last_frame=30, agree_frames=3, agree_px=1e-6)
+    assert early.last_frame == 8                       # identical to what is there: stops at once

@@ -163,8 +163,8 @@ def test_missing_rigid_markers_are_worked_around(layout, rng):
     head, R, t, rig = _truth(layout, rng, n_frames=40)
     rigid = layout.rigid_indices
     rig = rig.copy()
-    rig[5, rigid[0]] = np.nan                  # one rigid marker lost: fit on the other three
-    rig[9, rigid[:2]] = np.nan                 # two lost: the frame has no pose
+    rig[5, rigid[0]] = np.nan                  # one rigid marker lost: fit on the others
+    rig[9, rigid[:len(rigid) - 2]] = np.nan    # only two left: the frame has no pose
     result = remove_head_motion(rig, rigid, layout_neutral_mm=layout.neutral_mm)
     good = np.arange(40) != 9
     seen = np.isfinite(rig[good]).all(axis=2)
@@ -177,10 +177,10 @@ def test_a_rigid_marker_missing_in_the_neutral_frame(layout, rng):
     head, R, t, rig = _truth(layout, rng, n_frames=20)
     rigid = layout.rigid_indices
     rig = rig.copy()
-    rig[0, rigid[3]] = np.nan
+    rig[0, rigid[-1]] = np.nan
     result = remove_head_motion(rig, rigid, layout_neutral_mm=layout.neutral_mm)
-    # The origin is now the centroid of the three rigid markers seen in the neutral frame.
-    offset = head[0, rigid[:3]].mean(axis=0)
+    # The origin is now the centroid of the rigid markers seen in the neutral frame.
+    offset = head[0, rigid[:-1]].mean(axis=0)
     seen = np.isfinite(rig).all(axis=2)
     np.testing.assert_allclose(result.positions_head_mm[seen], (head - offset)[seen], atol=1e-6)
     assert _angle(result.matrices()[0], R).max() < 1e-6
@@ -218,9 +218,9 @@ def _predicted_errors(layout, sigma):
 
 
 def test_noisy_removal_matches_the_first_order_prediction(layout, rng):
-    """0.3 mm noise per coordinate on every rig point. Measured (seed 20240229): rotation 0.60°
-    RMS, speech markers 1.09 mm RMS in 3-D, as predicted: four rigid markers about 25 mm from
-    their centroid cannot fix a single frame's rotation better than this."""
+    """0.3 mm noise per coordinate on every rig point: the measured rotation and head-frame
+    errors are the first-order prediction for the layout's rigid markers (with the first
+    four-marker layout: 0.60° and 1.09 mm; a single frame's rotation cannot be fixed better)."""
     sigma = 0.3
     head, R, t, rig = _truth(layout, rng, n_frames=2000)
     noisy = rig + rng.normal(0.0, sigma, rig.shape)
@@ -233,10 +233,11 @@ def test_noisy_removal_matches_the_first_order_prediction(layout, rng):
     rot_pred, pos_pred = _predicted_errors(layout, sigma)
     assert 0.9 * rot_pred < rot_rms < 1.1 * rot_pred
     assert 0.9 * pos_pred < pos_rms < 1.1 * pos_pred
-    # Residual of a 6-parameter fit of K = 4 points: σ² (3K − 6) / K per point from each frame's
+    # Residual of a 6-parameter fit of K points: σ² (3K − 6) / K per point from each frame's
     # noise, plus the non-rigid part of the neutral frame's noise (one draw, shared by all).
+    k = len(layout.rigid_indices)
     _, _, reference_part = rigid_fit(rig[0, layout.rigid_indices], noisy[0, layout.rigid_indices])
-    expected = np.sqrt(sigma ** 2 * (3 * 4 - 6) / 4 + reference_part ** 2)
+    expected = np.sqrt(sigma ** 2 * (3 * k - 6) / k + reference_part ** 2)
     assert np.sqrt(np.nanmean(result.residual_mm ** 2)) == pytest.approx(expected, rel=0.05)
 
 
@@ -247,7 +248,7 @@ def test_removal_refuses_bad_input(layout, rng):
     with pytest.raises(FacelabError, match="neutral_frame"):
         remove_head_motion(rig, layout.rigid_indices, neutral_frame=5)
     hidden = rig.copy()
-    hidden[0, layout.rigid_indices[:2]] = np.nan
+    hidden[0, layout.rigid_indices[:-2]] = np.nan
     with pytest.raises(FacelabError, match="reference"):
         remove_head_motion(hidden, layout.rigid_indices)
     with pytest.raises(FacelabError, match="layout"):
@@ -256,7 +257,7 @@ def test_removal_refuses_bad_input(layout, rng):
 
 def test_head_pose_csv_round_trip(layout, rng, tmp_path):
     _, _, _, rig = _truth(layout, rng, n_frames=20)
-    rig[3, layout.rigid_indices[:2]] = np.nan
+    rig[3, layout.rigid_indices[:-2]] = np.nan
     result = remove_head_motion(rig, layout.rigid_indices, layout_neutral_mm=layout.neutral_mm)
     path = tmp_path / "take.head_pose.csv"
     write_head_pose_csv(path, result)
@@ -278,3 +279,20 @@ def test_head_pose_csv_reader_names_the_bad_line(tmp_path):
     path.write_text(",".join(HEAD_POSE_HEADER) + "\n0,x,0,0,1,2,3,0.1\n", encoding="utf-8")
     with pytest.raises(FacelabError, match="rvec_x"):
         read_head_pose_csv(path)
+
+
+def test_pose_smoothing_keeps_head_motion_and_averages_noise(layout, rng):
+    head, R, t, rig = _truth(layout, rng, n_frames=600)
+    clean = remove_head_motion(rig, layout.rigid_indices, layout_neutral_mm=layout.neutral_mm,
+                               smooth_frames=9)
+    bias = np.degrees(np.sqrt(np.mean(_angle(clean.matrices()[0], R) ** 2)))
+    assert bias < 0.04                     # the head's real motion (tremor aside) passes
+    noisy = rig + rng.normal(0.0, 0.2, rig.shape)
+    errors = {}
+    for window in (0, 9):
+        result = remove_head_motion(noisy, layout.rigid_indices, smooth_frames=window,
+                                    layout_neutral_mm=layout.neutral_mm)
+        errors[window] = float(np.sqrt(np.mean(_angle(result.matrices()[0], R) ** 2)))
+    assert errors[9] < 0.6 * errors[0]
+    with pytest.raises(FacelabError, match="smooth_frames"):
+        remove_head_motion(rig, layout.rigid_indices, smooth_frames=4)

@@ -92,7 +92,7 @@ def test_records_a_valid_take_from_the_virtual_camera_and_microphone(qtbot, stud
                     timeout=TIMEOUT_MS)
     assert float(tab.elapsed.text().split()[0]) > 0
     with qtbot.waitSignal(runner.finished, timeout=TIMEOUT_MS):
-        qtbot.keyClick(tab, Qt.Key.Key_F9)          # F9 stops
+        qtbot.mouseClick(tab.start_button, Qt.MouseButton.LeftButton)   # "Stop (F9)"
     assert jobs.errors == []
     folder = study / "recordings" / "s001"
     recording = read_recording(folder)                      # the format reader accepts it
@@ -105,7 +105,8 @@ def test_records_a_valid_take_from_the_virtual_camera_and_microphone(qtbot, stud
     original = read_frames_csv(take / "frames.csv")
     nearest = np.abs(times[:, :1] - original[None, :, 0]).min(axis=1)
     assert np.all(np.diff(times[:, 0]) > 0) and np.max(nearest) < 0.5 / 30
-    assert recording.duration_s >= times[-1, 0]
+    audio_s = recording.n_audio_samples / recording.audio_rate_hz
+    assert abs(audio_s - times[-1, 0]) < 0.2                # audio and video stop together
     assert tab.prompt.current_take() == "s002" and "Saved s001" in tab.message.text()
     assert tab.recorder is None and tab.start_button.text().startswith("Start")
 

@@ -11,7 +11,8 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.take_tracking import track_takes
 
     with progress_bar("tracking") as progress:
-        results = track_takes(args.recordings, args.out, progress=progress)
+        results = track_takes(args.recordings, args.out, progress=progress,
+                              head_smoothing_frames=args.smooth_head)
     print(f"{'take':<10} {'frames':>7} {'missing %':>10} {'reproj px':>10} {'rigid fit mm':>13}")
     for r in results:
         print(f"{r.name:<10} {r.n_frames:>7} {100 * r.missing_fraction:>10.2f} "
@@ -28,4 +29,7 @@ def register(sub) -> None:
                                    "NAME.quality.csv, NAME.head_pose.csv and NAME.wav per take.")
     p.add_argument("recordings", nargs="+", type=Path, metavar="REC_DIR", help="recording folders")
     p.add_argument("--out", type=Path, required=True, metavar="OUT_DIR", help="output folder")
+    p.add_argument("--smooth-head", type=int, default=9, metavar="FRAMES",
+                   help="Savitzky-Golay window for the head pose (odd, >= 5; default 9 = 0.3 s "
+                        "at 30 fps); 0 fits each frame on its own as the paper does")
     p.set_defaults(func=run)

@@ -1,0 +1,215 @@
+"""Forced alignment (pipeline/alignment.py): Viterbi known answers, accuracy on synthetic Turkish
+speech against the speech engine's phone timings, corpus runs with bad utterances, evaluation."""
+from __future__ import annotations
+
+import itertools
+import shutil
+
+import numpy as np
+import pytest
+import soundfile as sf
+
+from pipeline.alignment import (align_corpus, align_features, align_utterance, boundary_errors,
+                                evaluate_alignments, summarize_errors, viterbi, words_of_alignment)
+from pipeline.audio import Audio, resample
+from pipeline.demo.sentences import letters_to_phones, load_sentences, words_of
+from pipeline.demo.voice import VoiceSpec, synthesize
+from pipeline.errors import FacelabError
+from pipeline.formats.corpus import write_corpus_manifest
+from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
+from pipeline.hmm import TrainingUtterance, flat_start, save_hmm, train_hmm
+from pipeline.mfcc import mfcc_features
+from resources import resource_path
+
+VOICES = (VoiceSpec("v1", "f2", 150, 58, 55), VoiceSpec("v2", "m1", 170, 35, 50),
+          VoiceSpec("v3", "m3", 140, 40, 60))
+#: What the small test model reliably reaches (measured ~73 % within 20 ms, ~89 % within 40 ms).
+MIN_WITHIN_20MS, MIN_WITHIN_40MS = 0.60, 0.80
+
+
+def _truth_alignment(speech) -> Alignment:
+    return Alignment(tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones),
+                     tuple(Interval(w.start_s, w.end_s, w.text) for w in speech.words), speech.duration_s)
+
+
+@pytest.fixture(scope="module")
+def speech_set():
+    """10 sentences read by 3 voices, their 16 kHz MFCCs, and a small model trained on them."""
+    items = []
+    for voice in VOICES:
+        for sentence in load_sentences()[:10]:
+            speech = synthesize(words_of(sentence), voice)
+            audio = Audio(resample(speech.audio.astype(float), from_hz=22050, to_hz=16000), 16000)
+            items.append((speech, audio, mfcc_features(audio)))
+    utts = [TrainingUtterance(f.values, tuple(tuple(letters_to_phones(w.text)) for w in s.words),
+                              f.times_s) for s, _, f in items]
+    hmm = train_hmm(utts, schedule=((1, 4), (2, 2)))
+    return items, utts, hmm
+
+
+def test_viterbi_matches_exhaustive_search(rng):
+    n, t_len = 4, 7
+    a = np.zeros((n, n + 1))
+    for i in range(n):
+        a[i, i:i + 3 if i + 3 <= n + 1 else n + 1] = 1.0
+        a[i] /= a[i].sum()
+    log_b = rng.normal(0, 2, (t_len, n))
+    path, log_p = viterbi(log_b, a)
+    best, best_path = -np.inf, None
+    with np.errstate(divide="ignore"):
+        for rest in itertools.product(range(n), repeat=t_len - 1):
+            p = (0,) + rest
+            score = sum(log_b[t, s] for t, s in enumerate(p)) + np.log(a[p[-1], n]) \
+                + sum(np.log(a[s, r]) for s, r in zip(p[:-1], p[1:]))
+            if score > best:
+                best, best_path = score, p
+    assert tuple(path) == best_path and log_p == pytest.approx(best)
+
+
+def test_viterbi_on_a_hand_made_case():
+    # Three states in a row, each frame clearly belongs to one of them: 2 + 3 + 1 frames.
+    a = np.array([[0.5, 0.5, 0, 0], [0, 0.5, 0.5, 0], [0, 0, 0.5, 0.5]])
+    own = [0, 0, 1, 1, 1, 2]
+    log_b = np.full((6, 3), -10.0)
+    log_b[np.arange(6), own] = 0.0
+    path, _ = viterbi(log_b, a)
+    assert path.tolist() == own
+    assert viterbi(np.zeros((2, 3)), a)[1] == -np.inf                # 2 frames cannot reach the exit
+
+
+def _aligned(speech_set, optional_sp=True):
+    items, utts, hmm = speech_set
+    return [align_features(f.times_s, f.values, hmm, u.phones_per_word, duration_s=s.duration_s,
+                           words=[w.text for w in s.words], optional_sp=optional_sp)
+            for (s, _, f), u in zip(items, utts)]
+
+
+def test_boundary_accuracy_is_well_above_an_equal_duration_split(speech_set):
+    items, utts, _ = speech_set
+    errors, chance = [], []
+    for (speech, _, _), got in zip(items, _aligned(speech_set)):
+        truth = _truth_alignment(speech)
+        errors.append(boundary_errors(truth, got)[0])
+        # chance: the same phones (and the true pauses) in equal parts of the speech between the edges
+        inner = truth.phones[1:-1]
+        edges = np.linspace(inner[0].start_s, inner[-1].end_s, len(inner) + 1)
+        split = Alignment((truth.phones[0],) + tuple(Interval(a, b, iv.label) for a, b, iv in
+                                                     zip(edges[:-1], edges[1:], inner))
+                          + (truth.phones[-1],), None, truth.duration_s)
+        chance.append(boundary_errors(truth, split)[0])
+    ev, base = summarize_errors(np.concatenate(errors)), summarize_errors(np.concatenate(chance))
+    assert ev.within_20ms >= MIN_WITHIN_20MS and ev.within_40ms >= MIN_WITHIN_40MS
+    assert ev.within_20ms > base.within_20ms + 0.3
+    assert ev.n_boundaries >= 0.9 * sum(len(s.phones) - 1 for s, _, _ in items)
+
+
+def test_alignment_tiers_cover_the_audio_and_sp_is_skipped_or_used(speech_set):
+    items, _, _ = speech_set
+    found_sp = 0
+    for (speech, _, _), got in zip(items, _aligned(speech_set)):
+        assert got.phones[0].start_s == 0 and got.phones[-1].end_s == pytest.approx(speech.duration_s)
+        assert all(a.end_s == b.start_s for a, b in zip(got.phones[:-1], got.phones[1:]))
+        assert [w.label for w in got.words] == [w.text for w in speech.words]
+        labels = [iv.label for iv in got.phones]
+        assert labels[0] == labels[-1] == "sil"
+        n_words = len(speech.words)
+        assert len(labels) - labels.count("sp") == 2 + sum(len(letters_to_phones(w.text)) for w in speech.words)
+        assert labels.count("sp") < n_words - 1 or n_words == 1     # most word joins skip sp
+        found_sp += labels.count("sp")
+    truth_sp = sum(1 for s, _, _ in items for p in s.phones if p.label == "sp")
+    assert truth_sp == 0 or found_sp > 0
+
+
+def test_align_utterance_from_a_transcript(speech_set):
+    items, _, hmm = speech_set
+    speech, audio, _ = items[0]
+    text = " ".join(w.text for w in speech.words) + "."
+    got = align_utterance(audio, hmm, transcript=text)
+    assert [w.label for w in got.words] == [w.text.lower().replace("i̇", "i") for w in speech.words] \
+        or len(got.words) == len(speech.words)
+    with pytest.raises(FacelabError, match="too short"):
+        align_utterance(Audio(audio.samples[:1600], 16000), hmm, transcript=text)
+    with pytest.raises(FacelabError):
+        align_utterance(audio, hmm)
+
+
+def _write_corpus(root, items, bad=True):
+    """A two-speaker corpus (FORMATS.md §6) of synthesized utterances, plus their truth TextGrids."""
+    corpus, truth = root / "corpus", root / "truth"
+    for k, speaker in enumerate(("spk01", "spk02")):
+        (corpus / speaker).mkdir(parents=True)
+        for j in range(2):
+            speech, _, _ = items[10 * k + j]
+            uid = f"u{j + 1:03d}"
+            sf.write(corpus / speaker / f"{uid}.wav", speech.audio, 22050, subtype="PCM_16")
+            (corpus / speaker / f"{uid}.txt").write_text(" ".join(items[j][0].words[i].text
+                                                                  for i in range(len(items[j][0].words))))
+            write_textgrid(_truth_alignment(speech), truth / speaker / f"{uid}.TextGrid")
+        if bad:
+            sf.write(corpus / speaker / "u003.wav", items[0][0].audio, 22050, subtype="PCM_16")
+            (corpus / speaker / "u003.txt").write_text("Quiz wax yok")
+            sf.write(corpus / speaker / "u004.wav", np.zeros(2205, np.float32), 22050)
+            (corpus / speaker / "u004.txt").write_text("Bu cümle çok uzun ama ses çok kısa.")
+    (corpus / "spk01" / "neutral.c3d").write_bytes(b"")
+    shutil.copy(resource_path("markers.toml"), corpus / "markers.toml")
+    write_corpus_manifest(corpus, av_speaker="spk01", fps=30.0)
+    return corpus, truth
+
+
+def test_align_corpus_skips_and_lists_bad_utterances(tmp_path, speech_set):
+    items, _, hmm = speech_set
+    corpus, truth = _write_corpus(tmp_path, items)
+    progress = []
+    summary = align_corpus(corpus, tmp_path / "out", model=hmm, progress=lambda f, m: progress.append(f))
+    assert summary.n_utterances == 8 and summary.n_aligned == 4 and not summary.trained
+    skipped = {(s.speaker, s.uid): s.message for s in summary.skipped}
+    assert set(skipped) == {(s, u) for s in ("spk01", "spk02") for u in ("u003", "u004")}
+    assert "quiz" in skipped[("spk01", "u003")].lower() and "too short" in skipped[("spk02", "u004")]
+    assert sorted(p.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("*.TextGrid")) \
+        == ["spk01/u001.TextGrid", "spk01/u002.TextGrid", "spk02/u001.TextGrid", "spk02/u002.TextGrid"]
+    assert progress == sorted(progress) and progress[-1] == pytest.approx(1.0)
+    ev = evaluate_alignments(truth, tmp_path / "out")
+    assert ev.n_files == 4 and ev.within_40ms >= MIN_WITHIN_40MS - 0.1
+    # known phones instead of the transcripts give the same phone labels
+    again = align_corpus(corpus, tmp_path / "out2", model=hmm, phones_dir=truth)
+    assert again.n_aligned == 4
+    a = read_textgrid(tmp_path / "out2" / "spk01" / "u001.TextGrid")
+    assert words_of_alignment(a)[1] == words_of_alignment(read_textgrid(truth / "spk01" / "u001.TextGrid"))[1]
+
+
+def test_align_corpus_trains_saves_and_cli(tmp_path, speech_set, capsys):
+    from app.cli import main
+    items, _, hmm = speech_set
+    corpus, truth = _write_corpus(tmp_path, items, bad=False)
+    summary = align_corpus(corpus, tmp_path / "out", train=True, save_model=tmp_path / "m",
+                           schedule=((1, 2),))
+    assert summary.trained and summary.n_aligned == 4 and summary.model_path.is_file()
+    with pytest.raises(FacelabError, match="not both"):
+        align_corpus(corpus, tmp_path / "x", model=hmm, train=True)
+    model = save_hmm(hmm, tmp_path / "small")
+    assert main(["align", str(corpus), "--model", str(model), "--out", str(tmp_path / "cli")]) == 0
+    assert "aligned 4 of 4" in capsys.readouterr().out
+    assert main(["align-eval", str(truth), str(tmp_path / "cli")]) == 0
+    out = capsys.readouterr().out
+    assert "within 20 ms" in out and "median |error|" in out
+    assert main(["align-eval", str(truth), str(tmp_path / "nothing")]) == 2
+
+
+def test_evaluation_counts_matched_boundaries_only():
+    def al(spans):
+        t, ivs = 0.0, []
+        for label, d in spans:
+            ivs.append(Interval(t, t + d, label))
+            t += d
+        return Alignment(tuple(ivs), None, t)
+    truth = al([("sil", 0.2), ("a", 0.1), ("b", 0.1), ("e", 0.1), ("sil", 0.2)])
+    shifted = al([("sil", 0.215), ("a", 0.1), ("b", 0.07), ("e", 0.115), ("sil", 0.2)])
+    e, n = boundary_errors(truth, shifted)
+    np.testing.assert_allclose(e, [0.015, 0.015, -0.015, 0.0], atol=1e-12)
+    assert n == 4
+    ev = summarize_errors(e)
+    assert ev.within_10ms == 0.25 and ev.within_20ms == 1.0 and ev.median_abs_ms == pytest.approx(15)
+    other = al([("sil", 0.2), ("a", 0.1), ("k", 0.1), ("e", 0.1), ("sil", 0.2)])   # b → k
+    e, n = boundary_errors(truth, other)
+    assert e.size == 1 and n == 4                    # only sil|a lies between matched phones
+    assert flat_start  # (imported for the model tests' shared helpers)
