@@ -256,7 +256,7 @@ class CalibrationWizard(QDialog):
         self.cancel_button.setEnabled(True)
         self.runner.start(calibrate_stereo_images, list(self.pairs), self.board, names=list(self.names),
                           drop=drop, max_rms_px=self.max_rms_px,
-                          min_views=min(self.min_views, max(len(self.names) - len(drop), 3)),
+                          min_views=self.min_views,
                           title="Calibrating the rig")
         return self.runner
 

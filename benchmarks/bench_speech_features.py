@@ -3,7 +3,8 @@
 Synthesizes Turkish sentences with two demo voices (pipeline.demo.voice), resamples them to
 16 kHz and times ``lsf_features`` (pre-emphasis, 25 ms Hamming frames every 10 ms, LPC of
 order 18, Chebyshev-domain LSF search) several times; the best and median speeds are
-reported as multiples of real time (other work on the 2-core machine skews single runs).
+reported as multiples of real time (other work on the 2-core machine skews single runs),
+by wall-clock and by this process's CPU time.
 Accuracy: the largest LSF difference from numpy.roots of the sum and difference polynomials
 over sampled frames, and the LSF → LPC → LSF round-trip error over all frames.
 Target (issue 5): LSF extraction ≥ 500× real time.
@@ -55,11 +56,12 @@ def run(quick: bool) -> list[Row]:
     seconds, repeats = (20.0, 5) if quick else (120.0, 7)
     x = _speech(seconds)
     lsf_features(x[:16000])                                   # warm up imports and caches
-    speeds = []
+    speeds, cpu_speeds = [], []
     for _ in range(repeats):
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         features = lsf_features(x)
         speeds.append(seconds / (time.perf_counter() - started))
+        cpu_speeds.append(seconds / (time.process_time() - cpu_started))
     rng = np.random.default_rng(SEED)
     lsf = features.values
     picks = rng.choice(lsf.shape[0], size=min(300, lsf.shape[0]), replace=False)
@@ -72,6 +74,8 @@ def run(quick: bool) -> list[Row]:
         Row(f"LSF extraction (order 18, 10 ms hop), best of {repeats} on {seconds:.0f} s",
             best, "× real time", ">= 500", best >= 500),
         Row("LSF extraction, median", statistics.median(speeds), "× real time"),
+        Row("LSF extraction, by CPU time (less skewed by other load), best", max(cpu_speeds),
+            "× real time"),
         Row("LSF vs numpy.roots of P, Q: max error", vs_roots, "rad", "<= 1e-6", vs_roots <= 1e-6),
         Row("LSF → LPC → LSF round trip: max error", round_trip, "rad", "<= 1e-9",
             round_trip <= 1e-9),

@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.errors import CancelledError, FacelabError, check_cancel
+from pipeline.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import PAUSES, SHORT_PAUSE
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
 from pipeline.hmm import (HMMSet, Network, TrainingUtterance, build_network, load_hmm,
@@ -445,11 +445,12 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
                                        duration_s=p.duration_s, optional_sp=optional_sp)
         except FacelabError as exc:
             skipped.append(SkippedUtterance(p.speaker, p.uid, str(exc)))
-            continue
-        write_textgrid(alignment, out_dir / p.speaker / f"{p.uid}.TextGrid")
-        n_aligned += 1
-        audio_s += p.duration_s
+        else:
+            write_textgrid(alignment, out_dir / p.speaker / f"{p.uid}.TextGrid")
+            n_aligned += 1
+            audio_s += p.duration_s
         report(train_end + (1 - train_end) * (k + 1) / len(prepared), f"aligning {p.speaker}/{p.uid}")
+    report(1.0, "done")
     order = {item: i for i, item in enumerate(items)}
     skipped.sort(key=lambda s: order[(s.speaker, s.uid)])
     return AlignSummary(out_dir=out_dir, n_utterances=len(items), n_aligned=n_aligned,

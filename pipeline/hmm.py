@@ -50,7 +50,7 @@ N_STATES = 3
 MODELS: tuple[str, ...] = TR29_PHONES + (SILENCE,)
 VARIANCE_FLOOR = 0.01
 #: Emission log-likelihoods this far below the best state of a frame are clipped (scaled domain).
-LOG_LIKELIHOOD_RANGE = 500.0
+LOG_LIKELIHOOD_RANGE = 700.0
 MIN_STATE_OCCUPANCY = 3.0
 MIN_COMPONENT_OCCUPANCY = 1.0
 MIN_WEIGHT = 1e-3
@@ -276,17 +276,48 @@ def forward_backward(log_b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.n
     beta = np.empty((t_len, n))                 # each row scaled to sum 1
     beta[-1] = leave / leave.sum()
     weight = np.empty(t_len - 1)               # 1 / P(transition at t | x), up to beta's scale
-    for t in range(t_len - 2, -1, -1):
-        raw = inner @ (b[t + 1] * beta[t + 1])
-        weight[t] = 1.0 / (alpha[t] @ raw)
-        beta[t] = raw / raw.sum()
-    gamma = alpha * beta
-    gamma /= gamma.sum(axis=1, keepdims=True)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        for t in range(t_len - 2, -1, -1):
+            raw = inner @ (b[t + 1] * beta[t + 1])
+            weight[t] = 1.0 / (alpha[t] @ raw)
+            beta[t] = raw / raw.sum()
+        gamma = alpha * beta
+        norm = gamma.sum(axis=1, keepdims=True)
+    if not (np.all(np.isfinite(weight)) and np.all(norm > 0)):
+        return forward_backward_log(log_b, a)  # the scaled products underflowed: rare, slow
+    gamma /= norm
     counts = np.zeros_like(a)
     counts[:, :n] = inner * ((alpha[:-1] * weight[:, None]).T @ (b[1:] * beta[1:]))
     counts[:, n] = alpha[-1] * leave / z
     log_likelihood = float(np.log(c).sum() + np.log(z) + peak.sum())
     return gamma, counts, log_likelihood
+
+
+def forward_backward_log(log_b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`forward_backward` entirely in the log domain (no clipping; slower)."""
+    t_len, n = log_b.shape
+    with np.errstate(divide="ignore"):
+        log_a = np.log(a)
+    inner, leave = log_a[:, :n], log_a[:, n]
+    la = np.full((t_len, n), -np.inf)
+    la[0, 0] = log_b[0, 0]
+    for t in range(1, t_len):
+        la[t] = logsumexp(la[t - 1][:, None] + inner, axis=0) + log_b[t]
+    log_p = float(logsumexp(la[-1] + leave))
+    if not np.isfinite(log_p):
+        return np.zeros((t_len, n)), np.zeros_like(a), -np.inf
+    lb = np.empty((t_len, n))
+    lb[-1] = leave
+    for t in range(t_len - 2, -1, -1):
+        lb[t] = logsumexp(inner + (log_b[t + 1] + lb[t + 1])[None, :], axis=1)
+    gamma = np.exp(la + lb - log_p)
+    counts = np.zeros_like(a)
+    fwd, bwd = la[:-1] - log_p, log_b[1:] + lb[1:]
+    with np.errstate(invalid="ignore"):
+        xi = logsumexp(fwd[:, :, None] + inner[None] + bwd[:, None, :], axis=0)
+    counts[:, :n] = np.where(np.isfinite(inner), np.exp(xi), 0.0)
+    counts[:, n] = np.exp(la[-1] + leave - log_p)
+    return gamma, counts, log_p
 
 
 # --- training ------------------------------------------------------------------------------

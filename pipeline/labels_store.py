@@ -173,7 +173,7 @@ def assign_edit(labels: FrameLabels, camera: int, marker: int | str, xy_px, *,
     return LabelEdit(tuple(changes), f"label {CAMERAS[camera]} candidate as {labels.names[m]}")
 
 
-def _xy(labels: FrameLabels, camera: int, marker: int):
+def point_xy(labels: FrameLabels, camera: int, marker: int):
     p = labels.px[camera, marker]
     return (float(p[0]), float(p[1])) if np.isfinite(p).all() else None
 
@@ -187,7 +187,7 @@ def swap_edit(labels: FrameLabels, a: int | str, b: int | str, *,
         raise FacelabError(f"swapping {labels.names[a]!r} with itself", field="marker")
     changes = []
     for c in cameras:
-        changes += [PointChange(c, a, _xy(labels, c, b)), PointChange(c, b, _xy(labels, c, a))]
+        changes += [PointChange(c, a, point_xy(labels, c, b)), PointChange(c, b, point_xy(labels, c, a))]
     return LabelEdit(tuple(changes), f"swap {labels.names[a]} and {labels.names[b]}")
 
 

@@ -16,16 +16,19 @@ Ramachandran (1986) and Rothweiler (1999), the paper's references [15, 16]:
   symmetric polynomials of degree ``p`` whose roots lie on the unit circle and interlace
   when ``A`` is minimum phase.
 * On the unit circle each is ``e^{-jωp/2}`` times a real cosine series, i.e. a Chebyshev
-  series ``Σ c_k T_k(x)`` in ``x = cos ω``.  Both series are evaluated for all frames at
-  once on a fine grid uniform in ω (a matrix product), the sign changes bracket the
-  ``p/2`` roots of each, and the brackets are refined together by the Illinois variant of
-  regula falsi (a safeguarded secant) with Clenshaw evaluation until they are 4 ulp of 1
-  wide in x (machine precision: the rounding level of the series itself).  LSF ``k`` is ``arccos`` of the ``k``-th root; the roots of P
-  are the odd-numbered LSFs (ω₁, ω₃, …), those of Q the even-numbered ones.
+  series ``Σ c_k T_k(x)`` in ``x = cos ω``.  Both series are evaluated for all frames of a
+  block at once on a grid of 128 intervals uniform in ω (one product with a table of
+  ``cos kω``); the sign changes bracket the ``p/2`` roots of each (exactly ``p/2`` changes
+  prove one root per bracket, the series having degree ``p/2`` in x), and the brackets are
+  refined together by the Illinois variant of regula falsi (a secant step that never
+  leaves its bracket) with Clenshaw evaluation, to machine precision: until a bracket is
+  4 ulp of 1 wide or the series' value is below its own rounding level
+  (``2 (p/2 + 1) ε Σ|c_k|``).  LSF ``k`` is ``arccos`` of the ``k``-th root; the roots of
+  P are the odd-numbered LSFs (ω₁, ω₃, …), those of Q the even-numbered ones.
 * A frame whose brackets do not number ``p/2`` each (two roots in one grid cell) is
   searched again on a grid 32 times finer; a polynomial that is not minimum phase (only
-  possible when ``lpc_to_lsf`` is given one) is bandwidth-expanded (``a_k γᵏ`` with γ = 0.995, then
-  0.995², 0.995³, …) until its LSFs interlace.
+  possible when ``lpc_to_lsf`` is given one) is bandwidth-expanded (``a_k γᵏ`` with
+  γ = 0.995, then 0.995², 0.995³, …) until its LSFs interlace.
 
 Degenerate frames.  The autocorrelation is conditioned before the recursion so that the
 predictor is minimum phase and its LSFs stay distinct even for digital silence, DC or a
@@ -49,13 +52,15 @@ from pipeline.errors import FacelabError, check_cancel
 ORDER = 18
 #: Grid intervals over [0, π] of the coarse root search; a miss is searched again 32× finer.
 GRID_INTERVALS = 128
-#: Frames analysed at once (bounds the memory of one block to a few MB).
-BLOCK_FRAMES = 2048
+#: Frames analysed at once: the working arrays of a block stay in the CPU caches.
+BLOCK_FRAMES = 512
 _FINER = 32
 #: Brackets in x = cos ω are refined to this width: 4 ulp of 1, the series' own rounding level.
 _X_TOLERANCE = 4 * np.finfo(np.float64).eps
 _EXPANSION = 0.995
 _ATTEMPTS = 60
+#: Refinement steps taken before convergence is first checked.
+_UNCHECKED_STEPS = 3
 
 
 def preemphasize(samples: np.ndarray, *, coefficient: float = 0.97) -> np.ndarray:
@@ -67,7 +72,10 @@ def preemphasize(samples: np.ndarray, *, coefficient: float = 0.97) -> np.ndarra
 
 
 def autocorrelation(frames: np.ndarray, *, max_lag: int) -> np.ndarray:
-    """``r[f, k] = Σ_n x[f, n] x[f, n + k]`` for ``k = 0 … max_lag``: (F, L) → (F, max_lag + 1)."""
+    """``r[f, k] = Σ_n x[f, n] x[f, n + k]`` for ``k = 0 … max_lag``.
+
+    (F, L) frames → (F, max_lag + 1) autocorrelation.
+    """
     length = frames.shape[1]
     r = np.zeros((frames.shape[0], max_lag + 1))
     for k in range(min(max_lag, length - 1) + 1):
@@ -115,7 +123,7 @@ def lpc(frames: np.ndarray, order: int = ORDER, *, rate_hz: int = ANALYSIS_RATE_
         r *= np.exp(-0.5 * (2 * np.pi * lag_window_hz * lags / rate_hz) ** 2)
     r[:, 0] = r[:, 0] * (1.0 + noise_floor) + frames.shape[1] * floor_rms ** 2
     a, error = levinson(r)
-    a, gain = a, np.sqrt(np.maximum(error, 0.0))
+    gain = np.sqrt(np.maximum(error, 0.0))
     return (a[0], gain[0]) if single else (a, gain)
 
 
@@ -170,7 +178,7 @@ def _clenshaw(c: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _grid(intervals: int, half: int) -> tuple[np.ndarray, np.ndarray]:
-    """x = cos ω on a grid uniform in ω over [0, π], and T_k(x) = cos kω there: (G+1,), (half+1, G+1)."""
+    """x = cos ω (G + 1,) on a grid uniform in ω over [0, π]; T_k(x) = cos kω (half + 1, G + 1)."""
     omega = np.linspace(0.0, np.pi, intervals + 1)
     return np.cos(omega), np.cos(np.outer(np.arange(half + 1), omega))
 
@@ -184,7 +192,7 @@ def _bracket(series: np.ndarray, intervals: int):
     """
     half = series.shape[1] - 1
     x, chebyshev = _grid(intervals, half)
-    values = series @ chebyshev
+    values = np.einsum("rk,kg->rg", series, chebyshev)   # not BLAS: its threads thrash here
     negative = values < 0
     rows, cols = np.nonzero(negative[:, 1:] ^ negative[:, :-1])
     ok = np.bincount(rows, minlength=series.shape[0]) == half
@@ -213,15 +221,17 @@ def _illinois(series, x0, f0, x1, f1) -> np.ndarray:
     x0, f0, x1, f1 = (v.ravel() for v in (x0, f0, x1, f1))
     roots = np.empty(x0.shape[0])
     active = np.arange(x0.shape[0])
-    for _ in range(100):
-        done = (np.abs(x1 - x0) <= _X_TOLERANCE) | (np.minimum(abs(f0), abs(f1)) <= noise)
-        if done.any():
-            roots[active[done]] = np.where(np.abs(f1) <= np.abs(f0), x1, x0)[done]
-            keep = ~done
-            active, coeffs, noise = active[keep], coeffs[:, keep], noise[keep]
-            x0, f0, x1, f1 = x0[keep], f0[keep], x1[keep], f1[keep]
-            if active.size == 0:
+    for iteration in range(100):
+        if iteration >= _UNCHECKED_STEPS:     # none of the coarse brackets is done sooner
+            done = (np.abs(x1 - x0) <= _X_TOLERANCE) | (np.minimum(abs(f0), abs(f1)) <= noise)
+            n_done = int(np.count_nonzero(done))
+            if n_done == active.size:
                 break
+            if 4 * n_done >= active.size:     # set the done roots aside
+                roots[active[done]] = np.where(np.abs(f1) <= np.abs(f0), x1, x0)[done]
+                keep = ~done
+                active, coeffs, noise = active[keep], coeffs[:, keep], noise[keep]
+                x0, f0, x1, f1 = x0[keep], f0[keep], x1[keep], f1[keep]
         x2 = (x0 * f1 - x1 * f0) / (f1 - f0)
         f2 = _clenshaw(coeffs, x2)
         crossed = (f2 < 0) != (f1 < 0)
@@ -230,8 +240,7 @@ def _illinois(series, x0, f0, x1, f1) -> np.ndarray:
         x0 = np.where(crossed, x1, x0)
         f0 = np.where(crossed, f1, 0.5 * f0)
         x1, f1 = x2, f2
-    if active.size:
-        roots[active] = np.where(np.abs(f1) <= np.abs(f0), x1, x0)
+    roots[active] = np.where(np.abs(f1) <= np.abs(f0), x1, x0)
     return roots.reshape(shape)
 
 
@@ -250,7 +259,8 @@ def _search(a: np.ndarray, intervals: int) -> tuple[np.ndarray, np.ndarray]:
     n_ok = int(np.count_nonzero(ok))
     p_roots, q_roots = omega[:n_ok], omega[n_ok:]
     interlaced = (np.all(p_roots > 0, axis=1) & np.all(p_roots < q_roots, axis=1)
-                  & np.all(q_roots[:, :-1] < p_roots[:, 1:], axis=1) & (q_roots[:, -1] < np.pi))
+                  & np.all(q_roots[:, :-1] < p_roots[:, 1:], axis=1)
+                  & (q_roots[:, -1] < np.pi))
     ok[np.flatnonzero(ok)[~interlaced]] = False
     lsf = np.empty((int(np.count_nonzero(interlaced)), a.shape[1] - 1))
     lsf[:, 0::2], lsf[:, 1::2] = p_roots[interlaced], q_roots[interlaced]
@@ -347,11 +357,13 @@ def frame_starts(n_samples: int, *, rate_hz: int, frame_s: float, hop_s: float,
     """
     length = int(round(frame_s * rate_hz))
     if length < 2:
-        raise FacelabError(f"frame_s = {frame_s!r} s gives fewer than 2 samples at {rate_hz} Hz")
+        raise FacelabError(f"frame_s = {frame_s!r} s gives fewer than 2 samples at "
+                           f"{rate_hz} Hz")
     if frame_times_s is None:
         hop = int(round(hop_s * rate_hz))
         if hop < 1:
-            raise FacelabError(f"hop_s = {hop_s!r} s gives less than one sample at {rate_hz} Hz")
+            raise FacelabError(f"hop_s = {hop_s!r} s gives less than one sample at "
+                               f"{rate_hz} Hz")
         count = 0 if n_samples < length else 1 + (n_samples - length) // hop
         starts = np.arange(count) * hop
         return starts, (starts + length / 2) / rate_hz, length
@@ -360,6 +372,14 @@ def frame_starts(n_samples: int, *, rate_hz: int, frame_s: float, hop_s: float,
         raise FacelabError("frame_times_s must be a 1-D array of finite times in seconds")
     starts = np.round(times * rate_hz - length / 2).astype(np.int64)
     return starts, times.copy(), length
+
+
+def _block_frames(windows: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Rows ``starts`` of the frame view: a strided view when they are evenly spaced."""
+    step = starts[1] - starts[0] if starts.shape[0] > 1 else 1
+    if step > 0 and np.all(np.diff(starts) == step):
+        return windows[starts[0]:starts[-1] + 1:step]
+    return windows[starts]
 
 
 def lsf_features(audio: Audio | np.ndarray, *, rate_hz: int = ANALYSIS_RATE_HZ,
@@ -413,7 +433,7 @@ def lsf_features(audio: Audio | np.ndarray, *, rate_hz: int = ANALYSIS_RATE_HZ,
     for first in range(0, starts.shape[0], BLOCK_FRAMES):
         check_cancel(cancel)
         block = slice(first, first + BLOCK_FRAMES)
-        frames = windows[starts[block]] * hamming
+        frames = _block_frames(windows, starts[block]) * hamming
         a, _ = lpc(frames, order, rate_hz=rate_hz)
         values[block] = lpc_to_lsf(a)
         if progress is not None:

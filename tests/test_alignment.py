@@ -211,5 +211,5 @@ def test_evaluation_counts_matched_boundaries_only():
     assert ev.within_10ms == 0.25 and ev.within_20ms == 1.0 and ev.median_abs_ms == pytest.approx(15)
     other = al([("sil", 0.2), ("a", 0.1), ("k", 0.1), ("e", 0.1), ("sil", 0.2)])   # b → k
     e, n = boundary_errors(truth, other)
-    assert e.size == 1 and n == 4                    # only sil|a lies between matched phones
+    assert e.size == 2 and n == 4                    # sil|a and e|sil lie between matched phones
     assert flat_start  # (imported for the model tests' shared helpers)

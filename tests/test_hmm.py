@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.errors import FacelabError
 from pipeline.hmm import (MODEL_FORMAT, MODELS, TrainingUtterance, build_network, flat_start,
-                          forward_backward, load_hmm, network_matrix, save_hmm, split_mixtures,
+                          forward_backward, forward_backward_log, load_hmm, network_matrix, save_hmm, split_mixtures,
                           train_hmm)
 
 
@@ -52,6 +52,23 @@ def test_forward_backward_matches_brute_force_on_a_tiny_hmm(rng):
     np.testing.assert_allclose(counts, c_ref, atol=1e-12)
     assert log_p == pytest.approx(lp_ref, rel=1e-12)
     np.testing.assert_allclose(gamma.sum(1), 1.0)
+    g_log, c_log, lp_log = forward_backward_log(log_b, a)
+    np.testing.assert_allclose(g_log, g_ref, atol=1e-12)
+    np.testing.assert_allclose(c_log, c_ref, atol=1e-12)
+    assert lp_log == pytest.approx(lp_ref, rel=1e-12)
+
+
+def test_scaled_forward_backward_survives_disagreeing_past_and_future(rng):
+    # The first frames insist on the last state, the last frames on the first: the filtered
+    # forward mass and the backward mass barely overlap; the result must still be right.
+    a = _random_chain(rng, 5)
+    log_b = rng.normal(0, 1, (12, 5))
+    log_b[:6, 4] += 900.0
+    log_b[6:, 0] += 900.0
+    gamma, counts, log_p = forward_backward(log_b, a)
+    g_ref, c_ref, lp_ref = forward_backward_log(log_b, a)
+    assert np.all(np.isfinite(gamma)) and log_p == pytest.approx(lp_ref)
+    np.testing.assert_allclose(gamma, g_ref, atol=1e-9)
 
 
 def test_forward_backward_reports_an_impossible_network():

@@ -32,6 +32,8 @@ class TabContext:
 
 def tab_classes() -> tuple[type, ...]:
     """The tab classes, in tab-bar order."""
+    from app.tabs.labeling import LabelingTab
     from app.tabs.overview import OverviewTab
+    from app.tabs.record import RecordTab
     from app.tabs.review import ReviewTab
-    return (OverviewTab, ReviewTab)
+    return (OverviewTab, RecordTab, LabelingTab, ReviewTab)

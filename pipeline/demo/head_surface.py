@@ -29,8 +29,10 @@ HEAD = Ellipsoid(centre_mm=(0.0, -51.0, -75.49777824042292), semi_axes_mm=(75.0,
 NOSE = Ellipsoid(centre_mm=(0.0, -63.0, 12.464843376936184), semi_axes_mm=(15.0, 25.0, 27.0))
 #: The muzzle over the teeth: the lips stand a few millimetres in front of the face.
 MOUTH = Ellipsoid(centre_mm=(0.0, -103.0, -17.535156623063813), semi_axes_mm=(38.0, 26.0, 32.0))
-#: The chin boss, in front of the receding lower face of HEAD.
-CHIN = Ellipsoid(centre_mm=(0.0, -135.0, -17.535156623063813), semi_axes_mm=(24.0, 17.0, 20.0))
+#: The chin and the front of the mandible, in front of the receding lower face of HEAD: broad
+#: and flat enough (front at z = 2.46 mm, as the old 48 × 34 mm chin boss) that the chin, the
+#: jaw and the jaw line under the mouth face both cameras within 65° (the renderer's limit is 75°).
+CHIN = Ellipsoid(centre_mm=(0.0, -135.0, -29.535156623063813), semi_axes_mm=(40.0, 28.0, 32.0))
 ELLIPSOIDS: tuple[Ellipsoid, ...] = (HEAD, NOSE, MOUTH, CHIN)
 
 

@@ -216,6 +216,19 @@ class _Camera:
     background: np.ndarray        # (H, W, 3) uint8
 
 
+def _depth_tolerance_mm(markers_head_mm: np.ndarray) -> np.ndarray:
+    """(M,) depth tolerance of each sticker against the ray-cast skin, mm.
+
+    The ray-cast skin is the neutral surface, but a sticker moves with its skin (the chin and
+    lower lip go down and back as the jaw opens): a sticker that sank below the neutral surface
+    by ``d`` mm is on skin that sank with it, so it is hidden only by something more than
+    ``_DEPTH_TOLERANCE_MM + d`` in front of it (the nose, the muzzle, the other cheek).
+    """
+    z, _ = head_surface.front_surface(markers_head_mm[:, 0], markers_head_mm[:, 1])
+    sink = np.nan_to_num(z - markers_head_mm[:, 2], nan=0.0)
+    return _DEPTH_TOLERANCE_MM + np.clip(sink, 0.0, None)
+
+
 def _catmull_rom_closed(points: np.ndarray, *, per_segment: int = 5) -> np.ndarray:
     """Closed Catmull–Rom curve through ``points`` (N, 2) → (N·per_segment, 2)."""
     p0, p1 = np.roll(points, 1, axis=0), points
@@ -477,7 +490,8 @@ class StereoRenderer:
                   & (centres[:, 1] >= 0) & (centres[:, 1] <= h - 1))
         visible = facing & inside
         ci = np.clip(np.rint(centres).astype(int), [0, 0], [w - 1, h - 1])
-        visible &= zbuf[ci[:, 1], ci[:, 0]] >= m_cam[:, 2] - _DEPTH_TOLERANCE_MM
+        tolerance = _depth_tolerance_mm(markers_head_mm)
+        visible &= zbuf[ci[:, 1], ci[:, 0]] >= m_cam[:, 2] - tolerance
         todo = np.flatnonzero(visible)
         if todo.size == 0:
             return centres, visible, m_cam[:, 2]
@@ -504,7 +518,7 @@ class StereoRenderer:
             pts = np.rint(((ring[j] - lo) * _SUPER + (_SUPER - 1) / 2) * 16).astype(np.int32)
             cv2.fillPoly(fine, [pts], 255, cv2.LINE_AA, shift=4)
             cover = cv2.resize(fine, size, interpolation=cv2.INTER_AREA)
-            depth_ok = zbuf[lo[1]:hi[1], lo[0]:hi[0]] >= m_cam[m, 2] - _DEPTH_TOLERANCE_MM
+            depth_ok = zbuf[lo[1]:hi[1], lo[0]:hi[0]] >= m_cam[m, 2] - tolerance[m]
             a = (cover.astype(np.float32) * (depth_ok / 255.0))[..., None]
             roi = image[lo[1]:hi[1], lo[0]:hi[0]]
             roi[:] = np.rint(roi * (1 - a) + bgr[j].astype(np.float32) * a).astype(np.uint8)

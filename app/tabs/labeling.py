@@ -1,0 +1,411 @@
+"""The Labeling tab: check and correct the first-frame marker labels of a take, then track it.
+
+Consumes a recording of the open study, its calibration and marker layout; shows any frame's
+left and right image with the marker candidates (:func:`pipeline.detection.detect_candidates`)
+and the automatic labels with their confidence (:func:`pipeline.labeling.label_markers`).
+Produces ``results/tracking/NAME.labels.json`` (:mod:`pipeline.labels_store`), saved after every
+edit, and — on Track — the take's tracking results (:func:`pipeline.take_tracking.track_take`
+with the corrected labels), run as a job.
+
+Edits are :class:`pipeline.labels_store.LabelEdit` values pushed on the study's undo stack.
+Labels are edited on frame 0, where tracking starts; other frames show automatic labels only.
+Keys: Return / A assign the selected candidate to the chosen marker, S swap the two selected
+markers, Delete mark the selected marker absent, Ctrl+L label automatically, Ctrl+T track,
+Ctrl+Z / Ctrl+Shift+Z undo / redo, Alt+Left / Alt+Right previous / next frame, Home frame 0.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QColor, QKeySequence, QShortcut, QUndoCommand
+from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QGridLayout, QHBoxLayout, QHeaderView,
+                               QLabel, QPushButton, QSpinBox, QSplitter, QTableWidget,
+                               QTableWidgetItem, QVBoxLayout, QWidget)
+
+from app.tabs import TabContext
+from app.tabs.record import marker_colors
+from pipeline import labels_store as store
+from pipeline.errors import FacelabError
+from widgets.frame_view import FrameView
+
+log = logging.getLogger(__name__)
+
+COLUMNS = ("Marker", "Colour", "Left", "Right", "Confidence", "Set by")
+GOOD, BAD = "color: #1b7a1b", "color: #b00020"
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """One frame pair: the images, candidates per camera and the automatic labels."""
+    frame: int
+    images: tuple[np.ndarray, np.ndarray]
+    candidates: tuple
+    labels: store.FrameLabels
+
+
+def read_frame_pair(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right) BGR images of frame ``frame`` of a recording."""
+    images = []
+    for path in (recording.left_path, recording.right_path):
+        capture = cv2.VideoCapture(str(path))
+        capture.set(cv2.CAP_PROP_POS_FRAMES, int(frame))
+        ok, image = capture.read()
+        capture.release()
+        if not ok:
+            raise FacelabError(f"frame {frame} cannot be read", path=path)
+        images.append(image)
+    return images[0], images[1]
+
+
+def detect_frame(recording_dir: str, frame: int, *, progress=None, cancel=None) -> FrameDetections:
+    """Read frame ``frame`` of a take, detect its candidates and label them automatically."""
+    from pipeline.detection import detect_candidates
+    from pipeline.formats.calibration import read_calibration
+    from pipeline.formats.markers import read_markers
+    from pipeline.formats.recording import read_recording
+    from pipeline.labeling import label_markers
+
+    recording = read_recording(recording_dir)
+    layout = read_markers(recording.markers_path)
+    images = read_frame_pair(recording, frame)
+    if progress is not None:
+        progress(0.2, f"frame {frame}: detection")
+    candidates = tuple(detect_candidates(image, layout) for image in images)
+    labeling = label_markers(*candidates, read_calibration(recording.calibration_path), layout)
+    labels = store.from_labeling(labeling, layout.names, frame=frame,
+                                 recording=str(Path(recording.folder).resolve()))
+    return FrameDetections(frame, images, candidates, labels)
+
+
+class LabelCommand(QUndoCommand):
+    """One label edit of one take on the undo stack (redo applies it, undo its inverse)."""
+
+    def __init__(self, tab: "LabelingTab", take: str, edit: store.LabelEdit) -> None:
+        super().__init__(edit.text)
+        self.tab, self.take, self.edit = tab, take, edit
+
+    def redo(self) -> None:
+        self.edit = self.tab.apply_edit(self.take, self.edit)
+
+    def undo(self) -> None:
+        self.edit = self.tab.apply_edit(self.take, self.edit)
+
+
+class LabelingTab(QWidget):
+    """First-frame labels of a take: view, correct, save, track (see the module docstring)."""
+
+    title = "Labeling"
+
+    def __init__(self, context: TabContext, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.context, self.model = context, context.model
+        self.labels: store.FrameLabels | None = None     # the edited (frame-0) labels
+        self.shown: FrameDetections | None = None        # the frame on screen
+        self.layout_markers = None
+        self.selected_candidate: tuple[int, int] | None = None   # (camera, candidate index)
+        self.last_tracking = None
+        self._build()
+        self.model.studyOpened.connect(lambda _path: self.load_study())
+        self.model.studyChanged.connect(self._refresh_takes)
+        self.model.studyClosed.connect(self.load_study)
+        self.load_study()
+
+    # --- layout ---------------------------------------------------------------------------
+    def _build(self) -> None:
+        self.take = QComboBox(self)
+        self.take.currentIndexChanged.connect(lambda _i: self.open_take())
+        self.frame = QSpinBox(self)
+        self.frame.setPrefix("frame ")
+        self.frame.editingFinished.connect(lambda: self.show_frame(self.frame.value()))
+        self.marker = QComboBox(self)
+        self.status = QLabel(self)
+        self.status.setWordWrap(True)
+        top = QHBoxLayout()
+        for widget in (QLabel("Take", self), self.take, self.frame, QLabel("Marker", self),
+                       self.marker):
+            top.addWidget(widget)
+        top.addWidget(self.status, 1)
+        self.views = (FrameView(self), FrameView(self))
+        for side, view in enumerate(self.views):
+            view.set_title(("left", "right")[side])
+            view.pointClicked.connect(lambda index, side=side: self.point_clicked(side, index))
+            view.setMinimumSize(320, 240)
+        images = QWidget(self)
+        grid = QGridLayout(images)
+        grid.setContentsMargins(0, 0, 0, 0)
+        grid.addWidget(self.views[0], 0, 0)
+        grid.addWidget(self.views[1], 0, 1)
+        self.table = QTableWidget(0, len(COLUMNS), self)
+        self.table.setHorizontalHeaderLabels(COLUMNS)
+        self.table.verticalHeader().setVisible(False)
+        self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
+        self.table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.ResizeToContents)
+        self.table.itemSelectionChanged.connect(self._row_selected)
+        buttons = QHBoxLayout()
+        self.buttons = {}
+        for key, text, slot in (("assign", "Assign (Return)", self.assign_selected),
+                                ("swap", "Swap (S)", self.swap_selected),
+                                ("absent", "Absent (Del)", self.mark_absent),
+                                ("auto", "Auto-label (Ctrl+L)", self.auto_label),
+                                ("track", "Track (Ctrl+T)", self.track)):
+            button = QPushButton(text, self)
+            button.clicked.connect(slot)
+            buttons.addWidget(button)
+            self.buttons[key] = button
+        side = QWidget(self)
+        side_layout = QVBoxLayout(side)
+        side_layout.setContentsMargins(0, 0, 0, 0)
+        side_layout.addWidget(self.table, 1)
+        side_layout.addLayout(buttons)
+        body = QSplitter(Qt.Orientation.Horizontal, self)
+        body.addWidget(images)
+        body.addWidget(side)
+        body.setStretchFactor(0, 3)
+        body.setStretchFactor(1, 2)
+        layout = QVBoxLayout(self)
+        layout.addLayout(top)
+        layout.addWidget(body, 1)
+        for keys, slot in (("Return", self.assign_selected), ("A", self.assign_selected),
+                           ("S", self.swap_selected), ("Delete", self.mark_absent),
+                           ("Ctrl+L", self.auto_label), ("Ctrl+T", self.track),
+                           ("Ctrl+Z", self.model.undo_stack.undo),
+                           ("Ctrl+Shift+Z", self.model.undo_stack.redo),
+                           ("Alt+Left", lambda: self.show_frame(self.frame.value() - 1)),
+                           ("Alt+Right", lambda: self.show_frame(self.frame.value() + 1)),
+                           ("Home", lambda: self.show_frame(0))):
+            shortcut = QShortcut(QKeySequence(keys), self, activated=slot)
+            shortcut.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+
+    # --- study and take -------------------------------------------------------------------
+    def load_study(self) -> None:
+        self._refresh_takes()
+
+    def _refresh_takes(self) -> None:
+        study = self.model.path
+        takes = sorted(p.name for p in (study / "recordings").glob("*")
+                       if (p / "recording.toml").is_file()) if study else []
+        current = self.take.currentText()
+        self.take.blockSignals(True)
+        self.take.clear()
+        self.take.addItems(takes)
+        self.take.blockSignals(False)
+        if takes:
+            self.take.setCurrentIndex(takes.index(current) if current in takes else 0)
+            if current not in takes:
+                self.open_take()
+        else:
+            self.labels, self.shown = None, None
+            self.status.setText("Open a study with recordings to label them." if study is None
+                                else "The study has no recordings.")
+
+    def recording_dir(self, take: str | None = None) -> Path:
+        return self.model.path / "recordings" / (take or self.take.currentText())
+
+    def out_dir(self) -> Path:
+        return self.model.path / "results" / "tracking"
+
+    def labels_file(self, take: str | None = None) -> Path:
+        return store.labels_path(self.out_dir(), take or self.take.currentText())
+
+    def open_take(self) -> None:
+        """Show the chosen take's frame 0 with its saved labels (or automatic ones)."""
+        from pipeline.formats.markers import read_markers
+        from pipeline.formats.recording import read_recording
+
+        if self.model.path is None or not self.take.currentText():
+            return
+        recording = read_recording(self.recording_dir())
+        self.layout_markers = read_markers(recording.markers_path)
+        self._colors = marker_colors(self.layout_markers)
+        self.frame.setRange(0, max(recording.n_frames - 1, 0))
+        self.marker.clear()
+        self.marker.addItems(list(self.layout_markers.names))
+        path = self.labels_file()
+        self.labels = store.read_labels(path, names=self.layout_markers.names) if path.is_file() else None
+        self.show_frame(0)
+
+    def show_frame(self, frame: int) -> None:
+        """Detect and label frame ``frame`` as a job, then show it."""
+        if self.model.path is None or not self.take.currentText():
+            return
+        frame = min(max(int(frame), 0), self.frame.maximum())
+        self.frame.setValue(frame)
+        self.status.setText(f"Reading frame {frame}…")
+        self.context.job(detect_frame, str(self.recording_dir()), frame,
+                         title=f"Labeling frame {frame}", on_success=self._detected)
+
+    def _detected(self, shown: FrameDetections) -> None:
+        self.shown = shown
+        self.selected_candidate = None
+        if shown.frame == 0 and self.labels is None:       # first visit: keep the automatic labels
+            self.labels = shown.labels
+            self._save()
+        self._draw()
+
+    # --- drawing --------------------------------------------------------------------------
+    def editable(self) -> bool:
+        return self.shown is not None and self.labels is not None and self.shown.frame == self.labels.frame
+
+    def current_labels(self) -> store.FrameLabels | None:
+        if self.shown is None:
+            return None
+        return self.labels if self.editable() else self.shown.labels
+
+    def _draw(self) -> None:
+        labels, shown = self.current_labels(), self.shown
+        if labels is None:
+            return
+        colors = [self._colors[m.color] for m in self.layout_markers.markers]
+        for side, view in enumerate(self.views):
+            cands = shown.candidates[side]
+            xy = np.vstack([cands.xy_px.reshape(-1, 2), labels.px[side]])
+            point_colors = [self._colors[c] for c in cands.color] + colors
+            texts = [""] * len(cands) + [f"{n} {labels.confidence[m]:.2f}"
+                                         for m, n in enumerate(labels.names)]
+            styles = ["candidate"] * len(cands) + ["manual" if labels.manual[side, m] else "tracked"
+                                                   for m in range(len(labels.names))]
+            view.set_image(shown.images[side])
+            view.set_points(xy, colors=point_colors, labels=texts, styles=styles, draggable=False)
+        self._fill_table(labels)
+        seen = labels.labeled
+        note = "" if self.editable() else " — automatic labels only; labels are edited on frame 0"
+        self.status.setText(f"Frame {shown.frame}: {int(seen[0].sum())} left / {int(seen[1].sum())} "
+                            f"right of {len(labels.names)} markers labeled{note}")
+        for key in ("assign", "swap", "absent"):
+            self.buttons[key].setEnabled(self.editable())
+
+    def _fill_table(self, labels: store.FrameLabels) -> None:
+        selected = self.selected_markers()
+        self.table.blockSignals(True)
+        self.table.setRowCount(len(labels.names))
+        for m, name in enumerate(labels.names):
+            color = self.layout_markers.markers[m].color
+            cells = [name, color] + [("✓" if labels.labeled[c, m] else "absent") for c in (0, 1)]
+            cells += [f"{labels.confidence[m]:.2f}", "person" if labels.manual[:, m].any() else "auto"]
+            for column, text in enumerate(cells):
+                item = QTableWidgetItem(text)
+                if column == 1:
+                    item.setForeground(QColor(self._colors[color]).darker(130))
+                if column in (2, 3) and text == "absent":
+                    item.setForeground(QColor("#b00020"))
+                self.table.setItem(m, column, item)
+        self.table.clearSelection()
+        mode = self.table.selectionMode()
+        self.table.setSelectionMode(QAbstractItemView.SelectionMode.MultiSelection)
+        for m in selected:
+            self.table.selectRow(m)
+        self.table.setSelectionMode(mode)
+        self.table.blockSignals(False)
+
+    # --- selection ------------------------------------------------------------------------
+    def point_clicked(self, camera: int, index: int) -> None:
+        """A click on a point: a candidate becomes the one to assign; a marker is chosen."""
+        if self.shown is None:
+            return
+        k = len(self.shown.candidates[camera])
+        if index < k:
+            self.selected_candidate = (camera, index)
+            self.status.setText(f"{('Left', 'Right')[camera]} candidate {index} selected: press "
+                                f"Return to label it as {self.marker.currentText()}")
+        else:
+            self.select_markers([index - k])
+
+    def select_candidate(self, camera: int, index: int) -> None:
+        self.point_clicked(camera, index)
+
+    def select_markers(self, markers) -> None:
+        self.table.clearSelection()
+        mode = self.table.selectionMode()
+        self.table.setSelectionMode(QAbstractItemView.SelectionMode.MultiSelection)
+        for m in markers:
+            self.table.selectRow(int(m))
+        self.table.setSelectionMode(mode)
+
+    def selected_markers(self) -> list[int]:
+        return sorted({index.row() for index in self.table.selectionModel().selectedRows()})
+
+    def _row_selected(self) -> None:
+        rows = self.selected_markers()
+        if len(rows) == 1:
+            self.marker.setCurrentIndex(rows[0])
+
+    # --- edits ----------------------------------------------------------------------------
+    def push(self, edit: store.LabelEdit) -> None:
+        """Apply ``edit`` to the current take's labels as one undoable step."""
+        self.model.undo_stack.push(LabelCommand(self, self.take.currentText(), edit))
+
+    def apply_edit(self, take: str, edit: store.LabelEdit) -> store.LabelEdit:
+        """Apply ``edit`` to the labels of ``take``, save them, redraw; return the inverse."""
+        if take == self.take.currentText() and self.labels is not None:
+            self.labels, inverse = store.apply_edit(self.labels, edit)
+            self._save()
+            if self.editable():
+                self._draw()
+            return inverse
+        path = self.labels_file(take)
+        labels, inverse = store.apply_edit(store.read_labels(path), edit)
+        store.write_labels(labels, path)
+        return inverse
+
+    def _save(self) -> None:
+        store.write_labels(self.labels, self.labels_file())
+
+    def assign_selected(self) -> None:
+        if not self.editable() or self.selected_candidate is None:
+            self.status.setText("Click a candidate first, choose its marker, then press Return.")
+            return
+        camera, index = self.selected_candidate
+        xy = self.shown.candidates[camera].xy_px[index]
+        self.push(store.assign_edit(self.labels, camera, self.marker.currentIndex(), xy))
+        self.selected_candidate = None
+
+    def swap_selected(self) -> None:
+        rows = self.selected_markers()
+        if not self.editable() or len(rows) != 2:
+            self.status.setText("Select two markers in the list (Ctrl+click) to swap them.")
+            return
+        self.push(store.swap_edit(self.labels, rows[0], rows[1]))
+
+    def mark_absent(self) -> None:
+        rows = self.selected_markers() or [self.marker.currentIndex()]
+        if not self.editable():
+            return
+        for m in rows:
+            self.push(store.absent_edit(self.labels, m))
+
+    def auto_label(self) -> None:
+        """Replace the labels by the automatic ones of frame 0 (one undoable step)."""
+        if self.shown is None or self.shown.frame != 0 or self.labels is None:
+            self.show_frame(0)
+            return
+        auto = self.shown.labels
+        changes = tuple(store.PointChange(c, m, store.point_xy(auto, c, m), False, float(auto.confidence[m]))
+                        for c in (0, 1) for m in range(len(auto.names)))
+        self.push(store.LabelEdit(changes, "automatic labels"))
+
+    # --- tracking -------------------------------------------------------------------------
+    def track(self):
+        """Track the take from the corrected frame-0 labels, as a job; returns its runner."""
+        from pipeline.take_tracking import track_take
+
+        if self.labels is None:
+            self.status.setText("Nothing to track: no labels yet.")
+            return None
+        labeling = store.to_labeling(self.labels)
+        take = self.take.currentText()
+        self.status.setText(f"Tracking {take}…")
+        return self.context.job(track_take, str(self.recording_dir()), str(self.out_dir()),
+                                labeling=labeling, title=f"Tracking {take}",
+                                on_success=self._tracked)
+
+    def _tracked(self, result) -> None:
+        self.last_tracking = result
+        self.status.setText(f"Tracked {result.name}: {result.n_frames} frames, "
+                            f"{100 * result.missing_fraction:.1f} % missing; wrote {result.paths['head']}")
+        self.model.notify_changed()

@@ -1,0 +1,94 @@
+"""Benchmark the HMM forced aligner (pipeline/hmm.py, pipeline/alignment.py): speed and accuracy.
+
+Synthesizes the default demo corpus's speech without its video (the demo's voices: the
+audio-visual speaker and 4 audio-only voices, 40 sentences each with the demo's prosody draws,
+about 12 minutes of audio; ``--quick``: 10 sentences × 3 voices), trains the models on all of it
+(flat start, Baum–Welch, 1 → 2 → 4 → 6 mixtures), then aligns every utterance given its true phone
+sequence and from its transcript through grapheme-to-phoneme conversion. Truth: the speech
+engine's tr29 phone timings. Targets (issue 5): alignment ≥ 50× real time; training on the
+default demo corpus < 5 minutes; ≥ 85 % of boundaries within 20 ms given the true phones
+(stretch 91 %), ≥ 80 % from the transcripts.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from benchmarks.common import Row
+
+SEED = 0
+
+
+def _speech(n_sentences: int, n_voices: int):
+    from pipeline.audio import Audio, resample
+    from pipeline.demo.build import AV_SPEAKER, draw_prosody, other_voices
+    from pipeline.demo.sentences import load_sentences
+    from pipeline.demo.voice import synthesize
+
+    rng = np.random.default_rng(SEED)
+    texts = load_sentences()[:n_sentences]
+    voices = [AV_SPEAKER] + other_voices(n_voices - 1, rng)
+    out = []
+    for v, voice in enumerate(voices):
+        vrng = np.random.default_rng([SEED, v])
+        for k, text in enumerate(texts):
+            spec = draw_prosody(f"u{k + 1:03d}", text, vrng)
+            speech = synthesize(spec.words, voice, emphasis=spec.emphasis, rate_factor=spec.rate_factor)
+            out.append((text, speech, Audio(resample(speech.audio.astype(float), from_hz=22050,
+                                                      to_hz=16000), 16000)))
+    return out
+
+
+def _evaluate(items, hmm, phones_of) -> tuple[float, float]:
+    """(fraction within 20 ms, seconds of alignment incl. features) over all utterances."""
+    from pipeline.alignment import align_utterance, boundary_errors, summarize_errors
+    from pipeline.formats.textgrid import Alignment, Interval
+
+    errors, wall = [], 0.0
+    for text, speech, audio in items:
+        words, phones = phones_of(text, speech)
+        started = time.perf_counter()
+        got = align_utterance(audio, hmm, phones_per_word=phones, words=words)
+        wall += time.perf_counter() - started
+        truth = Alignment(tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones),
+                          None, speech.duration_s)
+        errors.append(boundary_errors(truth, got)[0])
+    return summarize_errors(np.concatenate(errors)).within_20ms, wall
+
+
+def run(quick: bool) -> list[Row]:
+    from pipeline.alignment import FEATURES, transcript_phones
+    from pipeline.formats.phoneset import PAUSES
+    from pipeline.hmm import TrainingUtterance, train_hmm
+    from pipeline.mfcc import mfcc_features
+
+    items = _speech(10, 3) if quick else _speech(40, 5)
+    audio_s = sum(s.duration_s for _, s, _ in items)
+    settings = {k: v for k, v in FEATURES.items() if k != "kind"}
+
+    def true_phones(text, speech):
+        words = [w.text for w in speech.words]
+        groups = [tuple(p.label for p in speech.phones if p.word_index == k and p.label not in PAUSES)
+                  for k in range(len(words))]
+        return words, groups
+
+    started = time.perf_counter()
+    utts = []
+    for text, speech, audio in items:
+        f = mfcc_features(audio, **settings)
+        utts.append(TrainingUtterance(f.values, transcript_phones(text)[1], f.times_s))
+    hmm = train_hmm(utts, features=FEATURES)
+    train_s = time.perf_counter() - started
+    acc_true, wall = _evaluate(items, hmm, true_phones)
+    acc_g2p, _ = _evaluate(items, hmm, lambda text, speech: transcript_phones(text))
+    size = f"{len(items)} utt., {audio_s / 60:.1f} min"
+    return [
+        Row(f"align: training ({size})", train_s, "s", "< 300 s (40 × 5 voices)",
+            None if quick else train_s < 300),
+        Row(f"align: alignment speed ({size})", audio_s / wall, "× real time", "≥ 50×", audio_s / wall >= 50),
+        Row("align: within 20 ms, true phones", 100 * acc_true, "%", "≥ 85 % (stretch 91 %)",
+            None if quick else acc_true >= 0.85),
+        Row("align: within 20 ms, from transcripts", 100 * acc_g2p, "%", "≥ 80 %",
+            None if quick else acc_g2p >= 0.80),
+    ]

@@ -1,0 +1,86 @@
+"""The calibration wizard on the demo's board views: per-view errors, truth baseline, refusal."""
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytestqt")
+
+from app.calibration_wizard import CalibrationWizard  # noqa: E402
+from pipeline.calibration import calibrate_stereo  # noqa: E402
+from pipeline.formats.calibration import read_calibration  # noqa: E402
+
+pytestmark = pytest.mark.gui
+
+
+@pytest.fixture
+def rig(demo_study, tmp_path):
+    """A rig folder holding a copy of the demo's board views (no calibration.yaml yet)."""
+    folder = tmp_path / "rig"
+    shutil.copytree(demo_study / "rig" / "board", folder / "board")
+    return folder
+
+
+def test_wizard_computes_shows_and_saves_a_calibration_within_half_a_percent(qtbot, rig,
+                                                                            demo_study):
+    wizard = CalibrationWizard(rig, synchronous=True)
+    qtbot.addWidget(wizard)
+    n = len(wizard.names)
+    assert n >= 8 and wizard.table.rowCount() == n and all(wizard.used())
+    wizard.compute()
+    result = wizard.result
+    assert result is not None and wizard.refusal == "" and wizard.save_button.isEnabled()
+    truth = read_calibration(demo_study / "truth" / "calibration.yaml")
+    assert abs(result.calibration.baseline_mm / truth.baseline_mm - 1) <= 0.005
+    # Every view's errors are in the table, as the pipeline computed them.
+    for row, name in enumerate(wizard.names):
+        k = result.views.names.index(name)
+        shown = [float(wizard.table.item(row, c).text()) for c in (2, 3, 4)]
+        np.testing.assert_allclose(shown, result.views.rms_px[k], atol=5e-4)
+    assert f"{result.calibration.rms_px:.3f} px" in wizard.summary.text()
+    assert f"{result.calibration.baseline_mm:.2f} mm" in wizard.summary.text()
+    path = wizard.save()
+    saved = read_calibration(path)
+    assert path == rig / "calibration.yaml"
+    np.testing.assert_allclose(saved.T_mm, result.calibration.T_mm, rtol=1e-9)
+    # The same folder through the command-line path gives the same rig (independent entry).
+    reference = calibrate_stereo(rig / "board").calibration
+    np.testing.assert_allclose(saved.K1, reference.K1, rtol=1e-6)
+
+
+def test_dropping_views_recomputes_without_them(qtbot, rig):
+    wizard = CalibrationWizard(rig, synchronous=True)
+    qtbot.addWidget(wizard)
+    dropped = wizard.names[:2]
+    for name in dropped:
+        wizard.set_used(name, False)
+    wizard.compute()
+    assert wizard.result is not None
+    assert not set(dropped) & set(wizard.result.views.names)
+    assert dict(wizard.result.skipped) == {name: "dropped" for name in dropped}
+    rows = {wizard.names[r]: wizard.table.item(r, 6).text() for r in range(len(wizard.names))}
+    assert all(rows[name] == "dropped" for name in dropped)
+    assert wizard.table.item(0, 4).text() == ""             # a dropped view has no error shown
+
+
+def test_a_bad_set_of_three_views_is_refused_with_the_reason(qtbot, rig):
+    wizard = CalibrationWizard(rig, synchronous=True)
+    qtbot.addWidget(wizard)
+    for name in wizard.names[3:]:
+        wizard.set_used(name, False)
+    wizard.min_views = 8
+    wizard.compute()
+    assert wizard.result is None and not wizard.save_button.isEnabled()
+    assert wizard.refusal and wizard.reason.text() == wizard.refusal
+    assert "3 usable view(s)" in wizard.refusal and "at least 8 are needed" in wizard.refusal
+    assert wizard.save() is None and not (rig / "calibration.yaml").exists()
+
+
+def test_a_folder_without_images_is_refused_with_its_name(qtbot, tmp_path):
+    (tmp_path / "rig" / "board").mkdir(parents=True)
+    wizard = CalibrationWizard(tmp_path / "rig", synchronous=True)
+    qtbot.addWidget(wizard)
+    assert "holds no calibration images" in wizard.refusal
+    assert str(tmp_path / "rig" / "board") in wizard.reason.text()
