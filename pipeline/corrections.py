@@ -234,9 +234,18 @@ def find_gap(tracks: Tracks2D, camera: int, marker: int, frame: int) -> tuple[in
 
 # ------------------------------------------------------------------------------ re-tracking
 
+#: a frame at most this far ahead of the decoder is reached by reading on, not by seeking
+#: (OpenCV's FFmpeg seek in the demo's .mkv files costs about as much as 10–20 decodes)
+FORWARD_READ_FRAMES = 12
+
+
 def read_frame(capture: cv2.VideoCapture, frame: int, path) -> np.ndarray:
-    """Decode frame ``frame`` of an open capture (seeks with CAP_PROP_POS_FRAMES)."""
-    if int(capture.get(cv2.CAP_PROP_POS_FRAMES)) != frame:
+    """Decode frame ``frame`` of an open capture (reads on, or seeks with CAP_PROP_POS_FRAMES)."""
+    position = int(capture.get(cv2.CAP_PROP_POS_FRAMES))
+    if 0 < frame - position <= FORWARD_READ_FRAMES:     # near ahead: decoding on beats a seek
+        for _ in range(frame - position):
+            capture.grab()
+    elif position != frame:
         capture.set(cv2.CAP_PROP_POS_FRAMES, frame)
     ok, image = capture.read()
     if not ok:

@@ -48,7 +48,10 @@ def test_inverse_restores_the_tracks_exactly(sequence):
     history = [tracks]
     inverses = []
     for c in sequence:
-        tracks, inverse = C.apply(tracks, c)
+        try:
+            tracks, inverse = C.apply(tracks, c)
+        except FacelabError:          # refused (e.g. a gap end made missing before): no change
+            continue
         history.append(tracks)
         inverses.append(inverse)
     for inverse, before in zip(reversed(inverses), reversed(history[:-1])):

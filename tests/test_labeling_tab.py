@@ -31,12 +31,19 @@ def _truth_2d(demo_study, take="take01", frame=0) -> dict[tuple[str, str], np.nd
     return out
 
 
-def _truth_rig(demo_study, marker, take="take01", frame=0) -> np.ndarray:
+def _truth_rig(demo_study, marker, t_s: float, take="take01") -> np.ndarray:
+    """True rig-frame position (mm) of ``marker`` at audio time ``t_s``, linearly interpolated
+    between the video frames (frames.csv times) around it."""
+    from pipeline.formats.recording import read_frames_csv
+
+    times = read_frames_csv(demo_study / "recordings" / take / "frames.csv")[:, 0]
+    rows = {}
     with open(demo_study / "truth" / "takes" / take / "positions.csv", encoding="utf-8") as handle:
         for row in csv.DictReader(handle):
-            if int(row["frame"]) == frame and row["marker"] == marker:
-                return np.array([float(row[k]) for k in ("rig_x_mm", "rig_y_mm", "rig_z_mm")])
-    raise AssertionError(marker)
+            if row["marker"] == marker and int(row["frame"]) < 4:
+                rows[int(row["frame"])] = [float(row[k]) for k in ("rig_x_mm", "rig_y_mm", "rig_z_mm")]
+    frames = sorted(rows)
+    return np.array([np.interp(t_s, times[frames], [rows[f][i] for f in frames]) for i in range(3)])
 
 
 @pytest.fixture
@@ -150,12 +157,11 @@ def test_a_swap_is_fixed_and_tracking_uses_the_corrected_labels(qtbot, tab, stud
     raw = tab.last_tracking.paths["raw"]
     assert raw.is_file() and tab.last_tracking.paths["head"].is_file()
     trajectories = read_c3d(raw)
-    index = list(trajectories.labels).index(names[m])
-    first = trajectories.positions_mm[0, index]
-    assert np.isfinite(first).all()
-    assert np.linalg.norm(first - _truth_rig(demo_study, names[m])) < 3.0    # mm, rig frame
-    # The swapped pair came out right too: each is where the truth has it.
-    for marker in (a, b):
+    frame = 1                                   # C3D frame 1 (t = 1/30 s): the first one after video frame 0
+    t_s = frame / trajectories.rate_hz
+    # The relabeled marker and the swapped pair came out right: each is where the truth has it.
+    for marker in (m, a, b):
         j = list(trajectories.labels).index(names[marker])
-        assert np.linalg.norm(trajectories.positions_mm[0, j]
-                              - _truth_rig(demo_study, names[marker])) < 3.0
+        position = trajectories.positions_mm[frame, j]
+        assert np.isfinite(position).all(), names[marker]
+        assert np.linalg.norm(position - _truth_rig(demo_study, names[marker], t_s)) < 3.0   # mm

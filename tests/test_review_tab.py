@@ -12,7 +12,9 @@ pytest.importorskip("pytestqt")
 
 from PySide6.QtCore import QPoint, Qt  # noqa: E402
 
-from app.main_window import MainWindow  # noqa: E402
+from app.jobs import JobRunner  # noqa: E402
+from app.study_model import StudyModel  # noqa: E402
+from app.tabs import TabContext  # noqa: E402
 from app.tabs.review import ReviewTab  # noqa: E402
 from pipeline import corrections as C  # noqa: E402
 from pipeline.formats.trajectories import read_c3d  # noqa: E402
@@ -32,19 +34,28 @@ def study(demo_study, tmp_path):
 
 
 @pytest.fixture
-def tab(qtbot, study):
-    window = MainWindow(synchronous_jobs=True)
-    qtbot.addWidget(window)
-    window.resize(1400, 900)
-    window.show()
-    window.activateWindow()
-    qtbot.waitUntil(window.isActiveWindow, timeout=5_000)
-    window.open_study(study)
-    tab = next(window.tabs.widget(i) for i in range(window.tabs.count())
-               if isinstance(window.tabs.widget(i), ReviewTab))
-    window.tabs.setCurrentWidget(tab)
+def tab(qtbot, study, tmp_path):
+    """The tab alone, with the study model and a synchronous job runner (errors collected)."""
+    model = StudyModel(preferences_file=tmp_path / "preferences.toml")
+    errors: list[str] = []
+
+    def run_job(fn, *args, title, on_success=None, **kwargs):
+        runner = JobRunner(synchronous=True)
+        runner.failed.connect(errors.append)
+        if on_success is not None:
+            runner.succeeded.connect(on_success)
+        runner.start(fn, *args, title=title, **kwargs)
+        return runner
+
+    tab = ReviewTab(TabContext(model, run_job))
+    qtbot.addWidget(tab)
+    tab.resize(1400, 860)
+    tab.show()
+    tab.activateWindow()
+    qtbot.waitUntil(tab.isActiveWindow, timeout=5_000)
+    model.open_study(study)
     qtbot.waitUntil(lambda: tab.editor is not None, timeout=10_000)
-    tab.window_ = window
+    tab.errors = errors
     return tab
 
 
@@ -118,11 +129,13 @@ def test_keyboard_corrections_retrack_and_export(qtbot, tab, study):
     assert min(abs(f - 30) for f in manual) <= 1 and min(abs(f - 20) for f in interpolated) <= 1
     tab.push(C.MoveMarker(0, 30, marker, *tab.editor.base.px[0, 30, marker]), "put back")
     assert np.isfinite(trajectories.positions_mm).any()
+    assert tab.errors == []
 
 
 def test_screenshot(qtbot, tab, study):
     tab.jump_to_suspect(0)
     qtbot.wait(50)
-    image = tab.window_.grab()
+    assert tab.errors == []
+    image = tab.grab()
     target = study / "review.png"
     assert image.save(str(target)) and target.stat().st_size > 10_000

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from PySide6.QtCore import Qt
-from PySide6.QtGui import QColor, QKeySequence, QShortcut, QUndoCommand
+from PySide6.QtCore import QEvent, Qt
+from PySide6.QtGui import QColor, QKeySequence, QUndoCommand
 from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QGridLayout, QHBoxLayout, QHeaderView,
                                QLabel, QPushButton, QSpinBox, QSplitter, QTableWidget,
                                QTableWidgetItem, QVBoxLayout, QWidget)
@@ -171,16 +171,26 @@ class LabelingTab(QWidget):
         layout = QVBoxLayout(self)
         layout.addLayout(top)
         layout.addWidget(body, 1)
-        for keys, slot in (("Return", self.assign_selected), ("A", self.assign_selected),
-                           ("S", self.swap_selected), ("Delete", self.mark_absent),
-                           ("Ctrl+L", self.auto_label), ("Ctrl+T", self.track),
-                           ("Ctrl+Z", self.model.undo_stack.undo),
-                           ("Ctrl+Shift+Z", self.model.undo_stack.redo),
-                           ("Alt+Left", lambda: self.show_frame(self.frame.value() - 1)),
-                           ("Alt+Right", lambda: self.show_frame(self.frame.value() + 1)),
-                           ("Home", lambda: self.show_frame(0))):
-            shortcut = QShortcut(QKeySequence(keys), self, activated=slot)
-            shortcut.setContext(Qt.ShortcutContext.WidgetWithChildrenShortcut)
+        self._keys = {QKeySequence(keys).toString(): slot for keys, slot in (
+            ("Return", self.assign_selected), ("Enter", self.assign_selected),
+            ("A", self.assign_selected), ("S", self.swap_selected), ("Delete", self.mark_absent),
+            ("Ctrl+L", self.auto_label), ("Ctrl+T", self.track),
+            ("Ctrl+Z", self.model.undo_stack.undo), ("Ctrl+Shift+Z", self.model.undo_stack.redo),
+            ("Alt+Left", lambda: self.show_frame(self.frame.value() - 1)),
+            ("Alt+Right", lambda: self.show_frame(self.frame.value() + 1)),
+            ("Home", lambda: self.show_frame(0)))}
+        for widget in (self, self.table, *self.views):
+            widget.installEventFilter(self)
+
+    def eventFilter(self, watched, event) -> bool:  # noqa: N802 - Qt override: the tab's keys
+        if event.type() == QEvent.Type.KeyPress:
+            modifiers = event.modifiers() & ~Qt.KeyboardModifier.KeypadModifier
+            slot = self._keys.get(QKeySequence(event.keyCombination().key().value
+                                               | modifiers.value).toString())
+            if slot is not None:
+                slot()
+                return True
+        return super().eventFilter(watched, event)
 
     # --- study and take -------------------------------------------------------------------
     def load_study(self) -> None:
