@@ -127,8 +127,15 @@ def test_keyboard_corrections_retrack_and_export(qtbot, tab, study):
                     if r["marker"] == name and r["source"] == "interpolated"}
     assert manual and interpolated                      # on the audio clock, near 30 and 20
     assert min(abs(f - 30) for f in manual) <= 1 and min(abs(f - 20) for f in interpolated) <= 1
-    tab.push(C.MoveMarker(0, 30, marker, *tab.editor.base.px[0, 30, marker]), "put back")
-    assert np.isfinite(trajectories.positions_mm).any()
+    automatic = C.export(tab.editor.base, study / "automatic")        # the uncorrected tracks
+    reference = read_c3d(automatic.paths["raw"])
+    change = np.linalg.norm(trajectories.positions_mm[:, marker] - reference.positions_mm[:, marker],
+                            axis=1)
+    changed = set(np.flatnonzero(change > 0.01).tolist())
+    assert changed and changed <= manual | interpolated | {f for f in range(16, 45)}
+    others = np.delete(np.arange(len(tab.tracks.names)), marker)
+    np.testing.assert_allclose(trajectories.positions_mm[:, others], reference.positions_mm[:, others],
+                               atol=1e-3)
     assert tab.errors == []
 
 

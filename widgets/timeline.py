@@ -92,7 +92,7 @@ class Timeline(QWidget):
         self._draw()
         m = len(self._names)
         self.plot.getAxis("left").setTicks([[(i + 0.5, n) for i, n in enumerate(self._names)
-                                             if i % max(1, m // 12) == 0]])
+                                             if i % max(1, m // 8) == 0]])
 
     def update_metric(self, name: str, values: np.ndarray) -> None:
         """Replace one metric's values (same shape) and redraw if shown."""
