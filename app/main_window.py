@@ -96,20 +96,20 @@ class MainWindow(QMainWindow):
         self.model = StudyModel(self, preferences_file=preferences_file)
         self._runners: list[JobRunner] = []
         self.setWindowIcon(make_icon())
-        self.tabs = QTabWidget(self)
-        self.tabs.setDocumentMode(True)
-        self.setCentralWidget(self.tabs)
-        context = TabContext(model=self.model, run_job=self.run_job)
-        for tab_class in tab_classes():
-            self.tabs.addTab(tab_class(context), tab_class.title)
         self.log_panel = LogPanel(self)
         self.log_panel.attach()
         self.log_dock = QDockWidget("Log", self)
         self.log_dock.setObjectName("log_dock")
         self.log_dock.setWidget(self.log_panel)
         self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, self.log_dock)
-        self.job_panel = JobPanel(self)
+        self.job_panel = JobPanel(self)          # before the tabs: they may start jobs
         self.statusBar().addPermanentWidget(self.job_panel)
+        self.tabs = QTabWidget(self)
+        self.tabs.setDocumentMode(True)
+        self.setCentralWidget(self.tabs)
+        context = TabContext(model=self.model, run_job=self.run_job)
+        for tab_class in tab_classes():
+            self.tabs.addTab(tab_class(context), tab_class.title)
         self._build_menus()
         self.model.studyOpened.connect(self._update_title)
         self.model.studyClosed.connect(self._update_title)
@@ -143,6 +143,13 @@ class MainWindow(QMainWindow):
                                             "Ctrl+Shift+V", "Check a study or folder against the formats")
         file_menu.addSeparator()
         self.quit_action = self._action(file_menu, "&Quit", self.close, "Ctrl+Q")
+        edit_menu = self.menuBar().addMenu("&Edit")
+        self.undo_action = self.model.undo_stack.createUndoAction(self, "&Undo")
+        self.undo_action.setShortcuts([QKeySequence("Ctrl+Z")])
+        self.redo_action = self.model.undo_stack.createRedoAction(self, "&Redo")
+        self.redo_action.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
+        edit_menu.addAction(self.undo_action)
+        edit_menu.addAction(self.redo_action)
         view_menu = self.menuBar().addMenu("&View")
         toggle_log = self.log_dock.toggleViewAction()
         toggle_log.setShortcut(QKeySequence("Ctrl+L"))
@@ -275,6 +282,10 @@ class MainWindow(QMainWindow):
             if not runner.wait(SHUTDOWN_WAIT_S):
                 log.error("%s did not stop within %.0f s", runner.title, SHUTDOWN_WAIT_S)
                 runner.wait()
+        for index in range(self.tabs.count()):          # tabs with threads or devices stop them
+            shutdown = getattr(self.tabs.widget(index), "shutdown", None)
+            if callable(shutdown):
+                shutdown()
         self.model.set_window_layout(bytes(self.saveGeometry().toHex()).decode(),
                                      bytes(self.saveState().toHex()).decode())
         self.log_panel.detach()

@@ -11,7 +11,7 @@ Edits are :class:`pipeline.labels_store.LabelEdit` values pushed on the study's 
 Labels are edited on frame 0, where tracking starts; other frames show automatic labels only.
 Keys: Return / A assign the selected candidate to the chosen marker, S swap the two selected
 markers, Delete mark the selected marker absent, Ctrl+L label automatically, Ctrl+T track,
-Ctrl+Z / Ctrl+Shift+Z undo / redo, Alt+Left / Alt+Right previous / next frame, Home frame 0.
+Ctrl+Z / Ctrl+Shift+Z undo / redo (the Edit menu), Alt+Left / Alt+Right previous / next frame, Home frame 0.
 """
 from __future__ import annotations
 
@@ -175,7 +175,6 @@ class LabelingTab(QWidget):
             ("Return", self.assign_selected), ("Enter", self.assign_selected),
             ("A", self.assign_selected), ("S", self.swap_selected), ("Delete", self.mark_absent),
             ("Ctrl+L", self.auto_label), ("Ctrl+T", self.track),
-            ("Ctrl+Z", self.model.undo_stack.undo), ("Ctrl+Shift+Z", self.model.undo_stack.redo),
             ("Alt+Left", lambda: self.show_frame(self.frame.value() - 1)),
             ("Alt+Right", lambda: self.show_frame(self.frame.value() + 1)),
             ("Home", lambda: self.show_frame(0)))}
@@ -228,10 +227,17 @@ class LabelingTab(QWidget):
         from pipeline.formats.markers import read_markers
         from pipeline.formats.recording import read_recording
 
+        from pipeline.errors import FacelabError
+
         if self.model.path is None or not self.take.currentText():
             return
-        recording = read_recording(self.recording_dir())
-        self.layout_markers = read_markers(recording.markers_path)
+        try:
+            recording = read_recording(self.recording_dir())
+            self.layout_markers = read_markers(recording.markers_path)
+        except FacelabError as error:       # a broken take: say so here, never raise from a slot
+            self.labels, self.shown = None, None
+            self.status.setText(f"This take cannot be labeled: {error}")
+            return
         self._colors = marker_colors(self.layout_markers)
         self.frame.setRange(0, max(recording.n_frames - 1, 0))
         self.marker.clear()

@@ -244,7 +244,7 @@ class RecordTab(QWidget):
         self._status_timer.start()
         self.model.studyOpened.connect(lambda _path: self._load_study())
         self.model.studyClosed.connect(self._load_study)
-        self.find_devices()
+        self._devices_searched = False   # cameras are searched when the tab is first shown
         self._load_study()
         from PySide6.QtWidgets import QApplication
         if QApplication.instance() is not None:
@@ -563,6 +563,9 @@ class RecordTab(QWidget):
 
     def showEvent(self, event) -> None:  # noqa: N802 - Qt override: preview while shown
         super().showEvent(event)
+        if not self._devices_searched:
+            self._devices_searched = True
+            self.find_devices()
         if self._preview is None:
             self.restart_preview()
 

@@ -129,8 +129,8 @@ class ReviewTab(QWidget):
                 "End": lambda: self.show_frame(self.n_frames - 1),
                 "N": lambda: self.next_suspect(1), "Shift+N": lambda: self.next_suspect(-1),
                 "M": self.mark_missing, "I": self.interpolate_gap, "S": self.swap_labels,
-                "R": self.retrack, "Ctrl+E": self.export, "Tab": lambda: self._set_camera(1 - self.camera),
-                "Ctrl+Z": self.model.undo_stack.undo, "Ctrl+Shift+Z": self.model.undo_stack.redo}
+                "R": self.retrack, "Ctrl+E": self.export, "Tab": lambda: self._set_camera(1 - self.camera)}
+        # Ctrl+Z / Ctrl+Shift+Z are the window's Edit menu actions (one undo stack per study).
         self.shortcuts = {}
         for key, slot in keys.items():
             shortcut = QShortcut(QKeySequence(key), self)
