@@ -1,9 +1,12 @@
 """Run every pipeline stage that exists on a study, left to right.
 
 Consumes a study folder (layout in :mod:`pipeline.study`); produces the stages' outputs in it:
-``results/tracking/`` (``facelab track`` of every recording) and ``corpus/`` (``facelab
-corpus`` of the tracked takes with the audio-only speakers). Later stages (alignment, training,
-evaluation, MPEG-4 export) add themselves here.
+``results/tracking/`` (``facelab track`` of every recording), ``corpus/`` (``facelab corpus`` of
+the tracked takes with the audio-only speakers) and the corpus's phone alignments
+(``corpus/SPK/UID.TextGrid``, ``facelab align --train``: an HMM aligner trained on the study's
+own voices, saved as ``results/model/aligner.json`` + ``.npz``). When the study holds demo truth,
+the alignments are scored against it (``results/alignment_eval.json``). Later stages
+(training, evaluation, MPEG-4 export) add themselves here.
 """
 from __future__ import annotations
 
@@ -18,10 +21,12 @@ class WorkflowResult:
     study: Path
     tracking: tuple          # pipeline.take_tracking.TakeTracking per take
     corpus: Path | None
+    alignment: object = None     # pipeline.alignment.AlignSummary
+    alignment_eval: object = None  # pipeline.alignment.AlignEval, when the study has truth
 
 
 #: (name, share of the total time) of each stage, for the progress bar.
-STAGES = (("tracking", 0.9), ("corpus", 0.1))
+STAGES = (("tracking", 0.55), ("corpus", 0.05), ("alignment", 0.4))
 
 
 def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> WorkflowResult:
@@ -42,5 +47,31 @@ def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> Workflow
                           audio_only=[study / "audio_only"] if (study / "audio_only").is_dir() else (),
                           cancel=cancel,
                           progress=lambda f, m="": report(STAGES[0][1] + STAGES[1][1] * f, m))
+    check_cancel(cancel)
+    alignment, evaluation = align_study(study, corpus, cancel=cancel, progress=lambda f, m="":
+                                        report(STAGES[0][1] + STAGES[1][1] + STAGES[2][1] * f, m))
     report(1.0, "done")
-    return WorkflowResult(study, tuple(tracking), corpus)
+    return WorkflowResult(study, tuple(tracking), corpus, alignment, evaluation)
+
+
+def align_study(study: Path, corpus: Path, *, progress=None, cancel=None):
+    """Train the aligner on the corpus's voices, align every utterance into the corpus, and
+    score the alignments against the demo truth when the study has it."""
+    import json
+    from dataclasses import asdict
+
+    from pipeline.alignment import align_corpus, evaluate_alignments
+    from pipeline.atomic import write_text_atomic
+
+    model = study / "results" / "model" / "aligner"
+    model.parent.mkdir(parents=True, exist_ok=True)
+    summary = align_corpus(corpus, corpus, train=True, save_model=model, progress=progress,
+                           cancel=cancel)
+    truth = study / "truth" / "speakers"
+    evaluation = None
+    if truth.is_dir():
+        evaluation = evaluate_alignments(truth, corpus)
+        write_text_atomic(study / "results" / "alignment_eval.json",
+                          json.dumps({k: (list(v) if isinstance(v, tuple) else v)
+                                      for k, v in asdict(evaluation).items()}, indent=2))
+    return summary, evaluation

@@ -21,6 +21,13 @@ def run(args: argparse.Namespace) -> int:
         missing = sum(t.missing_fraction for t in result.tracking) / len(result.tracking)
         print(f"Tracked {len(result.tracking)} takes into {study / 'results' / 'tracking'} "
               f"({100 * missing:.1f} % of samples missing); corpus in {result.corpus}")
+        a = result.alignment
+        print(f"Aligned {a.n_aligned} of {a.n_utterances} utterances with an HMM aligner trained "
+              f"on the study's voices ({len(a.skipped)} skipped)")
+        if result.alignment_eval is not None:
+            e = result.alignment_eval
+            print(f"  against the truth: {100 * e.within_20ms:.1f} % of phone boundaries within "
+                  f"20 ms, median error {e.median_abs_ms:.1f} ms")
     print(describe_demo(study))
     return 0
 
