@@ -47,11 +47,39 @@ def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> Workflow
                           audio_only=[study / "audio_only"] if (study / "audio_only").is_dir() else (),
                           cancel=cancel,
                           progress=lambda f, m="": report(STAGES[0][1] + STAGES[1][1] * f, m))
+    add_visual_truth(study, corpus)
     check_cancel(cancel)
     alignment, evaluation = align_study(study, corpus, cancel=cancel, progress=lambda f, m="":
                                         report(STAGES[0][1] + STAGES[1][1] + STAGES[2][1] * f, m))
     report(1.0, "done")
     return WorkflowResult(study, tuple(tracking), corpus, alignment, evaluation)
+
+
+def add_visual_truth(study: Path, corpus: Path) -> int:
+    """Give the corpus's audio-only speakers the demo's visual truth (``spkNN/uNNN.c3d``).
+
+    FORMATS.md §6: another speaker's ``.c3d`` is never used for training; ``facelab evaluate``
+    uses it as the truth of that speaker's speaker-independence figures. Returns the number of
+    files copied (0 for a study without demo truth).
+    """
+    import shutil
+
+    from pipeline.formats.corpus import read_corpus
+
+    truth = study / "truth" / "speakers"
+    if not truth.is_dir():
+        return 0
+    info = read_corpus(corpus)
+    copied = 0
+    for speaker, ids in info.speakers.items():
+        if speaker == info.av_speaker:
+            continue
+        for uid in ids:
+            source = truth / speaker / f"{uid}.c3d"
+            if source.is_file():
+                shutil.copyfile(source, corpus / speaker / f"{uid}.c3d")
+                copied += 1
+    return copied
 
 
 def align_study(study: Path, corpus: Path, *, progress=None, cancel=None):
