@@ -77,7 +77,8 @@ class Markers3DView(QWidget):
             rgba[:, :3] = [QColor(c).getRgbF()[:3] if isinstance(c, str) else
                            np.asarray(c[:3]) / 255.0 for c in colors]
         size = np.full(len(p), 8.0)
-        size[list(selected)] = 16.0
+        if selected is not None and len(selected):
+            size[list(selected)] = 16.0
         if not self.available:
             brushes = [QColor.fromRgbF(*c) for c in rgba[ok]]
             for scatter, axis in zip(self._flat, (0, 2)):

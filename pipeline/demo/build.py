@@ -156,7 +156,8 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, worke
                                 rng=np.random.default_rng([seed, 3]))
     style = take_sim.av_style(seed)
     jobs = [take_sim.simulate_take(plan, layout=layout, style=style, occlude=(i == 1),
-                                   rng=np.random.default_rng([seed, 4, i]))
+                                   rng=np.random.default_rng([seed, 4, i]),
+                                   calibration=calibration)
             for i, plan in enumerate(takes)]
     points = take_sim.render_takes(study, jobs, calibration=calibration, seed=seed,
                                    workers=workers, cancel=cancel,

@@ -35,29 +35,49 @@ class HeadPose:
     rotvec : (T, 3) rotation vectors, rad, in the rig frame: the head-frame -> rig-frame
         rotation is ``R(rotvec) @ R_base`` with ``R_base`` from :func:`base_pose`
     translation_mm : (T, 3) rig-frame position of the head-frame origin, mm
+    base_rotation : (3, 3) ``R_base``, or None for :func:`base_pose`'s default (a parallel rig)
     """
     times_s: np.ndarray
     rotvec: np.ndarray
     translation_mm: np.ndarray
+    base_rotation: np.ndarray | None = None
 
     def matrices(self) -> tuple[np.ndarray, np.ndarray]:
         """Rotation ``R`` (T, 3, 3) and translation ``t`` (T, 3): ``X_rig = R @ X_head + t``."""
-        r_base, _ = base_pose()
+        r_base = base_pose()[0] if self.base_rotation is None else self.base_rotation
         return Rotation.from_rotvec(self.rotvec).as_matrix() @ r_base, self.translation_mm.copy()
 
 
-def base_pose(*, distance_mm: float = 600.0,
-              baseline_mm: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+def base_pose(*, distance_mm: float = 600.0, baseline_mm: float = 200.0,
+              calibration=None) -> tuple[np.ndarray, np.ndarray]:
     """The neutral pose facing the rig: ``R_base`` (3, 3) and ``t_base`` (3,), mm.
 
-    Head +x -> rig +x, head +y -> rig -y, head +z -> rig -z (the face looks into the cameras);
-    the head-frame origin sits ``distance_mm`` in front of the rig, centred between the left
-    camera (at the origin) and the right camera (at +``baseline_mm`` on x).
+    The head-frame origin sits ``distance_mm`` in front of the middle of the baseline, on the
+    line where the cameras look, and the face looks back along that line: head +x -> the
+    baseline's direction (left -> right camera), head +z -> backward toward the rig, head +y
+    -> up (:func:`pipeline.demo.rig.rig_body_frame`). Each camera thus sees the face turned
+    by half the vergence, the left one from the face's right, the right one from its left.
+
+    Parameters
+    ----------
+    distance_mm : float
+        From the middle of the baseline to the head-frame origin, mm.
+    baseline_mm : float
+        Used without ``calibration``: an ideal parallel rig, right camera at +``baseline_mm``
+        on x; then ``R_base`` maps head +x, +y, +z to rig +x, −y, −z and ``t_base`` is
+        ``(baseline_mm / 2, 0, distance_mm)``.
+    calibration : StereoCalibration, optional
+        The (true) rig; its own geometry replaces ``baseline_mm``.
     """
     if not (np.isfinite(distance_mm) and distance_mm > 0 and np.isfinite(baseline_mm)):
         raise FacelabError(f"distance_mm must be > 0 and baseline_mm finite, got "
                            f"{distance_mm!r}, {baseline_mm!r}", field="distance_mm")
-    return np.diag([1.0, -1.0, -1.0]), np.array([0.5 * baseline_mm, 0.0, float(distance_mm)])
+    if calibration is None:
+        r_body, origin = np.eye(3), np.array([0.5 * baseline_mm, 0.0, 0.0])
+    else:
+        from pipeline.demo.rig import rig_body_frame
+        r_body, origin = rig_body_frame(calibration)
+    return r_body @ np.diag([1.0, -1.0, -1.0]), origin + float(distance_mm) * r_body[:, 2]
 
 
 def _sinusoids(rng: np.random.Generator, t: np.ndarray, *, n: int, f_lo: float, f_hi: float,
@@ -97,7 +117,8 @@ def _soft_limit(x: np.ndarray, limit: float) -> np.ndarray:
 def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
                        word_times: np.ndarray | Sequence | None = None,
                        word_emphasis: Sequence[float] | None = None, amplitude: float = 1.0,
-                       distance_mm: float = 600.0, baseline_mm: float = 120.0) -> HeadPose:
+                       distance_mm: float = 600.0, baseline_mm: float = 200.0,
+                       calibration=None) -> HeadPose:
     """Simulate a smooth, realistic head pose at ``times_s``.
 
     Parameters
@@ -107,7 +128,8 @@ def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
     word_times : (W, 2) start and end of each word, s, or (W,) word centres; None = no gestures
     word_emphasis : (W,) emphasis per word (1.0 neutral); words above 1 get a nod
     amplitude : scales all motion (0 = a still head at the base pose)
-    distance_mm, baseline_mm : the base pose (:func:`base_pose`)
+    distance_mm, baseline_mm, calibration : the base pose (:func:`base_pose`); pass the rig's
+        calibration to centre the head between its cameras
 
     Returns
     -------
@@ -122,7 +144,8 @@ def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
                            field="times_s")
     if not (np.isfinite(amplitude) and amplitude >= 0):
         raise FacelabError(f"amplitude must be >= 0, got {amplitude!r}", field="amplitude")
-    r_base, t_base = base_pose(distance_mm=distance_mm, baseline_mm=baseline_mm)
+    r_base, t_base = base_pose(distance_mm=distance_mm, baseline_mm=baseline_mm,
+                               calibration=calibration)
     deg = np.deg2rad(1.0)
     rot = (_sinusoids(rng, t, n=4, f_lo=0.02, f_hi=0.1, rms=1.5 * deg)
            + _sinusoids(rng, t, n=4, f_lo=0.2, f_hi=0.6, rms=0.4 * deg)
@@ -136,4 +159,5 @@ def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
     pivot_rig = r_base @ NECK_PIVOT_MM
     swing = pivot_rig - Rotation.from_rotvec(rotvec).apply(pivot_rig)
     offset = _soft_limit(amplitude * shift + swing, MAX_TRANSLATION_MM)
-    return HeadPose(times_s=t, rotvec=rotvec, translation_mm=t_base + offset)
+    return HeadPose(times_s=t, rotvec=rotvec, translation_mm=t_base + offset,
+                    base_rotation=r_base)

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from pipeline.demo import head_surface
-from pipeline.demo.rig import camera_poses, pixel_rays
+from pipeline.demo.rig import camera_poses, pixel_rays, rig_body_frame
 from pipeline.errors import FacelabError
 
 _LIGHT_RIG = np.array([-0.45, -0.55, -0.70])          # toward the key light, rig frame
@@ -121,7 +121,8 @@ def make_skin_texture(rng, *, px_per_mm: float = 2.0) -> tuple[np.ndarray, float
 
 
 def make_backdrop(rng, *, kind: str = "clutter"):
-    """A room wall behind the speaker: the plane z_rig = ``wall_z`` mm.
+    """A room wall behind the speaker: the plane z_body = ``wall_z`` mm (rig body frame,
+    :func:`pipeline.demo.rig.rig_body_frame`).
 
     "clutter": a lit wall with shelves, frames, boxes and lines in warm or greyish colours,
     plus a few saturated blue and green objects placed where they image near the frame borders,
@@ -130,12 +131,12 @@ def make_backdrop(rng, *, kind: str = "clutter"):
     Returns
     -------
     image : (H, W, 3) uint8 BGR
-    origin_mm : (2,) rig (X, Y) of the image's top-left corner (pixel edge), mm
+    origin_mm : (2,) body (X, Y) of the image's top-left corner (pixel edge), mm
     px_per_mm : float
     wall_z : float, mm
     """
     px_per_mm, wall_z = 0.5, 1800.0
-    origin = np.array([-1200.0, -950.0])
+    origin = np.array([-1300.0, -950.0])
     w, h = int(2600 * px_per_mm), int(1900 * px_per_mm)
     jj, ii = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     light = 0.75 + 0.25 * np.exp(-(((jj - w * 0.55) / (0.6 * w)) ** 2 + ((ii - h * 0.3) / (0.7 * h)) ** 2))
@@ -157,7 +158,7 @@ def make_backdrop(rng, *, kind: str = "clutter"):
 
     if kind == "clutter":
         for _ in range(45):
-            X, Y = rng.uniform(-1200, 1400), rng.uniform(-950, 950)
+            X, Y = rng.uniform(-1300, 1300), rng.uniform(-950, 950)
             sw, sh = rng.uniform(40, 400, size=2)
             p0, p1 = to_px(X, Y), to_px(X + sw, Y + sh)
             shape = rng.integers(0, 4)
@@ -171,15 +172,20 @@ def make_backdrop(rng, *, kind: str = "clutter"):
             else:
                 cv2.line(image, p0, p1, c, int(rng.integers(1, 5)), cv2.LINE_AA)
         for hue in (215.0, 125.0, 200.0, 140.0):   # blue and green things, far from the face
-            X = rng.choice([rng.uniform(-760, -600), rng.uniform(660, 800)])   # frame borders
+            # Inner edge 760–920 mm left or right of the centre line: near the outer border of
+            # one camera's picture (the left camera sees the wall from −470 to +970 mm), out of
+            # the other's.
+            side = rng.choice([-1.0, 1.0])
+            inner = side * rng.uniform(760, 920)
             Y = rng.uniform(-650, 450)
             size = rng.uniform(40, 160)
+            X = inner if side > 0 else inner - size
             if rng.uniform() < 0.5:
                 cv2.rectangle(image, to_px(X, Y), to_px(X + size, Y + size * 1.5), colour(hue), -1,
                               cv2.LINE_AA)
             else:
-                cv2.circle(image, to_px(X, Y), int(size * px_per_mm / 2), colour(hue), -1,
-                           cv2.LINE_AA)
+                cv2.circle(image, to_px(X + size / 2, Y), int(size * px_per_mm / 2), colour(hue),
+                           -1, cv2.LINE_AA)
         image *= (0.85 + 0.15 * light)[..., None]
     image = cv2.GaussianBlur(image, (0, 0), 0.8)
     return np.clip(image, 0, 255).astype(np.uint8), origin, px_per_mm, wall_z
@@ -273,6 +279,7 @@ class StereoRenderer:
         w, h = self.image_size
         backdrop, backdrop_origin_mm, backdrop_px_per_mm, wall_z = make_backdrop(
             rng, kind=background)
+        R_body, body_origin = rig_body_frame(calibration)
         cams = []
         for (K, D), (R, t) in zip(((calibration.K1, calibration.D1),
                                    (calibration.K2, calibration.D2)), camera_poses(calibration)):
@@ -280,12 +287,14 @@ class StereoRenderer:
             D = np.asarray(D, float).ravel()
             rays = pixel_rays(K, D, (w, h)).astype(np.float32)
             ray_x, ray_y = np.ascontiguousarray(rays[..., 0]), np.ascontiguousarray(rays[..., 1])
-            # Background: the wall plane z_rig = wall_z seen along each pixel's ray.
-            d_rig = np.stack([ray_x, ray_y, np.ones_like(ray_x)], axis=-1) @ R.astype(np.float32)
-            centre = -R.T @ t
-            s = (wall_z - centre[2]) / d_rig[..., 2]
-            X = centre[0] + s * d_rig[..., 0]
-            Y = centre[1] + s * d_rig[..., 1]
+            # Background: the wall z_body = wall_z (facing the rig, behind the head) seen along
+            # each pixel's ray, in body coordinates.
+            d_body = (np.stack([ray_x, ray_y, np.ones_like(ray_x)], axis=-1)
+                      @ (R @ R_body).astype(np.float32))
+            centre = R_body.T @ (-R.T @ t - body_origin)
+            s = (wall_z - centre[2]) / d_body[..., 2]
+            X = centre[0] + s * d_body[..., 0]
+            Y = centre[1] + s * d_body[..., 1]
             map_x = ((X - backdrop_origin_mm[0]) * backdrop_px_per_mm - 0.5).astype(np.float32)
             map_y = ((Y - backdrop_origin_mm[1]) * backdrop_px_per_mm - 0.5).astype(np.float32)
             bg = cv2.remap(backdrop, map_x, map_y, cv2.INTER_LINEAR,

@@ -1,14 +1,16 @@
 """The demo lab's stereo rig: a wide stereo camera pair and ChArUco views for calibrating it.
 
 Stands in for the paper's capture hardware (section 2): two 640×480 cameras, 30 fps, about
-200 mm apart along +x, toed in toward the speaker's head 600 mm in front of them, with OpenCV
-lens distortion (like the wide pair of a Bumblebee XB3). The rays from the two cameras to a
-marker meet at about 19°, so that depth is measured well enough for the head pose (a 120 mm
-baseline left the head rotation noisy).
+200 mm apart along +x, each toed in by about 9.5° so that both optical axes pass near the
+speaker's head 600 mm in front of the middle of the baseline, with OpenCV lens distortion (like
+the wide pair of a Bumblebee XB3). The rays from the two cameras to a marker meet at about 19°,
+so that depth is measured well enough for the head pose (a 120 mm baseline left the head
+rotation noisy).
 
 Consumes a numpy random generator; produces
 
 - :func:`true_rig`: the true :class:`~pipeline.formats.calibration.StereoCalibration`;
+- :func:`rig_body_frame`: the frame centred between the cameras, looking where they look;
 - :func:`pixel_rays`: the exact viewing ray of every (distorted) pixel of one camera;
 - :func:`board_spec`, :func:`write_board_spec`: the ChArUco board (``board.toml``);
 - :func:`render_board_views`: both cameras' images of the board at varied poses, rendered
@@ -42,10 +44,10 @@ def true_rig(rng: np.random.Generator):
 
     Both cameras are 640×480 with focal lengths of 800–850 px, principal points within a
     few pixels of the centre and barrel distortion (k1 ≈ −0.1…−0.25). The right camera sits
-    198–202 mm to the right of the left one; each is toed in by 4.5–6.5° (a vergence of 9–13°)
-    toward the head, so that a head 600 mm in front of the rig and anywhere between the two
-    cameras' axes (:func:`pipeline.demo.head_motion.base_pose` puts it 60 mm right of the left
-    camera's axis) is imaged well inside both pictures, turned by ±10° or moved by ±15 mm.
+    198–202 mm to the right of the left one; each is toed in by 8.5–10.5° (a vergence of
+    17–21°), so that the optical axes cross 540–670 mm in front of the middle of the baseline,
+    where :func:`pipeline.demo.head_motion.base_pose` puts the head: it is imaged near the
+    centre of both pictures, and stays well inside them turned by ±10° or moved by ±15 mm.
 
     Parameters
     ----------
@@ -69,7 +71,7 @@ def true_rig(rng: np.random.Generator):
                       rng.uniform(-2e-4, 2e-4), rng.uniform(-2e-4, 2e-4), 0.0])
         cams.append((K, D))
     baseline = rng.uniform(198.0, 202.0)
-    toe_left, toe_right = rng.uniform(4.5, 6.5, size=2) * np.pi / 180.0
+    toe_left, toe_right = rng.uniform(8.5, 10.5, size=2) * np.pi / 180.0
     # Rig body frame: x along the baseline, cameras at ±baseline/2, each camera rotated about
     # its y axis toward the centre line (left camera turns right: +angle about y).
     R_left = _rotation_y(toe_left).T            # body -> left camera
@@ -95,6 +97,29 @@ def camera_poses(calibration) -> list[tuple[np.ndarray, np.ndarray]]:
     R = np.asarray(calibration.R, dtype=float)
     T = np.asarray(calibration.T_mm, dtype=float).reshape(3)
     return [(np.eye(3), np.zeros(3)), (R, T)]
+
+
+def rig_body_frame(calibration) -> tuple[np.ndarray, np.ndarray]:
+    """The rig's body frame: centred between the cameras, looking where they look.
+
+    Origin midway between the two camera centres; x along the baseline (left → right camera);
+    z forward, the mean of the two optical axes made orthogonal to the baseline; y = z × x
+    (down). For a parallel rig this is the left camera's frame moved half the baseline along x.
+
+    Returns
+    -------
+    R_body : (3, 3) float64
+        Columns are the body axes in the rig (left camera) frame: ``X_rig = R_body X_body + o``.
+    origin_mm : (3,) float64
+        ``o``, the middle of the baseline in the rig frame, mm.
+    """
+    R = np.asarray(calibration.R, dtype=float)
+    centre_right = -R.T @ np.asarray(calibration.T_mm, dtype=float).reshape(3)
+    x = centre_right / np.linalg.norm(centre_right)
+    forward = np.array([0.0, 0.0, 1.0]) + R.T @ np.array([0.0, 0.0, 1.0])
+    z = forward - (forward @ x) * x
+    z /= np.linalg.norm(z)
+    return np.column_stack([x, np.cross(z, x), z]), 0.5 * centre_right
 
 
 def pixel_rays(K: np.ndarray, D: np.ndarray, image_size: tuple[int, int], *,
@@ -191,8 +216,12 @@ def _board_texture(spec: BoardSpec) -> np.ndarray:
     return image.astype(np.float32)
 
 
-def _random_board_pose(rng, spec: BoardSpec, poses, image_size, *, margin_px=12.0):
-    """A board pose (R_b, t_b) in the rig frame with the whole board inside both images."""
+def _random_board_pose(rng, spec: BoardSpec, poses, image_size, body, *, margin_px=12.0):
+    """A board pose (R_b, t_b) in the rig frame with the whole board inside both images.
+
+    ``body`` is :func:`rig_body_frame`'s ``(R_body, origin_mm)``: the board faces the rig and
+    its centre lies near the line where the cameras look."""
+    R_body, origin = body
     w_mm, h_mm = spec.size_mm
     m = _BOARD_MARGIN_MM
     corners = np.array([[-m, -m, 0], [w_mm + m, -m, 0], [w_mm + m, h_mm + m, 0],
@@ -204,10 +233,10 @@ def _random_board_pose(rng, spec: BoardSpec, poses, image_size, *, margin_px=12.
         axis_angle = rng.uniform(0, 2 * np.pi)
         axis = np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0])
         spin = rng.uniform(-25, 25) * np.pi / 180
-        R_b = cv2.Rodrigues(axis * tilt)[0] @ cv2.Rodrigues(np.array([0, 0, spin]))[0]
+        R_b = R_body @ cv2.Rodrigues(axis * tilt)[0] @ cv2.Rodrigues(np.array([0, 0, spin]))[0]
         z = rng.uniform(400.0, 800.0)
         lateral = rng.uniform(-0.18, 0.18, size=2) * z
-        target = np.array([60.0 + lateral[0], lateral[1], z])
+        target = origin + R_body @ np.array([lateral[0], lateral[1], z])
         t_b = target - R_b @ centre
         ok = True
         for (K, D), (R_c, t_c) in poses:
@@ -287,6 +316,7 @@ def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generat
     intrinsics = [(np.asarray(calibration.K1, float), np.asarray(calibration.D1, float).ravel()),
                   (np.asarray(calibration.K2, float), np.asarray(calibration.D2, float).ravel())]
     poses = camera_poses(calibration)
+    body = rig_body_frame(calibration)
     rays = []
     for K, D in intrinsics:
         r = pixel_rays(K, D, (w, h), supersample=_SUPERSAMPLE).astype(np.float32)
@@ -296,7 +326,7 @@ def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generat
     views = []
     for v in range(n_views):
         check_cancel(cancel)
-        R_b, t_b = _random_board_pose(rng, spec, list(zip(intrinsics, poses)), (w, h))
+        R_b, t_b = _random_board_pose(rng, spec, list(zip(intrinsics, poses)), (w, h), body)
         gain = rng.uniform(0.6, 1.0)
         grad = rng.normal(0, 0.25 / max(w, h), size=2)
         light = gain * (1 + grad[0] * (xx - w / 2) + grad[1] * (yy - h / 2))

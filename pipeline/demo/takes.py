@@ -123,8 +123,11 @@ def _segment_phones(utt: PlacedUtterance, seg_start: float, seg_end: float) -> l
 
 
 def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
-                  occlude: bool = False) -> TakeJob:
-    """Facial motion per sentence (each with its own prosody) and head motion for the take."""
+                  occlude: bool = False, calibration=None) -> TakeJob:
+    """Facial motion per sentence (each with its own prosody) and head motion for the take.
+
+    ``calibration`` is the (true) rig the take is filmed with: the head is centred between its
+    cameras (:func:`pipeline.demo.head_motion.base_pose`); None = an ideal parallel rig."""
     from pipeline.demo.articulation import simulate_articulation
     from pipeline.demo.head_motion import simulate_head_pose
 
@@ -153,7 +156,7 @@ def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
             word_times.append((w.start_s + utt.start_s, w.end_s + utt.start_s))
         word_emphasis.extend(utt.spec.emphasis)
     pose = simulate_head_pose(times, rng=rng, word_times=np.array(word_times),
-                              word_emphasis=np.array(word_emphasis))
+                              word_emphasis=np.array(word_emphasis), calibration=calibration)
     R, t = pose.matrices()
     occluders = _occluders(plan, R, t, layout) if occlude else tuple(() for _ in range(n))
     return TakeJob(plan, tuple(all_phones), markers, R, t, params, names, occluders)
