@@ -230,5 +230,3 @@ def json_number(value: float) -> float | None:
     value = float(value)
     return None if not np.isfinite(value) else round(value, 6)
 
-
-from pipeline.evaluation_run import evaluate_corpus  # noqa: E402,F401  (re-export)

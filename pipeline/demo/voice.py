@@ -65,6 +65,9 @@ MAX_TRAILING_S = 0.3
 MIN_PAUSE_S = 0.02
 #: Phones espeak gives less time (a coda liquid before a consonant) borrow up to this (s).
 MIN_PHONE_S = 0.015
+#: A run of digital silence at least this long (s) just before a consonant's event is its
+#: prepause (a stop closure), and part of the consonant.
+MIN_PREPAUSE_S = 0.002
 
 ESPEAK_TO_TR29: dict[str, str] = {
     "a": "a", "e": "e", "E": "e", "&": "e", "i": "i", "I": "i", "@": "I1",
@@ -305,13 +308,28 @@ def _fewer_emphases(emphasis: Sequence[float]):
             yield [emphasis[i] if i in order[:keep] else 1.0 for i in range(len(emphasis))]
 
 
-def _espeak_phones(events, spans, n_samples: int):
+def _prepause_start(samples: np.ndarray, start: int, floor: int) -> int:
+    """Where the run of digital silence that ends at sample ``start`` begins (not before
+    ``floor``); ``start`` itself when the run is shorter than ``MIN_PREPAUSE_S``."""
+    if start <= floor or start > samples.shape[0]:
+        return start
+    nonzero = np.flatnonzero(samples[floor:start] != 0)
+    first_zero = floor + (nonzero[-1] + 1 if nonzero.size else 0)
+    return first_zero if start - first_zero >= MIN_PREPAUSE_S * SAMPLE_RATE else start
+
+
+def _espeak_phones(events, spans, samples: np.ndarray):
     """Raw phones as [mnemonic, start, end, word] (samples) from the event list.
 
     A word's first phone starts at the word event (so a stop's closure is its own) unless
     the event comes with the previous word's last phone (espeak syllabifies a coda
-    consonant into the next word: "bizim eve"); each phone ends where the next starts, and
-    the last ends at the end of the audio.
+    consonant into the next word: "bizim eve"). Inside a word a consonant starts where
+    its *prepause* starts: libespeak-ng (synthesize.c, ``Generate``) writes a phone's
+    prepause (``DoPause(p->prepause)``: the closure of a stop, 40-60 ms, or the silence
+    before some fricatives) *before* it sends the phone's event, so the event marks the
+    burst and the closure, exact zeros in the audio, would otherwise count as the end of
+    the phone before. Each phone ends where the next starts, and the last ends at the end
+    of the audio.
     """
     starts = np.array([s for s, _ in spans])
     phones: list[list] = []
@@ -325,12 +343,15 @@ def _espeak_phones(events, spans, n_samples: int):
             start = sample
             if word_start is not None and (not phones or word_start > phones[-1][1]):
                 start = min(sample, word_start)   # else espeak joined a coda to this word
+            elif phones and not phones[-1][0].startswith("_") and not name.startswith("_") \
+                    and espeak_to_tr29(name) not in VOWELS:
+                start = _prepause_start(samples, sample, phones[-1][1] + 1)
             phones.append([name, start, None, word])
             word_start = None
     for this, following in zip(phones, phones[1:]):
         this[2] = following[1]
     if phones:
-        phones[-1][2] = max(n_samples, phones[-1][1])
+        phones[-1][2] = max(samples.shape[0], phones[-1][1])
     return phones
 
 
@@ -586,7 +607,7 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
         samples, events = _get_engine().synth(ssml, voice, round(voice.rate_wpm * rate_factor))
         if _all_spoken(events, spans, sum(len(letters_to_phones(w)) for w in words)):
             break
-    raw = _espeak_phones(events, spans, samples.shape[0])
+    raw = _espeak_phones(events, spans, samples)
     speech_idx = [k for k, p in enumerate(raw) if not p[0].startswith("_")]
     if not speech_idx:
         raise FacelabError("espeak produced no phones", field=" ".join(words))
