@@ -166,6 +166,7 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
     skin_hue = ColorClass("skin", tuple(params.skin_hue_deg), 0.0)
     skin = _threshold(hsv, skin_hue.contains_hue, params.skin_saturation, params.skin_value_min)
     k = 2 * int(round((params.skin_open_px / f - 1) / 2)) + 1      # odd, at least 1
+    skin_raw = skin
     skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
     n, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
         skin, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
@@ -196,9 +197,33 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
             px, py, pw, ph = stats[i, :4]
             out[py:py + ph, px:px + pw] |= _fill_holes((labels[py:py + ph, px:px + pw] == i)
                                                        .astype(np.uint8))
+        out = _with_sticker_strips(out, skin_raw, hsv, skin_hue, k)
     if f > 1:
         out = cv2.resize(out, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
     return out.astype(bool)
+
+
+def _with_sticker_strips(face: np.ndarray, skin: np.ndarray, hsv: np.ndarray, skin_hue,
+                         k: int) -> np.ndarray:
+    """``face`` (uint8 0/1) plus skin that the opening lost between densely packed stickers.
+
+    Where the face is seen obliquely its stickers crowd together and the skin between them is
+    thinner than the opening's kernel, so a strip of face near the silhouette falls out of the
+    opened skin mask. Strongly coloured, non-skin-hued pixels right next to (unopened) ``skin``
+    — stickers are surrounded by skin — are counted as skin, the union is opened, and its
+    components that overlap ``face`` are added with their holes filled.
+    """
+    hue_skin = _threshold(hsv, skin_hue.contains_hue, (0.0, 1.0), 0.0)
+    coloured = cv2.inRange(hsv, (0, 90, 31), (179, 255, 255)) & ~hue_skin
+    near_skin = cv2.dilate(skin, np.ones((5, 5), np.uint8))
+    union = cv2.morphologyEx(skin | (coloured & near_skin), cv2.MORPH_OPEN,
+                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    _, labels = cv2.connectedComponents(union, connectivity=8)
+    touching = np.unique(labels[(face > 0) & (union > 0)])
+    touching = touching[touching > 0]
+    if touching.size == 0:
+        return face
+    return np.maximum(face, _fill_holes(np.isin(labels, touching).astype(np.uint8)))
 
 
 def _components(binary: np.ndarray, weight: np.ndarray, params: DetectionParams):

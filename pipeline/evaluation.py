@@ -7,7 +7,7 @@ FORMATS.md §9 as a ``dict`` (written by :func:`pipeline.formats.evaluation.writ
 Conventions (FORMATS.md §9):
 
 - a correlation is computed **per utterance over its speech frames** (frames inside a phone
-  other than ``sil`` / ``sp`` of the utterance's alignment) and then averaged over utterances,
+  other than ``sil`` of the utterance's alignment, the frames synthesis treats as speech) and then averaged over utterances,
   weighted by the number of frames it used; frames where the measurement (or the prediction)
   is missing (NaN) are left out; an utterance on which a signal is constant contributes
   nothing to that signal's average (its correlation is undefined);
@@ -25,8 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import FacelabError, check_cancel
-from pipeline.formats.phoneset import PAUSES
+from pipeline.formats.phoneset import SILENCE
 
+#: Labels that are not speech: as in synthesis, only ``sil`` (a short pause ``sp`` between words
+#: lies inside the speech region that the smoothing spans and the codebook models).
+SILENT_LABELS = frozenset({SILENCE})
 SPLITS = ("train_raw", "train_smoothed", "test_raw", "test_smoothed")
 #: Table 2's face points: name -> (fdp ids or a prefix ending in ".", axis 0=x 1=y 2=z).
 FACE_POINTS = {
@@ -164,8 +167,9 @@ def face_point_columns(names: tuple[str, ...] | list[str], fdps: dict[str, str]
     return columns
 
 
-def speech_mask(phones, times_s: np.ndarray) -> np.ndarray:
-    """(T,) bool: frames at ``times_s`` that fall inside a phone other than ``sil`` / ``sp``.
+def speech_mask(phones, times_s: np.ndarray, *, pauses=SILENT_LABELS) -> np.ndarray:
+    """(T,) bool: frames at ``times_s`` that fall inside a phone whose label is not in
+    ``pauses`` (default: ``sil`` only, as synthesis and smoothing define speech).
 
     ``phones`` is a sequence of intervals with ``start_s``, ``end_s``, ``label``
     (``Alignment.phones``); a frame at a boundary belongs to the later phone.
@@ -175,7 +179,7 @@ def speech_mask(phones, times_s: np.ndarray) -> np.ndarray:
         return np.zeros(times_s.shape, dtype=bool)
     starts = np.array([p.start_s for p in phones])
     ends = np.array([p.end_s for p in phones])
-    is_speech = np.array([p.label not in PAUSES for p in phones])
+    is_speech = np.array([p.label not in pauses for p in phones])
     index = np.clip(np.searchsorted(starts, times_s, side="right") - 1, 0, len(phones) - 1)
     return is_speech[index] & (times_s >= starts[0]) & (times_s < ends[-1])
 
@@ -230,3 +234,226 @@ def json_number(value: float) -> float | None:
     value = float(value)
     return None if not np.isfinite(value) else round(value, 6)
 
+
+
+# ----------------------------------------------------------------------------- corpus data
+@dataclass(frozen=True)
+class MeasuredUtterance:
+    """One utterance's evaluation inputs, in the model's marker order.
+
+    Attributes
+    ----------
+    speaker, uid : who said it and its id.
+    audio_path : its ``.wav``.
+    alignment : its phone segmentation (``Alignment``).
+    times_s : (T,) video frame times k / fps, s.
+    positions_mm : (T, M, 3) measured head-frame positions, mm, NaN = missing.
+    pcs : (T, K) the measured speech-marker displacements projected on the model's PCs.
+    speech : (T,) bool speech frames (see :func:`speech_mask`).
+    """
+    speaker: str
+    uid: str
+    audio_path: Path
+    alignment: object
+    times_s: np.ndarray
+    positions_mm: np.ndarray
+    pcs: np.ndarray
+    speech: np.ndarray
+
+
+def load_measured(corpus, speaker: str, uid: str, model) -> MeasuredUtterance:
+    """Read an utterance's ``.c3d`` and TextGrid and project its displacements on ``model``'s PCs.
+
+    Raises
+    ------
+    FacelabError
+        No ``.c3d`` or no TextGrid, or a ``.c3d`` lacking one of the model's speech markers.
+    """
+    from pipeline.formats.textgrid import read_textgrid
+    from pipeline.formats.trajectories import read_c3d
+    from pipeline.pca import displacements_of, to_pcs
+
+    paths = corpus.utterance_paths(speaker, uid)
+    if not paths.has_c3d:
+        raise FacelabError(f"{speaker}/{uid} has no trajectories ({paths.c3d.name}) to evaluate "
+                           "against", path=paths.c3d)
+    if not paths.has_textgrid:
+        raise FacelabError(f"{speaker}/{uid} has no phone alignment; run `facelab align` on the "
+                           "corpus first", path=paths.textgrid)
+    traj = read_c3d(paths.c3d)
+    names = tuple(model.layout_names)
+    column = {label: i for i, label in enumerate(traj.labels)}
+    speech_idx = np.asarray(model.speech_indices, dtype=int)
+    lacking = [names[i] for i in speech_idx if names[i] not in column]
+    if lacking:
+        raise FacelabError(f"lacks the model's speech markers {', '.join(lacking)}", path=paths.c3d,
+                           field="POINT:LABELS")
+    positions = np.full((traj.positions_mm.shape[0], len(names), 3), np.nan)
+    for i, name in enumerate(names):
+        if name in column:
+            positions[:, i] = traj.positions_mm[:, column[name]]
+    neutral = np.asarray(model.neutral_mm, dtype=float)
+    pcs = to_pcs(model.pca, displacements_of(positions[:, speech_idx], neutral[speech_idx]))
+    times = np.arange(positions.shape[0]) / float(model.fps)
+    alignment = read_textgrid(paths.textgrid)
+    return MeasuredUtterance(speaker, uid, paths.wav, alignment, times, positions, pcs,
+                             speech_mask(alignment.phones, times))
+
+
+def smooth_like_model(model, pcs: np.ndarray, speech: np.ndarray) -> np.ndarray:
+    """Smooth a PC trajectory (T, K) exactly as the model's synthesis does (paper 3.6)."""
+    return _smooth_m(model, pcs, speech, model.params.get("knot_factor_m", 3))
+
+
+# ----------------------------------------------------------------------------- the report
+#: Knot spacings (frames) at which the report also re-smooths the raw synthesis, to show what
+#: the paper's m = 3 removes (extra key ``smoothing_knots``, beyond FORMATS.md §9).
+KNOT_FACTORS = (2, 3, 4, 6, 8)
+
+
+def resolve_model(corpus_dir, model, *, context: int, top_n: int, n_pcs: int, speakers: str,
+                  progress=None, cancel=None):
+    """A ``TrainedModel``: the one given, one loaded from a path, or one trained on the split."""
+    from pipeline import model as model_module
+
+    if model is None:
+        return model_module.train_model(corpus_dir, context=context, top_n=top_n, n_pcs=n_pcs,
+                                        speakers=speakers, progress=progress, cancel=cancel)
+    if isinstance(model, (str, PathLike)):
+        return model_module.load_model(model)
+    return model
+
+
+def _split_label(split: str, kind: str) -> str:
+    return f"{split}_{kind}"
+
+
+def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3, top_n: int = 6,
+                    n_pcs: int = 20, speakers: str = "all", progress=None, cancel=None) -> dict:
+    """Evaluate codebook synthesis on a corpus (paper section 5; FORMATS.md §9).
+
+    Parameters
+    ----------
+    corpus_dir
+        A corpus folder (FORMATS.md §6) whose audio-visual speaker has ``.c3d`` trajectories
+        and TextGrids for its train and test utterances.
+    model
+        A ``TrainedModel``, a model file path, or None: train on the corpus's train split with
+        ``context``, ``top_n``, ``n_pcs`` and ``speakers``.
+    context, top_n
+        Context level C and the number N of most similar context-phones used in synthesis.
+    n_pcs
+        PCs kept when training here (a given model keeps its own).
+    speakers
+        ``"all"`` (multi-speaker codebook) or ``"av"`` (single speaker), when training here.
+    progress, cancel
+        ``progress(fraction, message)``; ``cancel() -> bool``.
+
+    Returns
+    -------
+    dict
+        The report of FORMATS.md §9 (``pm`` eq. 10, ``cc_pc``, ``face_points``, ``rmse_mm``,
+        ``speakers``, ``baselines``), plus ``smoothing_knots`` (test and train PM of the raw
+        synthesis re-smoothed with a knot every m frames) and ``frames`` (speech frames used).
+    """
+    from pipeline.baselines import KINDS, fit_phone_means, predict
+    from pipeline.formats.corpus import read_corpus
+    from pipeline.formats.markers import read_markers
+    from pipeline.synthesis import synthesize_utterance
+
+    corpus = read_corpus(corpus_dir)
+    trained_here = model is None
+    report_progress = progress or (lambda fraction, message="": None)
+    model = resolve_model(corpus_dir, model, context=context, top_n=top_n, n_pcs=n_pcs,
+                          speakers=speakers, cancel=cancel,
+                          progress=lambda f, m="": report_progress(0.4 * f, m) if trained_here else None)
+    start = 0.4 if trained_here else 0.0
+    layout = read_markers(corpus.markers_path)
+    face_columns = face_point_columns(model.layout_names, {m.name: m.fdp for m in layout.markers})
+    speech_idx = np.asarray(model.speech_indices, dtype=int)
+    eigenvalues = np.asarray(model.pca.eigenvalues, dtype=float)
+    av = corpus.av_speaker
+    others = [s for s in corpus.speakers if s != av and any(
+        corpus.utterance_paths(s, u).has_c3d and corpus.utterance_paths(s, u).has_textgrid
+        for u in corpus.test_ids if u in corpus.speakers[s])]
+    jobs = [("train", av, u) for u in corpus.train_ids] + [("test", av, u) for u in corpus.test_ids]
+    jobs += [(s, s, u) for s in others for u in corpus.test_ids if u in corpus.speakers[s]
+             and corpus.utterance_paths(s, u).has_c3d and corpus.utterance_paths(s, u).has_textgrid]
+    if not corpus.train_ids or not corpus.test_ids:
+        raise FacelabError(f"has {len(corpus.train_ids)} train and {len(corpus.test_ids)} test "
+                           "utterances; evaluation needs both", path=corpus.path)
+    scores = {label: SplitScores() for label in SPLITS}
+    knots = {(split, m): CorrelationPool() for split in ("train", "test") for m in KNOT_FACTORS}
+    speaker_pools = {s: CorrelationPool() for s in others}
+    measured_train, measured_test = [], []
+    for done, (split, speaker, uid) in enumerate(jobs):
+        check_cancel(cancel)
+        measured = load_measured(corpus, speaker, uid, model)
+        synth = synthesize_utterance(model, measured.audio_path, measured.alignment, top_n=top_n,
+                                     context=context, n_frames=measured.times_s.shape[0])
+        if split in ("train", "test"):
+            (measured_train if split == "train" else measured_test).append(measured)
+            for kind, pcs, pos in (("raw", synth.pcs_raw, synth.positions_raw_mm),
+                                   ("smoothed", synth.pcs_smoothed, synth.positions_mm)):
+                scores[_split_label(split, kind)].add(
+                    pcs_pred=pcs, pcs_meas=measured.pcs, pos_pred=pos, pos_meas=measured.positions_mm,
+                    mask=measured.speech, face_columns=face_columns, speech_idx=speech_idx)
+            for m in KNOT_FACTORS:
+                smoothed = _smooth_m(model, synth.pcs_raw, synth.speech, m)
+                knots[(split, m)].add(smoothed, measured.pcs, mask=measured.speech)
+        else:
+            speaker_pools[speaker].add(synth.pcs_smoothed, measured.pcs, mask=measured.speech)
+        report_progress(start + (1 - start) * 0.95 * (done + 1) / len(jobs), f"{speaker}/{uid}")
+    means = fit_phone_means((m.alignment.phones, m.times_s, m.pcs) for m in measured_train)
+    baselines = {}
+    for kind in KINDS:
+        raw, smooth = CorrelationPool(), CorrelationPool()
+        for m in measured_test:
+            predicted = predict(means, m.alignment.phones, m.times_s, kind=kind)
+            raw.add(predicted, m.pcs, mask=m.speech)
+            smooth.add(smooth_like_model(model, predicted, m.speech), m.pcs, mask=m.speech)
+        baselines[kind] = {"test_raw": json_number(performance_measure(raw.mean(), eigenvalues)),
+                           "test_smoothed": json_number(performance_measure(smooth.mean(), eigenvalues))}
+    report_progress(1.0, "evaluated")
+    return _report(corpus, model, context=context, top_n=top_n, scores=scores, knots=knots,
+                   speaker_pools=speaker_pools, baselines=baselines, eigenvalues=eigenvalues)
+
+
+def _smooth_m(model, pcs: np.ndarray, speech: np.ndarray, m: int) -> np.ndarray:
+    from pipeline.smoothing import smooth_pcs
+
+    return smooth_pcs(pcs, speech, fps=float(model.fps), knot_factor_m=m,
+                      transition_s=model.params.get("transition_s", 0.2))
+
+
+def _report(corpus, model, *, context, top_n, scores, knots, speaker_pools, baselines,
+            eigenvalues) -> dict:
+    cc_test = scores["test_smoothed"].pcs.mean()
+    return {
+        "format": "facelab-eval/1",
+        "corpus": str(corpus.path),
+        "context_level": int(context),
+        "top_n": int(top_n),
+        "n_pcs": int(eigenvalues.shape[0]),
+        "utterances": {"train": scores["train_raw"].pcs.utterances,
+                       "test": scores["test_raw"].pcs.utterances},
+        "pm": {label: json_number(scores[label].pm(eigenvalues)) for label in SPLITS},
+        "cc_pc": {"test_smoothed": [json_number(c) for c in cc_test]},
+        "face_points": {point: {label: json_number(scores[label].face_point(point)) for label in SPLITS}
+                        for point in FACE_POINTS},
+        "rmse_mm": {"test_smoothed": json_number(scores["test_smoothed"].rmse_mm()) or 0.0},
+        "speakers": {s: {"pm_test_smoothed": json_number(performance_measure(p.mean(), eigenvalues))}
+                     for s, p in speaker_pools.items()},
+        "baselines": baselines,
+        "smoothing_knots": {
+            "knot_factor_m": list(KNOT_FACTORS),
+            "test_smoothed": [json_number(performance_measure(knots[("test", m)].mean(), eigenvalues))
+                              for m in KNOT_FACTORS],
+            "train_smoothed": [json_number(performance_measure(knots[("train", m)].mean(), eigenvalues))
+                               for m in KNOT_FACTORS]},
+        "frames": {"train": int(np.nansum(scores["train_raw"].pcs.weights[:1])) if
+                   scores["train_raw"].pcs.weights is not None else 0,
+                   "test": int(np.nansum(scores["test_raw"].pcs.weights[:1])) if
+                   scores["test_raw"].pcs.weights is not None else 0},
+        "explained_variance": [json_number(r) for r in np.cumsum(model.pca.explained_ratio)],
+    }

@@ -213,3 +213,22 @@ def test_evaluation_counts_matched_boundaries_only():
     e, n = boundary_errors(truth, other)
     assert e.size == 2 and n == 4                    # sil|a and e|sil lie between matched phones
     assert flat_start  # (imported for the model tests' shared helpers)
+
+
+def test_truth_gives_a_stop_its_closure():
+    # libespeak-ng writes a stop's closure (its prepause: silence in the audio) before the stop's
+    # phoneme event; the demo truth must count the closure as part of the stop, not of the vowel
+    # before it. Reference: the audio itself (the silence starts where the stop starts).
+    def level_db(x):
+        return 10 * np.log10(np.mean(x.astype(float) ** 2) + 1e-12)
+    checked = 0
+    for voice in VOICES[1:]:
+        speech = synthesize(["kitap", "atacak"], voice)
+        x, ms = speech.audio, speech.sample_rate // 1000
+        for before, stop in zip(speech.phones[:-1], speech.phones[1:]):
+            if stop.label in {"p", "t", "k"} and before.label in {"a", "i"}:
+                start = int(round(stop.start_s * speech.sample_rate))
+                assert level_db(x[start + ms:start + 15 * ms]) < -60      # closure inside the stop
+                assert level_db(x[start - 5 * ms:start]) > -50            # the vowel sounds up to it
+                checked += 1
+    assert checked >= 6

@@ -51,9 +51,10 @@ def speech_frames(layout: MarkerLayout, rng: np.random.Generator, n: int, *,
     return layout.neutral_mm + disp[pick] * np.minimum(max_mm / size[pick], 1.0)[:, None, None]
 
 
-def random_pose(rng: np.random.Generator, *, max_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+def random_pose(rng: np.random.Generator, calibration, *,
+                max_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
     """A face looking at the rig, turned by up to ±max_deg about each rig axis, moved ±15 mm."""
-    R_base, t_base = base_pose()
+    R_base, t_base = base_pose(calibration=calibration)
     turn = cv2.Rodrigues(rng.uniform(-1, 1, 3) * np.radians(max_deg))[0]
     return turn @ R_base, t_base + rng.uniform(-15, 15, 3)
 
@@ -64,7 +65,7 @@ def make_scene(seed: int, n_frames: int) -> Scene:
     layout = read_markers(LAYOUT_PATH)
     renderer = StereoRenderer(calibration, layout, rng=rng)
     markers = speech_frames(layout, rng, n_frames)
-    poses = [(*random_pose(rng), markers[k]) for k in range(n_frames)]
+    poses = [(*random_pose(rng, calibration), markers[k]) for k in range(n_frames)]
     return Scene(calibration, layout, renderer, poses)
 
 

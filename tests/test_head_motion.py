@@ -25,6 +25,34 @@ def test_base_pose_faces_the_rig():
     assert np.isclose((r @ [0, 0, 30.0] + t)[2], 570.0)
 
 
+def test_base_pose_is_centred_between_toed_in_cameras():
+    """With a rig's calibration the head sits on the perpendicular bisector of the baseline,
+    ``distance_mm`` from its middle, and faces both cameras at the same angle."""
+    from pipeline.demo.rig import true_rig
+
+    calibration = true_rig(np.random.default_rng(17))
+    r, t = base_pose(distance_mm=600.0, calibration=calibration)
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(r), 1.0)
+    centres = np.array([np.zeros(3), -calibration.R.T @ calibration.T_mm])
+    to_cameras = centres - t
+    distances = np.linalg.norm(to_cameras, axis=1)
+    assert distances[0] == pytest.approx(distances[1], rel=1e-9)
+    assert np.linalg.norm(t - centres.mean(axis=0)) == pytest.approx(600.0)
+    # The face (head +z) looks at the middle of the baseline; head +x points left -> right camera.
+    face = r @ [0.0, 0.0, 1.0]
+    np.testing.assert_allclose(face, -(t - centres.mean(axis=0)) / 600.0, atol=1e-12)
+    facing = np.degrees(np.arccos(to_cameras @ face / distances))
+    assert facing[0] == pytest.approx(facing[1], abs=1e-9) and 9.0 < facing[0] < 10.0
+    assert (r @ [1.0, 0.0, 0.0]) @ (centres[1] - centres[0]) > 0.99 * np.linalg.norm(centres[1])
+    # The simulated pose carries that base and starts from it when still.
+    pose = simulate_head_pose(np.arange(0, 1, 1 / 30), rng=np.random.default_rng(2),
+                              amplitude=0.0, calibration=calibration)
+    R, tr = pose.matrices()
+    np.testing.assert_allclose(R, np.broadcast_to(r, R.shape), atol=1e-12)
+    np.testing.assert_allclose(tr, np.broadcast_to(t, tr.shape), atol=1e-9)
+
+
 def test_still_head_is_the_base_pose(rng):
     t = np.arange(0, 2, 1 / 30)
     pose = simulate_head_pose(t, rng=rng, amplitude=0.0)

@@ -8,14 +8,18 @@ import numpy as np
 import pytest
 
 from pipeline.demo import head_surface, rig
+from pipeline.demo.head_motion import base_pose
 from pipeline.demo.render import StereoRenderer
 from pipeline.errors import FacelabError
 from pipeline.formats.markers import read_markers
 from tests.conftest import SEED
 
 LAYOUT = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
-FACING = np.diag([1.0, -1.0, -1.0])          # head frame -> rig frame, face toward the cameras
-T_HEAD = np.array([60.0, -60.0, 620.0])
+# The head as the demo places it (head_motion.base_pose) in front of this module's rig, 60 mm
+# higher and 20 mm farther: head frame -> rig frame, the face toward the cameras.
+_RIG = rig.true_rig(np.random.default_rng(SEED))       # = the setup fixture's calibration
+FACING, _T_BASE = base_pose(calibration=_RIG)
+T_HEAD = _T_BASE + rig.rig_body_frame(_RIG)[0] @ np.array([0.0, -60.0, 20.0])
 
 
 @pytest.fixture(scope="module")
@@ -124,10 +128,8 @@ def test_back_facing_and_nose_hidden_markers_are_not_visible(setup, rng):
 def test_rigid_markers_seen_by_both_cameras_as_the_head_turns(setup, rng):
     """Head-motion removal needs every rigid marker in both pictures: at the demo's base pose,
     turned ±10°, and nodding ±6° while moved ±15 mm sideways."""
-    from pipeline.demo.head_motion import base_pose
-
     calibration, layout, renderer = setup
-    R_base, t_base = base_pose()
+    R_base, t_base = base_pose(calibration=calibration)
     poses = [((0, 0, 0), (0, 0, 0)), ((0, 10, 0), (0, 0, 0)), ((0, -10, 0), (0, 0, 0)),
              ((6, 6, 0), (15, 0, 0)), ((-6, -6, 0), (-15, 0, 0)), ((6, -6, 4), (15, 10, 0))]
     for degrees, shift in poses:
@@ -175,7 +177,11 @@ def test_right_camera_sees_the_shift_the_baseline_implies(setup, rng):
     predicted = [_project(calibration, c, centre[None])[0, 0] for c in range(2)]
     measured_disparity = shifts[0] - shifts[1]
     predicted_disparity = predicted[0] - predicted[1]
-    assert predicted_disparity > 50            # baseline less the cameras' toe-in
+    # The toed-in cameras look at the head: its disparity is the baseline's (f·b/z ≈ 260 px)
+    # less the vergence's (≈ f·tan 19°), a few tens of pixels either way.
+    assert abs(predicted_disparity) < 60
+    parallel = calibration.K1[0, 0] * np.linalg.norm(calibration.T_mm) / centre[2]
+    assert abs(measured_disparity - parallel) > 150
 
     assert measured_disparity == pytest.approx(predicted_disparity, abs=4.0)
     # Triangulating the true image points gives back the rig positions (rig frame = left camera).

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.demo import rig
+from pipeline.demo.head_motion import base_pose
 from tests.conftest import SEED
 
 
@@ -32,22 +33,47 @@ def test_true_rig_is_plausible(calibration):
     np.testing.assert_allclose(calibration.R @ calibration.R.T, np.eye(3), atol=1e-12)
     assert 198 <= np.linalg.norm(calibration.T_mm) <= 202
     centre_right = -calibration.R.T @ calibration.T_mm          # in the left camera frame
-    assert centre_right[0] > 195                                  # baseline along +x
-    # Toe-in: the optical axes converge in front of the rig (4.5–6.5° each → 9–13° together).
+    assert centre_right[0] > 0.97 * np.linalg.norm(centre_right)  # baseline along +x
+    # Toe-in: the optical axes converge in front of the rig (8.5–10.5° each → 17–21° together).
     axis_right = calibration.R.T @ np.array([0.0, 0.0, 1.0])
-    vergence = np.degrees(np.arctan2(-axis_right[0], axis_right[2]))
-    assert 9.0 <= vergence <= 13.0
-    # The axes cross in front of the rig, beyond the head (600 mm): solve c_r + s a_r = (0, 0, z).
-    s = -centre_right[0] / axis_right[0]
-    assert 700 < centre_right[2] + s * axis_right[2] < 1500
-    # A head 600 mm away between the cameras is seen by both rays at 15–25°.
-    head = np.array([60.0, 0.0, 600.0])
+    vergence = np.degrees(np.arccos(axis_right[2]))
+    assert 17.0 <= vergence <= 21.0
+    # The axes (nearly) cross about 600 mm in front of the middle of the baseline: closest
+    # points of the lines s·(0, 0, 1) and c_r + u·a_r, by least squares.
+    A = np.column_stack([[0.0, 0.0, 1.0], -axis_right])
+    (s, u), *_ = np.linalg.lstsq(A, centre_right, rcond=None)
+    p_left, p_right = np.array([0.0, 0.0, s]), centre_right + u * axis_right
+    assert np.linalg.norm(p_left - p_right) < 5.0
+    cross = 0.5 * (p_left + p_right) - 0.5 * centre_right
+    assert 530 < np.linalg.norm(cross) < 680
+    assert abs(cross @ centre_right) < 0.03 * np.linalg.norm(cross) * np.linalg.norm(centre_right)
+    # The demo's head (base_pose) is seen by both cameras' rays at 15–25°, near both axes.
+    head = base_pose(calibration=calibration)[1]
     to_left, to_right = -head, centre_right - head
     meet = np.degrees(np.arccos(to_left @ to_right / np.linalg.norm(to_left)
                                 / np.linalg.norm(to_right)))
     assert 15.0 <= meet <= 25.0
+    for centre, axis in ((np.zeros(3), np.array([0.0, 0.0, 1.0])), (centre_right, axis_right)):
+        off_axis = np.degrees(np.arccos((head - centre) @ axis / np.linalg.norm(head - centre)))
+        assert off_axis < 1.5
     other = rig.true_rig(np.random.default_rng(SEED + 7))
     assert not np.allclose(other.K1, calibration.K1)
+
+
+def test_rig_body_frame_is_centred_between_the_cameras(calibration):
+    R_body, origin = rig.rig_body_frame(calibration)
+    np.testing.assert_allclose(R_body.T @ R_body, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(R_body), 1.0)
+    centres = np.array([np.zeros(3), -calibration.R.T @ calibration.T_mm])
+    body = (centres - origin) @ R_body                           # camera centres, body frame
+    half = 0.5 * np.linalg.norm(calibration.T_mm)
+    np.testing.assert_allclose(body, [[-half, 0, 0], [half, 0, 0]], atol=1e-9)
+    # z: forward, between the two optical axes (each toed in by 8.5–10.5°); y still down.
+    axes = np.array([[0.0, 0.0, 1.0], calibration.R.T @ np.array([0.0, 0.0, 1.0])])
+    angles = np.degrees(np.arccos(axes @ R_body[:, 2]))
+    vergence = np.degrees(np.arccos(axes[0] @ axes[1]))
+    assert np.all((8.0 < angles) & (angles < 11.0)) and abs(angles.sum() - vergence) < 0.2
+    assert R_body[1, 1] > 0.99
 
 
 def test_pixel_rays_invert_projection(calibration):

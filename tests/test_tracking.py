@@ -115,7 +115,7 @@ def _pen_clip(folder: Path, *, n_frames: int = 48, first: int = PEN_FIRST,
     times = np.arange(n_frames) / 30.0
     motion = simulate_articulation(phones_from_text("ama bu oda", rng=rng), times_s=times,
                                    layout=layout, rng=rng)
-    R, t = simulate_head_pose(times, rng=rng).matrices()
+    R, t = simulate_head_pose(times, rng=rng, calibration=calibration).matrices()
     markers = layout.neutral_mm + motion.displacement_mm
     mouth = layout.neutral_mm[[layout.index("lip_upper_mid"), layout.index("lip_lower_mid")]].mean(0)
     renderer = StereoRenderer(calibration, layout, rng=rng)

@@ -21,6 +21,10 @@ COMMAND_MODULES = (
     "app.commands.features",
     "app.commands.align",
     "app.commands.import_textgrid",
+    "app.commands.train",
+    "app.commands.synthesize",
+    "app.commands.evaluate",
+    "app.commands.sweep",
 )
 
 

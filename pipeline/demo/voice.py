@@ -39,6 +39,14 @@ shares the interval of the neighbouring phone, split evenly, so the sequence is 
 per letter. A genuine substitution would keep espeak's phone (the audio has it; none was
 seen over the sentence list); an espeak phone without a letter is merged into the phone
 it touches. Numbers have no letters and keep espeak's phones (it spells them out).
+
+Timing convention: a phone starts at its phoneme event, except that a consonant starts
+where its *prepause* starts. libespeak-ng writes the prepause (a stop's closure, 40-60 ms;
+the silence before some fricatives) before it sends the consonant's event, so taken
+literally the events would give a stop's closure to the vowel before it; the silence before
+a consonant's event (below ``PREPAUSE_LEVEL``) is therefore moved into the consonant.
+Not corrected (no event marks it): after a liquid or nasal espeak sends a vowel's event only
+after the vowel's start (its first formant frames), so those vowels start 10-20 ms late.
 """
 from __future__ import annotations
 
@@ -65,9 +73,11 @@ MAX_TRAILING_S = 0.3
 MIN_PAUSE_S = 0.02
 #: Phones espeak gives less time (a coda liquid before a consonant) borrow up to this (s).
 MIN_PHONE_S = 0.015
-#: A run of digital silence at least this long (s) just before a consonant's event is its
-#: prepause (a stop closure), and part of the consonant.
+#: Silence at least this long (s) just before a consonant's event is its prepause (a stop
+#: closure), and part of the consonant.
 MIN_PREPAUSE_S = 0.002
+#: The level (RMS, of full scale; -50 dBFS) below which audio counts as a pause's silence.
+PREPAUSE_LEVEL = 10 ** (-50 / 20)
 
 ESPEAK_TO_TR29: dict[str, str] = {
     "a": "a", "e": "e", "E": "e", "&": "e", "i": "i", "I": "i", "@": "I1",
@@ -309,13 +319,20 @@ def _fewer_emphases(emphasis: Sequence[float]):
 
 
 def _prepause_start(samples: np.ndarray, start: int, floor: int) -> int:
-    """Where the run of digital silence that ends at sample ``start`` begins (not before
-    ``floor``); ``start`` itself when the run is shorter than ``MIN_PREPAUSE_S``."""
-    if start <= floor or start > samples.shape[0]:
-        return start
-    nonzero = np.flatnonzero(samples[floor:start] != 0)
-    first_zero = floor + (nonzero[-1] + 1 if nonzero.size else 0)
-    return first_zero if start - first_zero >= MIN_PREPAUSE_S * SAMPLE_RATE else start
+    """Where the (near-)silence that ends at sample ``start`` begins, not before ``floor``.
+
+    Walks back from ``start`` in 1 ms blocks while a block's RMS stays below
+    ``PREPAUSE_LEVEL`` (a pause is exact zeros, or a faint breath noise in the breathy
+    variants); returns ``start`` itself when the silence is shorter than ``MIN_PREPAUSE_S``.
+    """
+    block = SAMPLE_RATE // 1000
+    first = start
+    while first - block >= floor and first <= samples.shape[0]:
+        chunk = samples[first - block:first].astype(float)
+        if np.sqrt(np.mean(chunk * chunk)) >= PREPAUSE_LEVEL * 32768.0:
+            break
+        first -= block
+    return first if start - first >= MIN_PREPAUSE_S * SAMPLE_RATE else start
 
 
 def _espeak_phones(events, spans, samples: np.ndarray):

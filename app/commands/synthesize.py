@@ -1,0 +1,82 @@
+"""``facelab synthesize``: a model + speech (+ its alignment or text) → OUT.c3d and OUT.pcs.csv."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _alignment(args: argparse.Namespace, audio):
+    """The utterance's phone alignment: --textgrid, or align --text (or the .txt beside it)."""
+    from pipeline.errors import FacelabError
+    from pipeline.formats.textgrid import read_textgrid
+
+    textgrid = args.textgrid
+    if textgrid is None and args.text is None and args.audio.with_suffix(".TextGrid").is_file():
+        textgrid = args.audio.with_suffix(".TextGrid")
+    if textgrid is not None:
+        return read_textgrid(textgrid)
+    text = args.text
+    if text is None and args.audio.with_suffix(".txt").is_file():
+        text = args.audio.with_suffix(".txt").read_text(encoding="utf-8").strip()
+    if not text:
+        raise FacelabError("has neither a phone alignment (--textgrid, or a .TextGrid beside it) "
+                           "nor a transcript (--text, or a .txt beside it); synthesis without a "
+                           "transcript is not supported yet", path=args.audio)
+    from pipeline.alignment import align_utterance
+    from pipeline.hmm import load_hmm
+
+    aligner = args.aligner or Path(args.model).parent / "aligner"
+    if not aligner.with_suffix(".json").is_file():
+        raise FacelabError("no aligner to align the text with: give --aligner (the demo saves one "
+                           "at STUDY/results/model/aligner)", path=aligner.with_suffix(".json"))
+    return align_utterance(audio, load_hmm(aligner), transcript=text)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from pipeline.atomic import write_text_atomic
+    from pipeline.audio import load_audio
+    from pipeline.formats.trajectories import Trajectories, write_c3d
+    from pipeline.model import load_model, synthesize_utterance
+
+    model = load_model(args.model)
+    audio = load_audio(args.audio)
+    alignment = _alignment(args, audio)
+    result = synthesize_utterance(model, audio, alignment, top_n=args.top, context=args.context,
+                                  knot_factor_m=args.knots)
+    out = Path(args.out)
+    if out.suffix == ".c3d":
+        out = out.with_suffix("")
+    c3d = out.with_name(out.name + ".c3d")
+    csv = out.with_name(out.name + ".pcs.csv")
+    write_c3d(Trajectories(model.layout_names, result.positions_mm, model.fps), c3d)
+    k = result.pcs_raw.shape[1]
+    header = ["t_s"] + [f"raw_pc{i + 1}" for i in range(k)] + [f"smoothed_pc{i + 1}" for i in range(k)]
+    rows = np.column_stack([result.times_s, result.pcs_raw, result.pcs_smoothed])
+    write_text_atomic(csv, ",".join(header) + "\n" + "".join(
+        ",".join(f"{v:.6g}" for v in row) + "\n" for row in rows))
+    speech = result.speech.mean() * 100
+    print(f"synthesized {result.times_s.shape[0]} frames ({audio.duration_s:.2f} s, {speech:.0f} % "
+          f"speech) with {model.codebook.n_entries} codebook entries")
+    print(f"written {c3d} and {csv}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("synthesize", help="synthesize face-point trajectories from speech",
+                       description="Context-phone codebook synthesis (eq. 3–8) with B-spline "
+                                   "smoothing: writes OUT.c3d (head-frame marker positions, every "
+                                   "marker of the layout) and OUT.pcs.csv (raw and smoothed PCs).")
+    p.add_argument("model", type=Path, metavar="MODEL", help="model from `facelab train`")
+    p.add_argument("audio", type=Path, metavar="AUDIO.wav", help="the speech")
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--textgrid", type=Path, metavar="T", help="its phone alignment")
+    source.add_argument("--text", metavar="TEXT", help="its transcript (aligned first)")
+    p.add_argument("--aligner", type=Path, metavar="PATH",
+                   help="HMM aligner for --text (default: 'aligner' beside MODEL)")
+    p.add_argument("--out", type=Path, required=True, metavar="OUT", help="output stem")
+    p.add_argument("--top", type=int, default=None, help="top N (default: the model's)")
+    p.add_argument("--context", type=int, default=None, help="context level (default: the model's)")
+    p.add_argument("--knots", type=int, default=None, help="spline knot spacing m, frames (default 3)")
+    p.set_defaults(func=run)

@@ -1,0 +1,54 @@
+"""Benchmark ``facelab evaluate`` and the Figure 9 sweep (pipeline/evaluation.py, pipeline/sweep.py).
+
+Runs on an existing demo corpus (a built and aligned demo study's ``corpus/``): the folder in
+``FACELAB_EVAL_CORPUS``, else ``/tmp/cb1/corpus`` where it exists; without one it reports
+nothing. Measures the evaluation (training included) and the full sweep (C 0–4 × N 1–12; with
+``--quick`` C 3 × N 1, 6, 12), and extrapolates the sweep linearly in utterances to the
+paper-sized 200-utterance corpus (target: under 10 minutes). Also reports the test PM
+(smoothed) and its margin over the per-phone baseline (targets ≥ 0.80 and ≥ 0.05).
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from benchmarks.common import Row
+
+PAPER_UTTERANCES = 200
+
+
+def _corpus() -> Path | None:
+    for candidate in (os.environ.get("FACELAB_EVAL_CORPUS"), "/tmp/cb1/corpus"):
+        if candidate and (Path(candidate) / "corpus.toml").is_file():
+            return Path(candidate)
+    return None
+
+
+def run(quick: bool) -> list[Row]:
+    from pipeline.evaluation import evaluate_corpus
+    from pipeline.model import train_model
+    from pipeline.sweep import sweep
+
+    corpus = _corpus()
+    if corpus is None:
+        return []
+    started = time.perf_counter()
+    report = evaluate_corpus(corpus)
+    evaluate_s = time.perf_counter() - started
+    n_utt = report["utterances"]["train"] + report["utterances"]["test"]
+    model = train_model(corpus)
+    contexts, tops = ((3,), (1, 6, 12)) if quick else ((0, 1, 2, 3, 4), tuple(range(1, 13)))
+    started = time.perf_counter()
+    sweep(corpus, contexts=contexts, tops=tops, model=model)
+    sweep_s = time.perf_counter() - started
+    full = sweep_s * (5 * 12) / (len(contexts) * len(tops)) * PAPER_UTTERANCES / n_utt
+    pm = report["pm"]["test_smoothed"]
+    margin = pm - report["baselines"]["phone_mean"]["test_smoothed"]
+    return [
+        Row(f"evaluate incl. training ({n_utt} utterances)", evaluate_s, "s"),
+        Row(f"sweep {len(contexts)}x{len(tops)} ({n_utt} utterances)", sweep_s, "s"),
+        Row("full sweep extrapolated to 200 utterances", full, "s", "< 600", full < 600),
+        Row("test PM smoothed (C3, N6)", pm, "", ">= 0.80", pm >= 0.80),
+        Row("test PM margin over phone mean (smoothed)", margin, "", ">= 0.05", margin >= 0.05),
+    ]
