@@ -5,8 +5,8 @@ audio-visual speaker and 4 audio-only voices, 40 sentences each with the demo's 
 about 12 minutes of audio; ``--quick``: 10 sentences × 3 voices), trains the models on all of it
 (flat start, Baum–Welch, 1 → 2 → 4 → 6 mixtures), then aligns every utterance given its true phone
 sequence and from its transcript through grapheme-to-phoneme conversion. Truth: the speech
-engine's tr29 phone timings. Targets (issue 5): alignment ≥ 50× real time; training on the
-default demo corpus < 5 minutes; ≥ 85 % of boundaries within 20 ms given the true phones
+engine's tr29 phone timings (a stop's closure counted in the stop: pipeline/demo/voice.py).
+Targets (issue 5): alignment ≥ 50× real time; training on the default demo corpus < 5 minutes; ≥ 85 % of boundaries within 20 ms given the true phones
 (stretch 91 %), ≥ 80 % from the transcripts.
 """
 from __future__ import annotations

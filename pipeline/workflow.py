@@ -5,8 +5,10 @@ Consumes a study folder (layout in :mod:`pipeline.study`); produces the stages' 
 the tracked takes with the audio-only speakers) and the corpus's phone alignments
 (``corpus/SPK/UID.TextGrid``, ``facelab align --train``: an HMM aligner trained on the study's
 own voices, saved as ``results/model/aligner.json`` + ``.npz``). When the study holds demo truth,
-the alignments are scored against it (``results/alignment_eval.json``). Later stages
-(training, evaluation, MPEG-4 export) add themselves here.
+the alignments are scored against it (``results/alignment_eval.json``). Then the codebook is
+trained on the corpus's train split (``results/model/codebook``), evaluated
+(``results/evaluation.json``, FORMATS.md §9) and swept over context levels and N
+(``results/sweep.json``, the paper's Figure 9). Later stages (MPEG-4 export) add themselves here.
 """
 from __future__ import annotations
 
@@ -23,10 +25,12 @@ class WorkflowResult:
     corpus: Path | None
     alignment: object = None     # pipeline.alignment.AlignSummary
     alignment_eval: object = None  # pipeline.alignment.AlignEval, when the study has truth
+    evaluation: dict | None = None  # the FORMATS.md §9 report
+    sweep: dict | None = None       # facelab-sweep/1
 
 
 #: (name, share of the total time) of each stage, for the progress bar.
-STAGES = (("tracking", 0.55), ("corpus", 0.05), ("alignment", 0.4))
+STAGES = (("tracking", 0.5), ("corpus", 0.05), ("alignment", 0.3), ("codebook", 0.15))
 
 
 def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> WorkflowResult:
@@ -49,10 +53,35 @@ def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> Workflow
                           progress=lambda f, m="": report(STAGES[0][1] + STAGES[1][1] * f, m))
     add_visual_truth(study, corpus)
     check_cancel(cancel)
-    alignment, evaluation = align_study(study, corpus, cancel=cancel, progress=lambda f, m="":
-                                        report(STAGES[0][1] + STAGES[1][1] + STAGES[2][1] * f, m))
+    done = STAGES[0][1] + STAGES[1][1]
+    alignment, align_eval = align_study(study, corpus, cancel=cancel, progress=lambda f, m="":
+                                        report(done + STAGES[2][1] * f, m))
+    check_cancel(cancel)
+    done += STAGES[2][1]
+    report_json, sweep_json = codebook_study(study, corpus, cancel=cancel, progress=lambda f, m="":
+                                             report(done + STAGES[3][1] * f, m))
     report(1.0, "done")
-    return WorkflowResult(study, tuple(tracking), corpus, alignment, evaluation)
+    return WorkflowResult(study, tuple(tracking), corpus, alignment, align_eval, report_json,
+                          sweep_json)
+
+
+def codebook_study(study: Path, corpus: Path, *, progress=None, cancel=None):
+    """Train the codebook on the train split, evaluate it and run the Figure 9 sweep."""
+    from pipeline.evaluation import evaluate_corpus
+    from pipeline.formats.evaluation import write_evaluation
+    from pipeline.model import save_model, train_model
+    from pipeline.sweep import sweep, write_sweep
+
+    report = progress or (lambda f, m="": None)
+    model = train_model(corpus, cancel=cancel, progress=lambda f, m="": report(0.2 * f, m))
+    save_model(model, study / "results" / "model" / "codebook")
+    evaluation = evaluate_corpus(corpus, model=model, cancel=cancel,
+                                 progress=lambda f, m="": report(0.2 + 0.3 * f, m))
+    write_evaluation(evaluation, study / "results" / "evaluation.json")
+    figure9 = sweep(corpus, model=model, cancel=cancel,
+                    progress=lambda f, m="": report(0.5 + 0.5 * f, m))
+    write_sweep(figure9, study / "results" / "sweep.json")
+    return evaluation, figure9
 
 
 def add_visual_truth(study: Path, corpus: Path) -> int:
