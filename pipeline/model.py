@@ -295,11 +295,16 @@ def load_model(path: str | PathLike) -> TrainedModel:
     if any(shapes.get(k) != s for k, s in expected.items()) or len(shapes) != len(expected):
         raise FacelabError("arrays do not match the model's header (the .json and .npz come from "
                            "different models?)", path=arrays_path)
-    codebook = Codebook(**{n: arrays[f"codebook_{n}"] for n in _CODEBOOK_ARRAYS},
-                        speakers=tuple(header["speakers"]))
-    pca_arrays = {n: arrays[f"pca_{n}"] for n in _PCA_ARRAYS}
-    pca = PCAModel(**pca_arrays, total_variance=float(header["pca_total_variance"]))
-    return TrainedModel(pca=pca, codebook=codebook, similarity=arrays["similarity"],
-                        phones=tuple(header["phones"]), layout_names=tuple(header["layout_names"]),
-                        speech_indices=arrays["speech_indices"], neutral_mm=arrays["neutral_mm"],
-                        params=dict(header["params"]), fps=float(header["fps"]))
+    try:
+        codebook = Codebook(**{n: arrays[f"codebook_{n}"] for n in _CODEBOOK_ARRAYS},
+                            speakers=tuple(header["speakers"]))
+        pca = PCAModel(**{n: arrays[f"pca_{n}"] for n in _PCA_ARRAYS},
+                       total_variance=float(header["pca_total_variance"]))
+        fps, params = float(header["fps"]), dict(header["params"])
+        phones, names = tuple(header["phones"]), tuple(header["layout_names"])
+        similarity, speech, neutral = arrays["similarity"], arrays["speech_indices"], arrays["neutral_mm"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise FacelabError(f"is incomplete: {exc} is missing or malformed", path=header_path) from None
+    return TrainedModel(pca=pca, codebook=codebook, similarity=similarity, phones=phones,
+                        layout_names=names, speech_indices=speech, neutral_mm=neutral,
+                        params=params, fps=fps)

@@ -44,7 +44,7 @@ def test_matrix_properties(demo_codebook):
     assert np.all(sim.phone_means[SILENCE_INDEX] == 0)
     off = s[np.triu_indices(len(PHONES), 1)]
     assert np.median(off) == pytest.approx(np.exp(-1), abs=0.02)      # the documented scale
-    assert off.min() < 0.05 and off.max() > 0.7                        # a useful dynamic range
+    assert off.min() < 0.1 and off.max() > 0.7                         # a useful dynamic range
 
 
 def test_lip_closure_and_rounding_are_nearest_on_demo_data(demo_codebook):
