@@ -198,6 +198,7 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
             out[py:py + ph, px:px + pw] |= _fill_holes((labels[py:py + ph, px:px + pw] == i)
                                                        .astype(np.uint8))
         out = _with_sticker_strips(out, skin_raw, hsv, skin_hue, k)
+        out = _convex_hull(out)
     if f > 1:
         out = cv2.resize(out, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
     return out.astype(bool)
@@ -224,6 +225,22 @@ def _with_sticker_strips(face: np.ndarray, skin: np.ndarray, hsv: np.ndarray, sk
     if touching.size == 0:
         return face
     return np.maximum(face, _fill_holes(np.isin(labels, touching).astype(np.uint8)))
+
+
+def _convex_hull(face: np.ndarray) -> np.ndarray:
+    """``face`` (uint8 0/1) filled out to its convex hull.
+
+    A face seen from the side is shaded dark toward its silhouette, and its chin and jaw are
+    crowded with stickers, so the skin found there is ragged and a sticker at the silhouette
+    can lie well outside it; the face itself is convex, and its hull takes these strips back
+    without reaching out to background objects beside the head.
+    """
+    points = cv2.findNonZero(face)
+    if points is None:
+        return face
+    hull = np.zeros_like(face)
+    cv2.fillConvexPoly(hull, cv2.convexHull(points), 1)
+    return np.maximum(face, hull)
 
 
 def _components(binary: np.ndarray, weight: np.ndarray, params: DetectionParams):
