@@ -10,13 +10,12 @@ of FORMATS.md §6: the last 25 % of the sorted ids are the test set).
 from __future__ import annotations
 
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import soundfile as sf
 
-from pipeline.atomic import atomic_path, write_text_atomic
+from pipeline.atomic import atomic_folder, atomic_path, write_text_atomic
 from pipeline.errors import FacelabError, check_cancel
 from pipeline.formats.corpus import default_split, write_corpus_manifest, write_split
 from pipeline.formats.recording import read_recording
@@ -113,9 +112,7 @@ def build_corpus(recording_dirs, out: str | Path, *, tracks_dir=None, audio_only
                            path=out)
     if not recording_dirs:
         raise FacelabError("no recording folders given")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.building-", dir=out.parent))
-    try:
+    with atomic_folder(out) as work:
         recs = [read_recording(d) for d in recording_dirs]
         speakers = {r.manifest.speaker for r in recs}
         if len(speakers) != 1:
@@ -145,12 +142,6 @@ def build_corpus(recording_dirs, out: str | Path, *, tracks_dir=None, audio_only
         report(0.99, "checking")
         from pipeline.formats.corpus import read_corpus
         read_corpus(work)
-        if out.exists():
-            shutil.rmtree(out)
-        work.rename(out)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
     report(1.0, "done")
     return out
 

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Mapping
 
 from pipeline.errors import FacelabError
+from pipeline.formats.common import read_text_file
 from pipeline.formats.phoneset import LETTER_TO_PHONE, SHORT_PAUSE, SILENCE, TR29_PHONES
 
 #: The pronunciation lexicon facelab ships (used when ``lexicon`` is None).
@@ -298,13 +299,7 @@ def load_lexicon(path: str | PathLike) -> dict[str, tuple[str, ...]]:
         tr29 (the message names the file, the line and the phone), or a word listed twice.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise FacelabError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})",
-                           path=path) from None
-    except OSError as exc:
-        raise FacelabError(f"cannot be read ({exc.strerror or exc})", path=path) from None
+    text = read_text_file(path)
     lexicon: dict[str, tuple[str, ...]] = {}
     first_line: dict[str, int] = {}
     for number, line in enumerate(text.splitlines(), start=1):
@@ -404,13 +399,7 @@ def read_transcript(path: str | PathLike, *,
                     allow_sp: bool = True) -> Transcription:
     """Read a UTF-8 transcript file (FORMATS.md §6, ``NAME.txt``) and :func:`transcribe` it."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise FacelabError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})",
-                           path=path) from None
-    except OSError as exc:
-        raise FacelabError(f"cannot be read ({exc.strerror or exc})", path=path) from None
+    text = read_text_file(path)
     return transcribe(" ".join(text.split()), lexicon=lexicon, allow_sp=allow_sp, path=path)
 
 

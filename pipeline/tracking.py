@@ -63,6 +63,10 @@ class TrackingParams:
     neighbours : number of nearest markers whose motion guides a marker.
     area_memory : number of recent good frames whose median area is the reference.
     queue_size : decoded frames buffered per camera.
+    coverage_centroid : the final position is the centroid of the sticker's coverage of each
+        pixel (:func:`_coverage_centroid`, linear in sub-pixel position) rather than the
+        membership-weighted centroid of the thresholded blob, whose membership is not linear in
+        coverage and so is biased by up to ~0.1 px depending on the sticker's sub-pixel phase.
     """
     search_radius_px: int = 8
     lost_search_radius_px: int = 10
@@ -83,6 +87,7 @@ class TrackingParams:
     neighbours: int = 4
     area_memory: int = 9
     queue_size: int = 4
+    coverage_centroid: bool = True
 
     def check(self) -> None:
         """Raise :class:`FacelabError` naming the first parameter that is out of range."""
@@ -200,6 +205,57 @@ def _blob(member: np.ndarray, cx: int, cy: int, radius: int, threshold: float):
     return x, y, area
 
 
+def _coverage_centroid(bgr: np.ndarray, x: float, y: float, area: float, *,
+                       iterations: int = 2) -> tuple[float, float]:
+    """Sub-pixel centre of the sticker near (x, y), linear in how much of each pixel it covers.
+
+    A pixel's colour is a mix of sticker and skin in proportion to the sticker's coverage, so
+    its projection onto the sticker-minus-skin colour direction, clipped to [0, 1], is that
+    coverage. The skin colour under the sticker is a plane (per channel, least squares) fitted
+    to a ring around the blob, which also takes out a shading gradient; the sticker colour is
+    the mean of the pixels farthest from the skin in colour. The centroid of the coverage is
+    taken over a disc of radius ``r + 1`` px (``r = √(area / π)``), with a soft edge falling to
+    zero at ``r + 2`` px, twice, re-centred. ``bgr`` (h, w, 3) uint8, (x, y) and the result in
+    its pixel coordinates; returns (nan, nan) where the window leaves the image or the sticker
+    cannot be told from the skin.
+    """
+    h, w = bgr.shape[:2]
+    r_blob = float(np.sqrt(max(area, 1.0) / np.pi))
+    r_in, r_edge = r_blob + 1.0, r_blob + 2.0
+    r_ring0, r_ring1 = r_blob + 2.5, r_blob + 4.5
+    half = int(np.ceil(r_ring1)) + 1
+    for _ in range(iterations):
+        cx, cy = int(round(x)), int(round(y))
+        if cx - half < 0 or cy - half < 0 or cx + half >= w or cy + half >= h:
+            return np.nan, np.nan
+        patch = bgr[cy - half:cy + half + 1, cx - half:cx + half + 1].reshape(-1, 3).astype(float)
+        offs = np.arange(-half, half + 1, dtype=float)
+        gx = np.tile(offs, 2 * half + 1) + cx
+        gy = np.repeat(offs, 2 * half + 1) + cy
+        r = np.hypot(gx - x, gy - y)
+        ring = (r >= r_ring0) & (r <= r_ring1)
+        inner = r < r_edge
+        if ring.sum() < 8 or inner.sum() < 3:
+            return np.nan, np.nan
+        design = np.stack([np.ones_like(gx), gx - x, gy - y], axis=1)
+        plane, *_ = np.linalg.lstsq(design[ring], patch[ring], rcond=None)     # (3, 3)
+        diff = patch - design @ plane                                          # colour − skin
+        dist = np.einsum("ij,ij->i", diff, diff)
+        core = np.flatnonzero(inner)
+        core = core[np.argsort(dist[core])[-max(3, int(0.25 * core.size)):]]
+        direction = diff[core].mean(axis=0)
+        norm2 = float(direction @ direction)
+        if norm2 < 400.0:                                      # < 20 grey levels of contrast
+            return np.nan, np.nan
+        cover = np.clip(diff @ direction / norm2, 0.0, 1.0)
+        weight = cover * np.clip((r_edge - r) / (r_edge - r_in), 0.0, 1.0)
+        total = weight.sum()
+        if total <= 1e-6:
+            return np.nan, np.nan
+        x, y = float(weight @ gx / total), float(weight @ gy / total)
+    return x, y
+
+
 def _nan_median_rows(values: np.ndarray) -> np.ndarray:
     """Median over axis 1 of (M, K, 2) ignoring NaN; NaN where a row has none (vectorised)."""
     ordered = np.sort(values, axis=1)                       # NaN sort last
@@ -229,6 +285,7 @@ class _CameraTracker:
         self.nbrs = self._neighbours(self.pos, params.neighbours)
         self.anchor = np.full((m, self.nbrs.shape[1], 2), np.nan)  # neighbours when m was lost
         self.started = False
+        self.bgr = np.zeros((0, 0, 3), np.uint8)                  # this frame's ROI
 
     @staticmethod
     def _neighbours(pos: np.ndarray, k: int) -> np.ndarray:
@@ -270,7 +327,17 @@ class _CameraTracker:
         _, score, _, loc = cv2.minMaxLoc(result)
         mx, my = x0c + loc[0] + t, y0c + loc[1] + t
         x, y, area = _blob(member, mx, my, self.p.centroid_radius_px, self.p.membership_threshold)
+        x, y = self._refine(x, y, area)
         return x, y, area, min(max(float(score), 0.0), 1.0)
+
+    def _refine(self, x: float, y: float, area: float) -> tuple[float, float]:
+        """The coverage centroid near the blob's (x, y) (ROI coordinates), if it can be had."""
+        if not (self.p.coverage_centroid and np.isfinite(x)):
+            return x, y
+        xc, yc = _coverage_centroid(self.bgr, x, y, area)
+        if np.isfinite(xc) and np.hypot(xc - x, yc - y) <= 1.5:
+            return xc, yc
+        return x, y
 
     def _accept(self, images, m: int, x: float, y: float, area: float, score: float) -> None:
         _, enhanced = images[self.cls[m]]
@@ -297,6 +364,7 @@ class _CameraTracker:
     def _start(self, frame: np.ndarray):
         """Frame 0: centroid and template of every marker at its initial position."""
         x0, y0, roi = self._roi(frame, self.pos)
+        self.bgr = roi
         images = _class_images_all(roi, self.luts, self.p.edge_gain)
         m_count = len(self.pos)
         out = np.full((m_count, 2), np.nan)
@@ -306,6 +374,7 @@ class _CameraTracker:
             cx, cy = int(round(self.pos[m, 0] - x0)), int(round(self.pos[m, 1] - y0))
             x, y, area = _blob(member, cx, cy, self.p.centroid_radius_px,
                                self.p.membership_threshold)
+            x, y = self._refine(x, y, area)
             if area >= 3:
                 self._accept(images, m, x, y, area, 1.0)
             if area < 3 or self.templates[m] is None:
@@ -334,6 +403,7 @@ class _CameraTracker:
         prev_lost = self.lost.copy()
         predicted = prev + self.vel
         x0, y0, roi = self._roi(frame, prev)
+        self.bgr = roi
         images = _class_images_all(roi, self.luts, p.edge_gain)
         m_count = len(prev)
         new = np.full((m_count, 2), np.nan)

@@ -9,14 +9,12 @@ an error or a cancel never leaves a half-built study.
 """
 from __future__ import annotations
 
-import shutil
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import write_text_atomic
+from pipeline.atomic import atomic_folder, write_text_atomic
 from pipeline.errors import FacelabError, check_cancel
 from pipeline.demo import takes as take_sim
 from pipeline.demo.sentences import load_sentences, words_of
@@ -103,18 +101,10 @@ def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: 
         raise FacelabError(f"must be between 0 and 64, got {voices}", field="voices")
     _prepare_out(out, overwrite)
     report = progress or (lambda fraction, message="": None)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.building-", dir=out.parent))
-    try:
+    with atomic_folder(out) as work:
         _build_into(work, utterances=utterances, n_voices=voices, seed=seed,
                     workers=workers, progress=report, cancel=cancel)
         check_cancel(cancel)
-        if out.exists():
-            shutil.rmtree(out)
-        work.rename(out)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
     report(1.0, "done")
     return out
 

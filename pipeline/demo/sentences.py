@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Iterable
 
 from pipeline.errors import FacelabError
+from pipeline.formats.common import read_text_file
 from pipeline.formats.phoneset import LETTER_TO_PHONE, TR29_PHONES
 
 #: The shipped sentence list.
@@ -64,13 +65,7 @@ def load_sentences(path: str | PathLike | None = None) -> list[str]:
         When the file cannot be read, is not UTF-8 or holds no sentence.
     """
     path = Path(DEFAULT_SENTENCES if path is None else path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise FacelabError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})",
-                           path=path) from None
-    except OSError as exc:
-        raise FacelabError(f"cannot be read ({exc.strerror or exc})", path=path) from None
+    text = read_text_file(path)
     sentences = [line.strip() for line in text.splitlines()]
     sentences = [s for s in sentences if s and not s.startswith("#")]
     if not sentences:

@@ -189,3 +189,15 @@ def csv_text(header: list[str], rows) -> str:
     writer.writerow(header)
     writer.writerows(rows)
     return out.getvalue()
+
+
+def read_text_file(path: str | PathLike) -> str:
+    """A UTF-8 text file's content; a clear error naming the file when it is unreadable."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise FacelabError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})",
+                           path=path) from None
+    except OSError as exc:
+        raise FacelabError(f"cannot be read ({exc.strerror or exc})", path=path) from None
