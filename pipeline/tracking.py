@@ -216,8 +216,9 @@ def _coverage_centroid(bgr: np.ndarray, x: float, y: float, area: float, *,
     the mean of the pixels farthest from the skin in colour. The centroid of the coverage is
     taken over a disc of radius ``r + 1`` px (``r = √(area / π)``), with a soft edge falling to
     zero at ``r + 2`` px, twice, re-centred. ``bgr`` (h, w, 3) uint8, (x, y) and the result in
-    its pixel coordinates; returns (nan, nan) where the window leaves the image or the sticker
-    cannot be told from the skin.
+    its pixel coordinates; returns (nan, nan) where the window leaves the image, a fifth of the
+    ring is not skin (the silhouette, the lips, a neighbour) or the sticker cannot be told from
+    the skin.
     """
     h, w = bgr.shape[:2]
     r_blob = float(np.sqrt(max(area, 1.0) / np.pi))
@@ -239,15 +240,26 @@ def _coverage_centroid(bgr: np.ndarray, x: float, y: float, area: float, *,
             return np.nan, np.nan
         design = np.stack([np.ones_like(gx), gx - x, gy - y], axis=1)
         plane, *_ = np.linalg.lstsq(design[ring], patch[ring], rcond=None)     # (3, 3)
-        diff = patch - design @ plane                                          # colour − skin
-        dist = np.einsum("ij,ij->i", diff, diff)
+        # Refit without ring pixels that are not skin (a neighbouring sticker, the lips, the
+        # background beyond the silhouette).
+        off = np.linalg.norm(patch[ring] - design[ring] @ plane, axis=1)
+        keep = off <= max(2.5 * float(np.median(off)), 6.0)
+        if keep.mean() < 0.8:          # not on plain skin (the silhouette, the lips): no refinement
+            return np.nan, np.nan
+        plane, *_ = np.linalg.lstsq(design[ring][keep], patch[ring][keep], rcond=None)
+        skin = design @ plane
+        diff = patch - skin                                                    # colour − skin
+        # Shading: the sticker is lit like the skin around it, so its contrast scales with the
+        # skin's brightness across the window.
+        shade = np.clip(skin.sum(axis=1) / max(float(plane[0].sum()), 1.0), 0.5, 2.0)
+        dist = np.einsum("ij,ij->i", diff, diff) / shade ** 2
         core = np.flatnonzero(inner)
         core = core[np.argsort(dist[core])[-max(3, int(0.25 * core.size)):]]
-        direction = diff[core].mean(axis=0)
+        direction = (diff[core] / shade[core, None]).mean(axis=0)
         norm2 = float(direction @ direction)
         if norm2 < 400.0:                                      # < 20 grey levels of contrast
             return np.nan, np.nan
-        cover = np.clip(diff @ direction / norm2, 0.0, 1.0)
+        cover = np.clip(diff @ direction / (norm2 * shade), 0.0, 1.0)
         weight = cover * np.clip((r_edge - r) / (r_edge - r_in), 0.0, 1.0)
         total = weight.sum()
         if total <= 1e-6:
@@ -335,7 +347,7 @@ class _CameraTracker:
         if not (self.p.coverage_centroid and np.isfinite(x)):
             return x, y
         xc, yc = _coverage_centroid(self.bgr, x, y, area)
-        if np.isfinite(xc) and np.hypot(xc - x, yc - y) <= 1.5:
+        if np.isfinite(xc) and np.hypot(xc - x, yc - y) <= 0.5:   # else not a plain sticker
             return xc, yc
         return x, y
 

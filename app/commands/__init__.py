@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "app.commands.import_textgrid",
     "app.commands.train",
     "app.commands.synthesize",
+    "app.commands.fap",
     "app.commands.evaluate",
     "app.commands.sweep",
 )

@@ -32,6 +32,19 @@ def _alignment(args: argparse.Namespace, audio):
     return align_utterance(audio, load_hmm(aligner), transcript=text)
 
 
+def _write_fap(args: argparse.Namespace, model, result) -> None:
+    """--fap: the synthesized positions as MPEG-4 FAPs (FAPU of the model's neutral face)."""
+    from pipeline.fap import encode_faps, trajectories_from_synthesis
+    from pipeline.formats.fap import write_fap
+    from pipeline.formats.markers import read_markers
+    from resources import resource_path
+
+    layout = read_markers(args.markers or resource_path("markers.toml"))
+    seq = encode_faps(trajectories_from_synthesis(result, model), model.neutral_mm, layout,
+                      fps=args.fap_fps)
+    print(f"written {write_fap(seq, args.fap)}: {seq.n_frames} frames, {seq.mask.sum()} FAPs")
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -56,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     rows = np.column_stack([result.times_s, result.pcs_raw, result.pcs_smoothed])
     write_text_atomic(csv, ",".join(header) + "\n" + "".join(
         ",".join(f"{v:.6g}" for v in row) + "\n" for row in rows))
+    if args.fap is not None:
+        _write_fap(args, model, result)
     speech = result.speech.mean() * 100
     print(f"synthesized {result.times_s.shape[0]} frames ({audio.duration_s:.2f} s, {speech:.0f} % "
           f"speech) with {model.codebook.n_entries} codebook entries")
@@ -79,4 +94,9 @@ def register(sub) -> None:
     p.add_argument("--top", type=int, default=None, help="top N (default: the model's)")
     p.add_argument("--context", type=int, default=None, help="context level (default: the model's)")
     p.add_argument("--knots", type=int, default=None, help="spline knot spacing m, frames (default 3)")
+    p.add_argument("--fap", type=Path, default=None, metavar="X.fap",
+                   help="also write the MPEG-4 FAPs of the result")
+    p.add_argument("--fap-fps", type=int, default=25, help="frame rate of --fap, Hz (default 25)")
+    p.add_argument("--markers", type=Path, default=None, metavar="markers.toml",
+                   help="layout with the markers' feature points for --fap (default: shipped)")
     p.set_defaults(func=run)

@@ -36,4 +36,6 @@ def tab_classes() -> tuple[type, ...]:
     from app.tabs.overview import OverviewTab
     from app.tabs.record import RecordTab
     from app.tabs.review import ReviewTab
-    return (OverviewTab, RecordTab, LabelingTab, ReviewTab)
+    from app.tabs.evaluation import EvaluationTab
+    from app.tabs.trajectories import TrajectoriesTab
+    return (OverviewTab, RecordTab, LabelingTab, ReviewTab, TrajectoriesTab, EvaluationTab)
