@@ -53,6 +53,10 @@ tab.resize(1400, 860)
 tab.show()
 model.open_study(root / "study")
 tab.set_corpus(corpus)
+end = time.perf_counter() + 0.5          # the window is up and painted before Train is pressed
+while time.perf_counter() < end:
+    app.processEvents()
+    time.sleep(0.01)
 clock = QElapsedTimer()
 stamps = []
 timer = QTimer()

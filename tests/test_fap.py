@@ -207,3 +207,41 @@ def test_bad_input_is_named(layout):
         encode_faps(traj, layout.neutral_mm[:3], layout)
     with pytest.raises(FacelabError, match="shape"):
         FapSequence(fps=25.0, values=np.zeros((2, 67)), mask=np.zeros(68, bool))
+
+
+def test_cli_fap_and_fap_info(tmp_path, layout, rng, capsys):
+    import shutil
+
+    from app.cli import main
+    from pipeline.formats.corpus import write_corpus_manifest
+    from pipeline.formats.fap import read_fap
+    from pipeline.formats.trajectories import write_c3d
+
+    corpus = tmp_path / "corpus"
+    (corpus / "spk01").mkdir(parents=True)
+    shutil.copy(resource_path("markers.toml"), corpus / "markers.toml")
+    write_corpus_manifest(corpus, av_speaker="spk01", fps=30.0)
+    neutral = layout.neutral_mm[None] + rng.normal(0, 0.02, (3,) + layout.neutral_mm.shape)
+    write_c3d(Trajectories(layout.names, neutral, 30.0), corpus / "spk01" / "neutral.c3d")
+    fapu = compute_fapu(neutral, layout)
+    pos = np.repeat(np.median(neutral, axis=0)[None], 31, axis=0)
+    pos[:, layout.index("jaw"), 1] -= np.linspace(0, 3.0, 31)          # jaw opens 3 mm in 1 s
+    write_c3d(Trajectories(layout.names, pos, 30.0), corpus / "spk01" / "u001.c3d")
+    out = tmp_path / "u001.fap"
+    assert main(["fap", str(corpus / "spk01" / "u001.c3d"), "--neutral",
+                 str(corpus / "spk01" / "neutral.c3d"), "--out", str(out), "--fps", "25"]) == 0
+    seq, info = read_fap(out)
+    assert info.variant == "standard" and info.fps == 25 and seq.n_frames == 26
+    assert len(seq.fap_numbers) == 20
+    want = np.rint(np.linspace(0, 3.0, 26) / _fapu_mm(fapu, "MNS"))
+    np.testing.assert_allclose(seq.values[:, 2], want, atol=1.0)     # c3d stores float32
+    capsys.readouterr()
+    assert main(["fap-info", str(out)]) == 0
+    printed = capsys.readouterr().out
+    for line in ("version: 2.1", "name: u001", "fps: 25", "frames: 26",
+                 "masked FAPs: 3, 14, 16-17, 39-42, 51-62 (20)", "variant: standard"):
+        assert line in printed
+    lone = tmp_path / "lone.c3d"
+    shutil.copy(corpus / "spk01" / "u001.c3d", lone)
+    assert main(["fap", str(lone), "--neutral", str(lone), "--out", str(out)]) == 2
+    assert "--markers" in capsys.readouterr().err

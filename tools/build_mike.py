@@ -257,7 +257,7 @@ def build() -> dict:
         tri_parts.append(ball_tris + offset)
         labels[pupil] = offset
         regions[f"{side}_eyeball"] = list(range(offset, offset + len(ball)))
-        regions[f"{side}_iris"] = list(range(offset, offset + 11))   # pole + first ring
+        regions[f"{side}_iris"] = [offset]   # the pole: the pupil
         offset += len(ball)
     cavity, cavity_tris = _cavity(lambda x, y: float(front_surface(np.array([x]), np.array([y]))[0][0]))
     parts.append(cavity)
@@ -300,9 +300,70 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Mike: {len(mike['vertices_mm'])} vertices, {len(mike['triangles'])} triangles, "
           f"{len(mike['feature_points'])} feature points -> {args.out}")
     if args.render:
-        from tools.render_face import render_checks   # noqa: PLC0415  (pyvista, subprocess-safe)
-        render_checks(ROOT / "docs")
+        return render_checks(ROOT / "docs")
     return 0
+
+
+#: Check poses: FAP number → value. The jaw opens with the lower lip following it; rounded
+#: lips pull the corners in and push both lips forward, slightly parted.
+POSES = {"neutral": {},
+         "jaw_open": {3: 500, 52: -480, 57: -430, 58: -430, 59: -60, 60: -60, 51: -40},
+         "lips_rounded": {53: -160, 54: -160, 16: 250, 17: 250, 51: -60, 52: -80,
+                          55: -40, 56: -40, 57: -60, 58: -60, 3: 80}}
+
+
+def render_checks(folder: Path) -> int:
+    """Write docs/mike_front.png and docs/mike_profile.png (neutral | jaw open | lips rounded).
+
+    Rendering runs in a child process: VTK may segfault instead of raising without OpenGL.
+    """
+    import subprocess
+
+    code = "import sys; sys.path.insert(0, %r); from tools.build_mike import _render; _render(%r)" \
+        % (str(ROOT), str(folder))
+    env = dict(__import__("os").environ, VTK_DEFAULT_OPENGL_WINDOW="vtkOSOpenGLRenderWindow")
+    result = subprocess.run([sys.executable, "-c", code], env=env, timeout=300)
+    if result.returncode:
+        print(f"rendering failed (exit {result.returncode})", file=sys.stderr)
+    return result.returncode
+
+
+def _render(folder: str) -> None:
+    import numpy as np
+    import pyvista as pv
+
+    from pipeline.face_model import load_mike
+    from pipeline.fap_decoder import FapDecoder
+
+    face = load_mike()
+    decoder = FapDecoder(face)
+    colours = np.tile([0.93, 0.76, 0.66], (face.n_vertices, 1))
+    for region, rgb in (("upper_lip", (0.75, 0.38, 0.38)), ("lower_lip", (0.75, 0.38, 0.38)),
+                        ("left_eyeball", (0.97, 0.97, 0.95)), ("right_eyeball", (0.97, 0.97, 0.95)),
+                        ("left_iris", (0.25, 0.18, 0.12)), ("right_iris", (0.25, 0.18, 0.12)),
+                        ("mouth_cavity", (0.25, 0.05, 0.05))):
+        colours[face.regions[region]] = rgb
+    faces = np.column_stack([np.full(len(face.triangles), 3), face.triangles]).ravel()
+    for view in ("front", "profile"):
+        plotter = pv.Plotter(off_screen=True, shape=(1, len(POSES)), window_size=(1200, 520),
+                             border=False)
+        for column, (pose, faps) in enumerate(POSES.items()):
+            values = np.full(68, np.nan)
+            for number, value in faps.items():
+                values[number - 1] = value
+            mesh = pv.PolyData(decoder.deform(values), faces)
+            mesh.point_data["rgb"] = (colours * 255).astype(np.uint8)
+            plotter.subplot(0, column)
+            plotter.set_background("white")
+            plotter.add_mesh(mesh, scalars="rgb", rgb=True, smooth_shading=True,
+                             specular=0.2)
+            plotter.add_text(pose.replace("_", " "), font_size=10, color="black")
+            if view == "front":
+                plotter.camera_position = [(0, -55, 480), (0, -55, 0), (0, 1, 0)]
+            else:   # seen from the face's left (+x)
+                plotter.camera_position = [(480, -55, 0), (0, -55, -20), (0, 1, 0)]
+        plotter.screenshot(str(Path(folder) / f"mike_{view}.png"))
+        plotter.close()
 
 
 if __name__ == "__main__":

@@ -36,6 +36,9 @@ def tab_classes() -> tuple[type, ...]:
     from app.tabs.overview import OverviewTab
     from app.tabs.record import RecordTab
     from app.tabs.review import ReviewTab
+    from app.tabs.similarity import SimilarityTab
+    from app.tabs.training import TrainingTab
     from app.tabs.evaluation import EvaluationTab
     from app.tabs.trajectories import TrajectoriesTab
-    return (OverviewTab, RecordTab, LabelingTab, ReviewTab, TrajectoriesTab, EvaluationTab)
+    return (OverviewTab, RecordTab, LabelingTab, ReviewTab, TrainingTab, SimilarityTab, TrajectoriesTab,
+            EvaluationTab)
