@@ -245,3 +245,17 @@ def test_cli_fap_and_fap_info(tmp_path, layout, rng, capsys):
     shutil.copy(corpus / "spk01" / "u001.c3d", lone)
     assert main(["fap", str(lone), "--neutral", str(lone), "--out", str(out)]) == 2
     assert "--markers" in capsys.readouterr().err
+
+
+def test_synthesized_positions_encode_like_measured_ones(layout, rng):
+    from types import SimpleNamespace
+
+    from pipeline.fap import trajectories_from_synthesis
+
+    pos = layout.neutral_mm[None] + rng.normal(0, 0.3, (12,) + layout.neutral_mm.shape)
+    model = SimpleNamespace(layout_names=layout.names, fps=30.0, neutral_mm=layout.neutral_mm)
+    traj = trajectories_from_synthesis(SimpleNamespace(positions_mm=pos), model)
+    assert traj.rate_hz == 30.0 and traj.labels == layout.names
+    seq = encode_faps(traj, model.neutral_mm, layout, fps=30)
+    ref = encode_faps(Trajectories(layout.names, pos, 30.0), layout.neutral_mm, layout, fps=30)
+    np.testing.assert_array_equal(seq.values, ref.values)

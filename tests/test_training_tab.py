@@ -158,7 +158,7 @@ def test_codebook_browser_filters_by_centre_and_context(qtbot, study, tmp_path):
     cb = tab.trained.codebook
     same = [k for k, s in enumerate(context_strings(cb.contexts, 3))
             if s == context_strings(cb.contexts[j:j + 1], 3)[0]]
-    assert f"{len(same)} entries share" in tab.entry_label.text()
+    assert f"{len(same)} {'entry has' if len(same) == 1 else 'entries share'}" in tab.entry_label.text()
     assert len(tab.pc_plot.getPlotItem().listDataItems()) == 6
     assert tab.lsf_plot.getPlotItem().listDataItems()
 

@@ -1,4 +1,4 @@
-"""``facelab fap`` (head-frame C3D → MPEG-4 ``.fap``) and ``facelab fap-info`` (what a ``.fap`` holds)."""
+"""``facelab fap`` (head-frame C3D → ``.fap``) and ``facelab fap-info`` (what a ``.fap`` holds)."""
 from __future__ import annotations
 
 import argparse

@@ -222,16 +222,16 @@ class TrainingTab(QWidget):
         self.match_label = QLabel(self)
         self.entry_label = QLabel("Select an entry.", self)
         self.entry_label.setWordWrap(True)
-        self.lsf_plot = pg.PlotWidget(self, background="w", title="acoustic vectors (LSF) per speaker")
+        self.lsf_plot = pg.PlotWidget(self, background="w", title="acoustic vectors (LSF), one colour per speaker")
         self.lsf_plot.setLabel("bottom", "location in the phone")
         self.lsf_plot.setLabel("left", "LSF (Hz)")
-        self.lsf_plot.addLegend(offset=(5, 5))
+        self.lsf_plot.addLegend(offset=(-5, 5), brush=(255, 255, 255, 220))
         self.pc_plot = pg.PlotWidget(self, background="w",
                                      title="PCs: entry (solid), mean of its context-phone (dashed)")
         self.pc_plot.setLabel("bottom", "location in the phone")
         self.pc_plot.setLabel("left", "PC value")
-        self.pc_plot.addLegend(offset=(5, 5))
-        plots = QHBoxLayout()
+        self.pc_plot.addLegend(offset=(-5, 5), brush=(255, 255, 255, 220))
+        plots = QVBoxLayout()
         plots.addWidget(self.lsf_plot)
         plots.addWidget(self.pc_plot)
         lay = QVBoxLayout(box)
@@ -390,6 +390,9 @@ class TrainingTab(QWidget):
             for name, label in self.stage_labels.items():
                 if label.text().startswith("●"):
                     label.setText(f"✓ {name}")
+                elif label.text().startswith("○"):
+                    label.setText(f"– {name}")
+                    label.setToolTip("not needed: the corpus has its TextGrids")
         self.train_button.setEnabled(True)
         self.cancel_button.setEnabled(False)
 
@@ -470,7 +473,8 @@ class TrainingTab(QWidget):
         same = [k for k, s in enumerate(self._contexts) if s == self._contexts[j]]
         self.entry_label.setText(f"Entry {j}: {self._contexts[j]} · utterance "
                                  f"{cb.entry_utterance[j]} · speakers: {', '.join(names)} · "
-                                 f"{len(same)} entries share this context-phone")
+                                 f"{len(same)} {'entry has' if len(same) == 1 else 'entries share'} "
+                                 f"this context-phone")
         self.lsf_plot.clear()
         for k, s in enumerate(np.unique(spk)):
             pen = pg.mkPen(pg.intColor(k, hues=max(len(cb.speakers), 2)), width=1.5)
