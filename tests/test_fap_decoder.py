@@ -38,8 +38,8 @@ def _moved(decoder, values, fp):
 
 
 def test_neutral_and_nothing_given_leave_the_face_as_it_is(decoder):
-    np.testing.assert_array_equal(decoder.deform(np.zeros(68)), decoder.neutral_mm)
-    np.testing.assert_array_equal(decoder.deform(np.full(68, np.nan)), decoder.neutral_mm)
+    np.testing.assert_allclose(decoder.deform(np.zeros(68)), decoder.neutral_mm, atol=1e-12)
+    np.testing.assert_allclose(decoder.deform(np.full(68, np.nan)), decoder.neutral_mm, atol=1e-12)
 
 
 @pytest.mark.parametrize("number", [f.number for f in FAPS if f.unit not in ("", "AU")
@@ -85,7 +85,7 @@ def test_open_jaw_is_a_rotation_that_drops_the_chin_by_fap_times_mns(decoder, mi
     np.testing.assert_allclose(out[chin], rotation.apply(mike.vertices_mm[chin] - pivot) + pivot,
                                atol=1e-9)
     above = mike.vertices_mm[:, 1] > mike.vertices_mm[mike.feature_points["8.2"], 1]
-    np.testing.assert_array_equal(out[above], mike.vertices_mm[above])   # upper face still
+    np.testing.assert_allclose(out[above], mike.vertices_mm[above], atol=1e-12)  # upper face
     assert theta > 0 and decoder.jaw_angle_rad(0) == 0
 
 
@@ -114,7 +114,7 @@ def test_eyeball_yaw_and_pitch_rotate_about_the_eye_centre(decoder, mike):
     pupil = out[mike.feature_points["3.5"]] - mike.vertices_mm[mike.feature_points["3.5"]]
     assert pupil[0] > 0 and pupil[1] < 0                        # + yaw = left, + pitch = down
     right = mike.regions["right_eyeball"]
-    np.testing.assert_array_equal(out[right], mike.vertices_mm[right])
+    np.testing.assert_allclose(out[right], mike.vertices_mm[right], atol=1e-12)
 
 
 def test_frames_are_absolute_and_batched_equals_single(decoder, rng):

@@ -180,3 +180,23 @@ def test_screenshot(qtbot, study, tmp_path):
     image = tab.grab()
     target = tmp_path / "training.png"
     assert image.save(str(target)) and target.stat().st_size > 10_000
+
+
+def test_a_corpus_without_textgrids_is_aligned_first(qtbot, tmp_path):
+    study = tmp_path / "bare"
+    create_study(study, "no alignments")
+    corpus = make_corpus(study / "corpus", n_utts=4, n_speakers=1, seed=2)
+    for path in corpus.glob("*/*.TextGrid"):
+        path.unlink()
+    tab, model = make_tab(qtbot, tmp_path, synchronous=True)
+    model.open_study(study)
+    stages: list[str] = []
+    tab.trainingProgressed.connect(lambda f, m: stages.append(m.split(" · ")[0]))
+    tab.train()
+    assert tab.outcome() == "done", tab.events["failed"]
+    assert stages[0] == "alignment" and [s for s in STAGES if s in stages] == list(STAGES)
+    assert all(tab.stage_labels[s].text().startswith("✓") for s in STAGES)
+    ids = read_corpus(corpus).speakers["spk01"]
+    assert sorted(p.stem for p in (corpus / "spk01").glob("*.TextGrid")) == list(ids)
+    assert (study / "results" / "model" / "aligner.json").is_file()
+    assert (study / "results" / "model" / "codebook.json").is_file()
