@@ -111,7 +111,8 @@ class SimilarityTab(QWidget):
         self.phones = tuple(trained.phones)
         self.distances = normalised_distances(trained.similarity, v=float(trained.params.get("v", V_DEFAULT)))
         self.clustering = cluster_phones(self.distances)
-        keep = self.selected if self.selected in self.phones else "b" if "b" in self.phones else self.phones[0]
+        fallback = "b" if "b" in self.phones else self.phones[0]
+        keep = self.selected if self.selected in self.phones else fallback
         self.phone_combo.blockSignals(True)
         self.phone_combo.clear()
         self.phone_combo.addItems(list(self.phones))

@@ -222,7 +222,8 @@ class TrainingTab(QWidget):
         self.match_label = QLabel(self)
         self.entry_label = QLabel("Select an entry.", self)
         self.entry_label.setWordWrap(True)
-        self.lsf_plot = pg.PlotWidget(self, background="w", title="acoustic vectors (LSF), one colour per speaker")
+        self.lsf_plot = pg.PlotWidget(self, background="w",
+                                      title="acoustic vectors (LSF), one colour per speaker")
         self.lsf_plot.setLabel("bottom", "location in the phone")
         self.lsf_plot.setLabel("left", "LSF (Hz)")
         self.lsf_plot.addLegend(offset=(-5, 5), brush=(255, 255, 255, 220))
