@@ -81,9 +81,264 @@ def synthesized_faps(model, audio, alignment, *, layout=None, fps: float = 25.0)
                        layout or _layout(), fps=fps)
 
 
+def _corpus_layout(c3d: Path):
+    """The marker layout of the corpus ``c3d`` sits in (FORMATS.md §6), else the shipped one."""
+    from pipeline.formats.common import load_toml
+    folder = c3d.resolve().parent
+    for _ in range(3):
+        if (folder / "corpus.toml").is_file():
+            data = load_toml(folder / "corpus.toml", kind="corpus")
+            return _layout(folder / str(data.get("markers", "markers.toml")))
+        folder = folder.parent
+    return _layout()
+
+
 def animation_from_take(c3d_path: str | PathLike, *, model=None, fps: float = 25.0,
                         progress=None, cancel=None) -> FaceAnimation:
-    """A measured take (``neutral.c3d`` and ``.wav`` beside it); with a ``model`` and a
-    ``.TextGrid`` beside it, the synthesized track too."""
-    from app_free_corpus import corpus_layout if False else None  # noqa: F401 (never runs)
-    raise NotImplementedError
+    """A measured take: ``uNNN.c3d`` with ``neutral.c3d`` and ``uNNN.wav`` beside it.
+
+    With a ``model`` and a ``uNNN.TextGrid`` beside the take, the model's synthesis for the
+    take's audio is added as the ``synthesized`` track (measured and synthesized side by side).
+    """
+    from pipeline.fap import encode_faps
+    from pipeline.formats.trajectories import read_c3d
+    path = Path(c3d_path)
+    neutral = path.parent / "neutral.c3d"
+    if not neutral.is_file():
+        raise FacelabError("has no neutral.c3d beside it (the neutral face the FAPs are "
+                           "measured from)", path=path)
+    layout = _corpus_layout(path)
+    tracks = {"measured": encode_faps(read_c3d(path), read_c3d(neutral), layout, fps=fps)}
+    if progress is not None:
+        progress(0.4, "measured FAPs")
+    check_cancel(cancel)
+    samples, rate = _read_wav(path.with_suffix(".wav"))
+    grid = path.with_suffix(".TextGrid")
+    if model is not None and samples is not None and grid.is_file():
+        from pipeline.audio import load_audio
+        from pipeline.formats.textgrid import read_textgrid
+        tracks["synthesized"] = synthesized_faps(model, load_audio(path.with_suffix(".wav")),
+                                                 read_textgrid(grid), layout=layout, fps=fps)
+    if progress is not None:
+        progress(1.0, "loaded")
+    return FaceAnimation(tracks, samples, rate, path.stem)
+
+
+def animation_from_result(path: str | PathLike, *, model=None, audio_path=None,
+                          fps: float = 25.0) -> FaceAnimation:
+    """A synthesized result: a ``.fap`` file, or a ``.c3d`` of ``facelab synthesize`` (needs the
+    ``model`` for its neutral face). The audio is ``audio_path`` or a ``.wav`` of the same stem."""
+    path = Path(path)
+    if path.suffix.lower() == ".fap":
+        from pipeline.formats.fap import read_fap
+        seq, _ = read_fap(path)
+    elif path.suffix.lower() == ".c3d":
+        if model is None:
+            raise FacelabError("a synthesized .c3d needs its model (for the neutral face)",
+                               path=path)
+        from pipeline.fap import encode_faps
+        from pipeline.formats.trajectories import read_c3d
+        seq = encode_faps(read_c3d(path), model.neutral_mm, _layout(), fps=fps)
+    else:
+        raise FacelabError(f"result format {path.suffix!r} is not .fap or .c3d", path=path)
+    wav = Path(audio_path) if audio_path else path.with_suffix(".wav")
+    samples, rate = _read_wav(wav)
+    return FaceAnimation({"synthesized": seq}, samples, rate, path.stem)
+
+
+def animation_from_audio(audio_path: str | PathLike, model, *, alignment=None,
+                         fps: float = 25.0) -> FaceAnimation:
+    """Synthesize from speech: ``alignment`` or the ``.TextGrid`` beside the audio."""
+    from pipeline.audio import load_audio
+    from pipeline.formats.textgrid import read_textgrid
+    path = Path(audio_path)
+    if alignment is None:
+        grid = path.with_suffix(".TextGrid")
+        if not grid.is_file():
+            raise FacelabError("has no .TextGrid beside it: give its phone alignment", path=path)
+        alignment = read_textgrid(grid)
+    seq = synthesized_faps(model, load_audio(path), alignment, fps=fps)
+    samples, rate = _read_wav(path)
+    return FaceAnimation({"synthesized": seq}, samples, rate, path.stem)
+
+
+def speech_alignment(speech):
+    """An :class:`~pipeline.formats.textgrid.Alignment` from a voice's tr29 phone timings."""
+    from pipeline.formats.textgrid import Alignment, Interval
+    phones = tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones)
+    words = tuple(Interval(w.start_s, w.end_s, w.text) for w in speech.words)
+    return Alignment(phones=phones, words=words, duration_s=speech.duration_s)
+
+
+def animation_from_text(text: str, model, *, voice=None, fps: float = 25.0) -> FaceAnimation:
+    """Turkish ``text`` spoken by the built-in voice, then synthesized by ``model``."""
+    from pipeline.audio import ANALYSIS_RATE_HZ, Audio, resample
+    from pipeline.demo.voice import VoiceSpec, synthesize
+    words = [w.strip(".,;:!?\"'()") for w in str(text).split()]
+    words = [w for w in words if w]
+    if not words:
+        raise FacelabError(f"text {text!r} has no words to speak", field="text")
+    speech = synthesize(words, voice or VoiceSpec(name="built-in", variant="tr+m1"))
+    samples = np.asarray(speech.audio, dtype=float)
+    audio = Audio(resample(samples, from_hz=speech.sample_rate, to_hz=ANALYSIS_RATE_HZ),
+                  ANALYSIS_RATE_HZ)
+    seq = synthesized_faps(model, audio, speech_alignment(speech), fps=fps)
+    return FaceAnimation({"synthesized": seq}, samples, int(speech.sample_rate), " ".join(words))
+
+
+# --- decoding ------------------------------------------------------------------------------
+def face_vertices(decoder, seq: FapSequence, *, exaggeration: float = 1.0) -> np.ndarray:
+    """(T, V, 3) vertices of ``decoder``'s face for ``seq``, displacements × ``exaggeration``."""
+    vertices = decoder.deform(seq.values, mask=seq.mask)
+    neutral = decoder.neutral_mm[None]
+    return neutral + float(exaggeration) * (vertices - neutral)
+
+
+def frame_at(seq: FapSequence, time_s: float) -> int:
+    """Index of the frame shown at ``time_s`` (nearest, clipped)."""
+    return int(np.clip(round(float(time_s) * seq.fps), 0, max(seq.n_frames - 1, 0)))
+
+
+# --- rendering -----------------------------------------------------------------------------
+def _colors(face) -> np.ndarray:
+    tri = np.asarray(face.triangles)
+    colors = np.tile(np.array(SKIN_BGR, float), (len(tri), 1))
+    for name in ("upper_lip", "lower_lip", "mouth_cavity", "left_eyeball", "right_eyeball",
+                 "left_iris", "right_iris"):
+        if name in face.regions:
+            member = np.zeros(face.n_vertices, bool)
+            member[np.asarray(face.regions[name])] = True
+            colors[member[tri].all(axis=1)] = REGION_BGR[name]
+    return colors
+
+
+def render_frame(vertices_mm: np.ndarray, face, *, view: str = "front",
+                 size: tuple[int, int] = (480, 480), colors: np.ndarray | None = None,
+                 scale: float | None = None) -> np.ndarray:
+    """Rasterise the face: (H, W, 3) uint8 BGR.
+
+    Orthographic camera looking at the face (``front``: from +z; ``profile``: from the face's
+    own left, +x), flat Lambert shading with a light from the viewer and above, triangles
+    drawn far to near, 2× supersampled. ``scale`` is pixels per mm (default: fit Mike's
+    neutral head).
+    """
+    if view not in ("front", "profile"):
+        raise FacelabError(f"view is {view!r}; expected 'front' or 'profile'", field="view")
+    w, h = size
+    v = np.asarray(vertices_mm, dtype=float)
+    neutral = np.asarray(face.vertices_mm)
+    axes = (0, 2) if view == "front" else (2, 0)       # (image x, depth)
+    sign = (1.0, 1.0) if view == "front" else (-1.0, 1.0)
+    ss = 2
+    span = max(np.ptp(neutral[:, axes[0]]), np.ptp(neutral[:, 1])) * 1.1
+    k = (scale or min(w, h) / span) * ss
+    centre = (neutral.max(0) + neutral.min(0)) / 2
+    u = (sign[0] * (v[:, axes[0]] - centre[axes[0]]) * k + w * ss / 2)
+    r = (-(v[:, 1] - centre[1]) * k + h * ss / 2)
+    depth = sign[1] * v[:, axes[1]] if view == "front" else v[:, 0]
+    tri = np.asarray(face.triangles)
+    p = v[tri]
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    to_viewer = np.zeros(3)
+    to_viewer[2 if view == "front" else 0] = 1.0
+    light = to_viewer * 0.85 + np.array([0.0, 0.45, 0.0])
+    light /= np.linalg.norm(light)
+    facing = normal @ to_viewer
+    shade = 0.25 + 0.75 * np.abs(normal @ light)
+    colors = _colors(face) if colors is None else colors
+    image = np.full((h * ss, w * ss, 3), 40, np.uint8)
+    points = np.round(np.stack([u, r], axis=1) * 16).astype(np.int32)
+    order = np.argsort(depth[tri].mean(axis=1))
+    for f in order:
+        if facing[f] < -0.05 and view == "front":
+            continue
+        color = tuple(float(c) for c in np.clip(colors[f] * shade[f], 0, 255))
+        cv2.fillConvexPoly(image, points[tri[f]], color, lineType=cv2.LINE_AA, shift=4)
+    return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
+
+
+def render_view(vertices: dict[str, np.ndarray], face, *, view: str = "front",
+                size: tuple[int, int] = (480, 480), colors=None) -> np.ndarray:
+    """One frame of every track, side by side (``side-by-side``: front and profile of each)."""
+    if view not in VIEWS:
+        raise FacelabError(f"view is {view!r}; expected one of {', '.join(VIEWS)}", field="view")
+    views = ("front", "profile") if view == "side-by-side" else (view,)
+    tiles = []
+    for label, verts in vertices.items():
+        for one in views:
+            tile = render_frame(verts, face, view=one, size=size, colors=colors)
+            cv2.putText(tile, f"{label} {one}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                        (230, 230, 230), 1, cv2.LINE_AA)
+            tiles.append(tile)
+    return np.concatenate(tiles, axis=1)
+
+
+# --- export --------------------------------------------------------------------------------
+def ffmpeg_exe() -> str:
+    """The ffmpeg binary shipped by ``imageio-ffmpeg``."""
+    import imageio_ffmpeg
+    return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+def export_video(animation: FaceAnimation, out_path: str | PathLike, *, face=None,
+                 view: str = "front", exaggeration: float = 1.0, fps: float | None = None,
+                 size: tuple[int, int] = (480, 480), progress=None, cancel=None) -> Path:
+    """Render every frame of ``animation`` on ``face`` (default Mike) and write an MP4.
+
+    Parameters
+    ----------
+    animation : the tracks (all drawn side by side) and the audio (muxed as AAC).
+    out_path : the ``.mp4`` to write (atomically).
+    view : ``front``, ``profile`` or ``side-by-side``.
+    exaggeration : scales the displacements from the neutral face.
+    fps : video frame rate, Hz; default the first track's.
+    size : (width, height) of one tile, pixels (even numbers, for H.264's 4:2:0).
+
+    Returns
+    -------
+    The written path.
+    """
+    import imageio_ffmpeg
+    import soundfile
+
+    from pipeline.face_model import load_mike
+    from pipeline.fap_decoder import FapDecoder
+    if view not in VIEWS:
+        raise FacelabError(f"view is {view!r}; expected one of {', '.join(VIEWS)}", field="view")
+    if not animation.tracks:
+        raise FacelabError("the animation has no FAP track to render", field=animation.title)
+    if size[0] % 2 or size[1] % 2:
+        raise FacelabError(f"frame size {size} must be even for H.264", field="size")
+    face = face or load_mike()
+    decoder = FapDecoder(face)
+    first = next(iter(animation.tracks.values()))
+    fps = float(fps or first.fps)
+    n = int(np.floor(animation.duration_s * fps + 1e-9)) + 1
+    verts = {k: face_vertices(decoder, s, exaggeration=exaggeration)
+             for k, s in animation.tracks.items()}
+    colors = _colors(face)
+    out = Path(out_path)
+    with tempfile.TemporaryDirectory(prefix="facelab-video-") as tmp, atomic_path(out) as target:
+        wav = None
+        if animation.samples is not None and len(animation.samples):
+            wav = str(Path(tmp) / "audio.wav")
+            soundfile.write(wav, np.clip(animation.samples, -1, 1), animation.rate_hz)
+        frame = None
+        for i in range(n):
+            check_cancel(cancel)
+            t = i / fps
+            frame = render_view({k: v[frame_at(animation.tracks[k], t)] for k, v in verts.items()},
+                                face, view=view, size=size, colors=colors)
+            if i == 0:
+                writer = imageio_ffmpeg.write_frames(
+                    str(target), (frame.shape[1], frame.shape[0]), fps=fps, codec="libx264",
+                    pix_fmt_in="rgb24", pix_fmt_out="yuv420p", macro_block_size=1,
+                    audio_path=wav, audio_codec="aac" if wav else None,
+                    ffmpeg_log_level="error")
+                writer.send(None)
+            writer.send(np.ascontiguousarray(frame[:, :, ::-1]))
+            if progress is not None and (i % 10 == 0 or i == n - 1):
+                progress((i + 1) / n, f"frame {i + 1}/{n}")
+        writer.close()
+    return out
