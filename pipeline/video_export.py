@@ -178,7 +178,7 @@ def animation_from_text(text: str, model, *, voice=None, fps: float = 25.0) -> F
     words = [w for w in words if w]
     if not words:
         raise FacelabError(f"text {text!r} has no words to speak", field="text")
-    speech = synthesize(words, voice or VoiceSpec(name="built-in", variant="tr+m1"))
+    speech = synthesize(words, voice or VoiceSpec(name="built-in", variant="m1"))
     samples = np.asarray(speech.audio, dtype=float)
     audio = Audio(resample(samples, from_hz=speech.sample_rate, to_hz=ANALYSIS_RATE_HZ),
                   ANALYSIS_RATE_HZ)

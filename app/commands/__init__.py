@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "app.commands.train",
     "app.commands.synthesize",
     "app.commands.fap",
+    "app.commands.export_video",
     "app.commands.evaluate",
     "app.commands.sweep",
 )

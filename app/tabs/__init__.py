@@ -40,5 +40,6 @@ def tab_classes() -> tuple[type, ...]:
     from app.tabs.training import TrainingTab
     from app.tabs.evaluation import EvaluationTab
     from app.tabs.trajectories import TrajectoriesTab
+    from app.tabs.face import FaceTab
     return (OverviewTab, RecordTab, LabelingTab, ReviewTab, TrainingTab, SimilarityTab, TrajectoriesTab,
-            EvaluationTab)
+            EvaluationTab, FaceTab)

@@ -1,0 +1,290 @@
+"""The Face tab: watch Mike speak an utterance with its audio (for speech therapists).
+
+Consumes an audio file (synthesized by the study's model), a measured take (``uNNN.c3d`` of a
+corpus, with the synthesized track beside it when the study has a model), a synthesized result
+(``.fap`` or ``.c3d``), or typed Turkish text (spoken by the built-in voice, then synthesized);
+loading runs as a job (:mod:`pipeline.video_export` sources). Produces a view: one
+:class:`widgets.face_view.FaceView` per track (measured and synthesized side by side), play /
+pause, a scrub slider, speed 0.25×–1× (audio time-stretched, pitch kept), a loop selection,
+front / profile view, an exaggeration slider that scales the displacements, and "Export
+video…". The animation follows :class:`pipeline.playback.PlaybackClock` — the audio clock when
+a sound device plays, a timer otherwise, with a visible note saying so.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import Qt, QTimer
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDoubleSpinBox, QFileDialog, QHBoxLayout,
+                               QLabel, QLineEdit, QPushButton, QSlider, QVBoxLayout, QWidget)
+
+from app.tabs import TabContext
+from pipeline.playback import PlaybackClock
+from pipeline.video_export import (FaceAnimation, animation_from_audio, animation_from_result,
+                                   animation_from_take, animation_from_text, export_video,
+                                   face_vertices, frame_at)
+
+log = logging.getLogger(__name__)
+
+SPEEDS = (1.0, 0.75, 0.5, 0.25)
+SCRUB_STEPS_PER_S = 100
+TICK_MS = 30
+
+
+class FaceTab(QWidget):
+    """Mike speaking, with the audio, measured and synthesized side by side."""
+
+    title = "Face"
+
+    def __init__(self, context: TabContext, parent: QWidget | None = None, *,
+                 open_stream="default") -> None:
+        super().__init__(parent)
+        from pipeline.face_model import load_mike
+        from pipeline.fap_decoder import FapDecoder
+
+        self.context = context
+        self.face = load_mike()
+        self.decoder = FapDecoder(self.face)
+        self.open_stream = open_stream
+        self.animation: FaceAnimation | None = None
+        self.clock: PlaybackClock | None = None
+        self.displacements: dict[str, np.ndarray] = {}
+        self.views: dict = {}
+        self.exaggeration = 1.0
+        self.trained = None
+        self._build()
+        self.timer = QTimer(self)
+        self.timer.setInterval(TICK_MS)
+        self.timer.timeout.connect(self.tick)
+
+    # --- layout --------------------------------------------------------------------------------
+    def _build(self) -> None:
+        self.open_button = QPushButton("Open audio, take or result…", self)
+        self.open_button.clicked.connect(self.ask_open)
+        self.text_edit = QLineEdit(self)
+        self.text_edit.setPlaceholderText("Type Turkish text for Mike to say")
+        self.say_button = QPushButton("Say", self)
+        self.say_button.clicked.connect(lambda: self.say(self.text_edit.text()))
+        self.text_edit.returnPressed.connect(self.say_button.click)
+        top = QHBoxLayout()
+        for w in (self.open_button, self.text_edit, self.say_button):
+            top.addWidget(w)
+        self.status = QLabel("Open something to play, or type text.", self)
+        self.note = QLabel("", self)
+        self.note.setStyleSheet("color: #b36b00; font-weight: bold")
+        self.views_row = QHBoxLayout()
+        self.play_button = QPushButton("Play", self)
+        self.play_button.clicked.connect(self.toggle_play)
+        self.scrub = QSlider(Qt.Orientation.Horizontal, self)
+        self.scrub.sliderMoved.connect(lambda v: self.seek(v / SCRUB_STEPS_PER_S))
+        self.time_label = QLabel("0.00 s", self)
+        self.speed_combo = QComboBox(self)
+        self.speed_combo.addItems([f"{s:g}×" for s in SPEEDS])
+        self.speed_combo.currentIndexChanged.connect(lambda i: self.set_speed(SPEEDS[i]))
+        self.loop_check = QCheckBox("Loop", self)
+        self.loop_start = QDoubleSpinBox(self, suffix=" s", decimals=2, singleStep=0.05)
+        self.loop_end = QDoubleSpinBox(self, suffix=" s", decimals=2, singleStep=0.05)
+        for w in (self.loop_check, self.loop_start, self.loop_end):
+            (w.toggled if w is self.loop_check else w.valueChanged).connect(self._apply_loop)
+        self.view_combo = QComboBox(self)
+        self.view_combo.addItems(["front", "profile"])
+        self.view_combo.currentTextChanged.connect(self.set_view)
+        self.exaggeration_slider = QSlider(Qt.Orientation.Horizontal, self)
+        self.exaggeration_slider.setRange(0, 300)
+        self.exaggeration_slider.setValue(100)
+        self.exaggeration_slider.valueChanged.connect(lambda v: self.set_exaggeration(v / 100))
+        self.exaggeration_label = QLabel("exaggeration 100 %", self)
+        self.export_button = QPushButton("Export video…", self)
+        self.export_button.clicked.connect(self.ask_export)
+        controls = QHBoxLayout()
+        for w in (self.play_button, self.scrub, self.time_label, QLabel("speed", self),
+                  self.speed_combo, self.loop_check, self.loop_start, self.loop_end,
+                  self.view_combo, self.exaggeration_label, self.exaggeration_slider,
+                  self.export_button):
+            controls.addWidget(w, 3 if w is self.scrub else 0)
+        layout = QVBoxLayout(self)
+        layout.addLayout(top)
+        layout.addWidget(self.status)
+        layout.addWidget(self.note)
+        layout.addLayout(self.views_row, 1)
+        layout.addLayout(controls)
+        self._enable(False)
+
+    def _enable(self, on: bool) -> None:
+        for w in (self.play_button, self.scrub, self.speed_combo, self.loop_check,
+                  self.loop_start, self.loop_end, self.export_button):
+            w.setEnabled(on)
+
+    # --- loading -------------------------------------------------------------------------------
+    def study_model(self):
+        """The open study's trained model (``results/model/codebook``), or None."""
+        if self.trained is not None:
+            return self.trained
+        path = self.context.model.path
+        target = None if path is None else Path(path) / "results" / "model" / "codebook"
+        if target is None or not target.with_suffix(".json").is_file():
+            return None
+        from pipeline.model import load_model
+        self.trained = load_model(target)
+        return self.trained
+
+    def ask_open(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(self, "Open audio, take or result", "",
+                                              "Speech or motion (*.wav *.c3d *.fap)")
+        if path:
+            self.open_path(path)
+
+    def open_path(self, path) -> None:
+        """A ``.wav`` (synthesized), a take ``.c3d`` (beside ``neutral.c3d``), or a result."""
+        path = Path(path)
+        if path.suffix.lower() == ".wav":
+            self._load(animation_from_audio, path, self._need_model(), title="Synthesize")
+        elif path.suffix.lower() == ".c3d" and (path.parent / "neutral.c3d").is_file():
+            self._load(animation_from_take, path, model=self.study_model(), title="Load take")
+        else:
+            self._load(animation_from_result, path, model=self.study_model(), title="Load result")
+
+    def say(self, text: str) -> None:
+        """Speak ``text`` with the built-in Turkish voice, synthesize, and show it."""
+        from pipeline.errors import FacelabError
+        if text.strip():
+            try:
+                model = self._need_model()
+            except FacelabError:
+                return
+            self._load(animation_from_text, text, model, title="Say")
+
+    def _need_model(self):
+        from pipeline.errors import FacelabError
+        model = self.study_model()
+        if model is None:
+            self.status.setText("No trained model: open a study with results/model/codebook.")
+            raise FacelabError("no trained model: open a study with results/model/codebook "
+                               "(train one in the Training tab)")
+        return model
+
+    def _load(self, fn, *args, title: str, **kwargs) -> None:
+        self.status.setText(f"{title}…")
+        self.context.job(fn, *args, title=title, on_success=self.set_animation, **kwargs)
+
+    def set_animation(self, animation: FaceAnimation) -> None:
+        """Show ``animation`` (its tracks side by side) and make its clock."""
+        from widgets.face_view import FaceView
+        self.pause()
+        if self.clock is not None:
+            self.clock.close()
+        self.animation = animation
+        self.displacements = {k: face_vertices(self.decoder, s) - self.decoder.neutral_mm
+                              for k, s in animation.tracks.items()}
+        for view in self.views.values():
+            self.views_row.removeWidget(view)
+            view.close()
+            view.deleteLater()
+        self.views = {k: FaceView(self.face, title=k, parent=self) for k in animation.tracks}
+        for view in self.views.values():
+            view.set_view(self.view_combo.currentText())
+            self.views_row.addWidget(view, 1)
+        self.clock = PlaybackClock(duration_s=animation.duration_s, samples=animation.samples,
+                                   rate_hz=animation.rate_hz, open_stream=self.open_stream)
+        self.clock.set_speed(SPEEDS[self.speed_combo.currentIndex()])
+        self.note.setText(self.clock.note)
+        self.note.setVisible(bool(self.clock.note))
+        self.scrub.setRange(0, int(round(animation.duration_s * SCRUB_STEPS_PER_S)))
+        for box in (self.loop_start, self.loop_end):
+            box.setRange(0.0, animation.duration_s)
+        self.loop_end.setValue(animation.duration_s)
+        self.status.setText(f"{animation.title}: {animation.duration_s:.2f} s, "
+                            f"{', '.join(animation.tracks)}")
+        self._enable(True)
+        self.show_time(0.0)
+
+    # --- playback ------------------------------------------------------------------------------
+    def vertices_at(self, label: str, time_s: float) -> np.ndarray:
+        """(V, 3) vertices of track ``label`` at ``time_s``, with the exaggeration, mm."""
+        seq = self.animation.tracks[label]
+        return self.decoder.neutral_mm + self.exaggeration * \
+            self.displacements[label][frame_at(seq, time_s)]
+
+    def show_time(self, time_s: float) -> None:
+        for label, view in self.views.items():
+            view.set_vertices(self.vertices_at(label, time_s))
+        self.time_label.setText(f"{time_s:.2f} s")
+        self.scrub.blockSignals(True)
+        self.scrub.setValue(int(round(time_s * SCRUB_STEPS_PER_S)))
+        self.scrub.blockSignals(False)
+
+    def tick(self) -> None:
+        if self.clock is None:
+            return
+        self.show_time(self.clock.position_s())
+        if not self.clock.playing:
+            self.timer.stop()
+            self.play_button.setText("Play")
+
+    def toggle_play(self) -> None:
+        if self.clock is not None and self.clock.playing:
+            self.pause()
+        else:
+            self.play()
+
+    def play(self) -> None:
+        if self.clock is None:
+            return
+        self.clock.play()
+        self.timer.start()
+        self.play_button.setText("Pause")
+
+    def pause(self) -> None:
+        if self.clock is not None:
+            self.clock.pause()
+        self.timer.stop()
+        self.play_button.setText("Play")
+
+    def seek(self, time_s: float) -> None:
+        if self.clock is not None:
+            self.clock.seek(time_s)
+            self.show_time(self.clock.position_s())
+
+    def set_speed(self, speed: float) -> None:
+        if self.clock is not None:
+            self.clock.set_speed(speed)
+
+    def _apply_loop(self, *_args) -> None:
+        if self.clock is None:
+            return
+        a, b = self.loop_start.value(), self.loop_end.value()
+        self.clock.set_loop(a, b) if self.loop_check.isChecked() and b > a else \
+            self.clock.set_loop(None)
+
+    def set_view(self, view: str) -> None:
+        for v in self.views.values():
+            v.set_view(view)
+
+    def set_exaggeration(self, factor: float) -> None:
+        self.exaggeration = float(factor)
+        self.exaggeration_label.setText(f"exaggeration {factor * 100:.0f} %")
+        if self.clock is not None:
+            self.show_time(self.clock.position_s())
+
+    # --- export --------------------------------------------------------------------------------
+    def ask_export(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "Export video", "", "MP4 video (*.mp4)")
+        if path:
+            self.export(path)
+
+    def export(self, path, *, view: str | None = None) -> None:
+        """Write the animation as an MP4 with its audio, as a job."""
+        if self.animation is None:
+            return
+        self.context.job(export_video, self.animation, Path(path), face=self.face,
+                         view=view or self.view_combo.currentText(),
+                         exaggeration=self.exaggeration, title="Export video",
+                         on_success=lambda p: self.status.setText(f"written {p}"))
+
+    def closeEvent(self, event) -> None:  # noqa: N802 - Qt override
+        self.timer.stop()
+        if self.clock is not None:
+            self.clock.close()
+        super().closeEvent(event)
