@@ -414,8 +414,6 @@ def test_config_dir_follows_the_environment(tmp_path, monkeypatch):
 
 # --- the real pipeline behind the overview, the recent list, the entry point ----------------------
 def test_the_overview_uses_the_real_summarize_study(qtbot, tmp_path):
-    if not hasattr(pipeline.study, "summarize_study"):
-        pytest.skip("pipeline.study.summarize_study is not written yet")
     folder = tmp_path / "empty-study"
     folder.mkdir()
     (folder / "study.toml").write_text('format = "facelab-study/1"\nname = "Boş çalışma"\n',

@@ -289,12 +289,6 @@ def test_features_command_mfcc(tmp_path, speech, capsys):
     wav = tmp_path / "utt.wav"
     soundfile.write(wav, speech, RATE, subtype="FLOAT")
     out = tmp_path / "m.csv"
-    try:
-        import pipeline.mfcc  # noqa: F401
-    except ModuleNotFoundError:
-        assert cli_main(["features", str(wav), "--out", str(out), "--kind", "mfcc"]) == 2
-        assert "MFCC" in capsys.readouterr().err and not out.exists()
-        pytest.skip("pipeline.mfcc is not written yet")
     assert cli_main(["features", str(wav), "--out", str(out), "--kind", "mfcc"]) == 0
     header, table = read_csv(out)
     assert header[0] == "t_s" and header[1] == "mfcc1"
