@@ -8,7 +8,10 @@ own voices, saved as ``results/model/aligner.json`` + ``.npz``). When the study 
 the alignments are scored against it (``results/alignment_eval.json``). Then the codebook is
 trained on the corpus's train split (``results/model/codebook``), evaluated
 (``results/evaluation.json``, FORMATS.md §9) and swept over context levels and N
-(``results/sweep.json``, the paper's Figure 9). Later stages (MPEG-4 export) add themselves here.
+(``results/sweep.json``, the paper's Figure 9). Last, MPEG-4: the measured and the synthesized
+FAPs of every test utterance (``results/fap/UID.measured.fap``, ``UID.synthesized.fap``) and a
+video of Mike speaking the first test sentence, measured and synthesized side by side
+(``results/video/UID.mp4``).
 """
 from __future__ import annotations
 
@@ -27,10 +30,13 @@ class WorkflowResult:
     alignment_eval: object = None  # pipeline.alignment.AlignEval, when the study has truth
     evaluation: dict | None = None  # the FORMATS.md §9 report
     sweep: dict | None = None       # facelab-sweep/1
+    fap_files: tuple = ()           # the .fap files written
+    video: Path | None = None       # the demo video of Mike
 
 
 #: (name, share of the total time) of each stage, for the progress bar.
-STAGES = (("tracking", 0.5), ("corpus", 0.05), ("alignment", 0.3), ("codebook", 0.15))
+STAGES = (("tracking", 0.5), ("corpus", 0.05), ("alignment", 0.3), ("codebook", 0.12),
+          ("mpeg4", 0.03))
 
 
 def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> WorkflowResult:
@@ -60,9 +66,53 @@ def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> Workflow
     done += STAGES[2][1]
     report_json, sweep_json = codebook_study(study, corpus, cancel=cancel, progress=lambda f, m="":
                                              report(done + STAGES[3][1] * f, m))
+    check_cancel(cancel)
+    done += STAGES[3][1]
+    faps, video = mpeg4_study(study, corpus, cancel=cancel, progress=lambda f, m="":
+                              report(done + STAGES[4][1] * f, m))
     report(1.0, "done")
     return WorkflowResult(study, tuple(tracking), corpus, alignment, align_eval, report_json,
-                          sweep_json)
+                          sweep_json, tuple(faps), video)
+
+
+def mpeg4_study(study: Path, corpus: Path, *, progress=None, cancel=None):
+    """FAP files of the test utterances (measured and synthesized) and a video of Mike."""
+    from pipeline.audio import load_audio
+    from pipeline.fap import encode_faps
+    from pipeline.formats.corpus import read_corpus
+    from pipeline.formats.fap import write_fap
+    from pipeline.formats.markers import read_markers
+    from pipeline.formats.textgrid import read_textgrid
+    from pipeline.formats.trajectories import read_c3d
+    from pipeline.model import load_model
+    from pipeline.video_export import animation_from_take, export_video, synthesized_faps
+
+    report = progress or (lambda f, m="": None)
+    info = read_corpus(corpus)
+    layout = read_markers(info.markers_path)
+    model = load_model(study / "results" / "model" / "codebook")
+    av = info.av_speaker
+    neutral = read_c3d(corpus / av / "neutral.c3d")
+    out = study / "results" / "fap"
+    written = []
+    for i, uid in enumerate(info.test_ids):
+        check_cancel(cancel)
+        paths = info.utterance_paths(av, uid)
+        write_fap(encode_faps(read_c3d(paths.c3d), neutral, layout), out / f"{uid}.measured.fap",
+                  name=f"{uid}-measured")
+        write_fap(synthesized_faps(model, load_audio(paths.wav), read_textgrid(paths.textgrid),
+                                   layout=layout), out / f"{uid}.synthesized.fap",
+                  name=f"{uid}-synthesized")
+        written += [out / f"{uid}.measured.fap", out / f"{uid}.synthesized.fap"]
+        report(0.5 * (i + 1) / max(len(info.test_ids), 1), f"FAPs {uid}")
+    video = None
+    if info.test_ids:
+        uid = info.test_ids[0]
+        animation = animation_from_take(info.utterance_paths(av, uid).c3d, model=model)
+        video = export_video(animation, study / "results" / "video" / f"{uid}.mp4",
+                             view="side-by-side", cancel=cancel,
+                             progress=lambda f, m="": report(0.5 + 0.5 * f, m))
+    return written, video
 
 
 def codebook_study(study: Path, corpus: Path, *, progress=None, cancel=None):
