@@ -67,6 +67,9 @@ class TrackingParams:
         pixel (:func:`_coverage_centroid`, linear in sub-pixel position) rather than the
         membership-weighted centroid of the thresholded blob, whose membership is not linear in
         coverage and so is biased by up to ~0.1 px depending on the sticker's sub-pixel phase.
+    coverage_rigid_only : use the coverage centroid for the layout's rigid markers only (they
+        fix the head pose, where the bias matters most); it costs about 0.8 ms per marker and
+        frame, so applying it to every marker makes tracking about 3 times slower.
     """
     search_radius_px: int = 8
     lost_search_radius_px: int = 10
@@ -88,6 +91,7 @@ class TrackingParams:
     area_memory: int = 9
     queue_size: int = 4
     coverage_centroid: bool = True
+    coverage_rigid_only: bool = True
 
     def check(self) -> None:
         """Raise :class:`FacelabError` naming the first parameter that is out of range."""
@@ -298,6 +302,7 @@ class _CameraTracker:
         self.anchor = np.full((m, self.nbrs.shape[1], 2), np.nan)  # neighbours when m was lost
         self.started = False
         self.bgr = np.zeros((0, 0, 3), np.uint8)                  # this frame's ROI
+        self.refine = np.ones(m, dtype=bool)     # markers that get the coverage centroid
 
     @staticmethod
     def _neighbours(pos: np.ndarray, k: int) -> np.ndarray:
@@ -339,12 +344,12 @@ class _CameraTracker:
         _, score, _, loc = cv2.minMaxLoc(result)
         mx, my = x0c + loc[0] + t, y0c + loc[1] + t
         x, y, area = _blob(member, mx, my, self.p.centroid_radius_px, self.p.membership_threshold)
-        x, y = self._refine(x, y, area)
+        x, y = self._refine(x, y, area, m)
         return x, y, area, min(max(float(score), 0.0), 1.0)
 
-    def _refine(self, x: float, y: float, area: float) -> tuple[float, float]:
+    def _refine(self, x: float, y: float, area: float, m: int) -> tuple[float, float]:
         """The coverage centroid near the blob's (x, y) (ROI coordinates), if it can be had."""
-        if not (self.p.coverage_centroid and np.isfinite(x)):
+        if not (self.p.coverage_centroid and self.refine[m] and np.isfinite(x)):
             return x, y
         xc, yc = _coverage_centroid(self.bgr, x, y, area)
         if np.isfinite(xc) and np.hypot(xc - x, yc - y) <= 0.5:   # else not a plain sticker
@@ -386,7 +391,7 @@ class _CameraTracker:
             cx, cy = int(round(self.pos[m, 0] - x0)), int(round(self.pos[m, 1] - y0))
             x, y, area = _blob(member, cx, cy, self.p.centroid_radius_px,
                                self.p.membership_threshold)
-            x, y = self._refine(x, y, area)
+            x, y = self._refine(x, y, area, m)
             if area >= 3:
                 self._accept(images, m, x, y, area, 1.0)
             if area < 3 or self.templates[m] is None:
@@ -578,6 +583,9 @@ def track_recording(left_video: str | PathLike, right_video: str | PathLike,
     lut_list = [_membership_luts(layout.colors[n], params) for n in names]
     class_index = np.array([names.index(m.color) for m in layout.markers], dtype=int)
     trackers = [_CameraTracker(init, class_index, lut_list, params) for init in (left0, right0)]
+    if params.coverage_rigid_only:
+        for tracker in trackers:
+            tracker.refine = np.array([marker.rigid for marker in layout.markers], dtype=bool)
     readers = []
     try:
         for path in paths:
