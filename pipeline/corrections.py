@@ -528,18 +528,26 @@ class StereoFrames:
                 raise FacelabError("cannot be opened by OpenCV as a video", path=path)
         self.cache: OrderedDict = OrderedDict()
         self.cache_size = cache_size
+        from concurrent.futures import ThreadPoolExecutor
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="facelab-decode")
 
     def get(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) BGR images of ``frame``."""
         if frame in self.cache:
             self.cache.move_to_end(frame)
             return self.cache[frame]
-        pair = tuple(read_frame(c, frame, p) for c, p in zip(self.captures, self.paths))
+        # The two cameras decode in parallel (OpenCV releases the GIL while decoding).
+        futures = [self._pool.submit(read_frame, c, frame, p)
+                   for c, p in zip(self.captures, self.paths)]
+        pair = tuple(f.result() for f in futures)
         self.cache[frame] = pair
         while len(self.cache) > self.cache_size:
             self.cache.popitem(last=False)
         return pair
 
     def close(self) -> None:
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=True)
         for capture in self.captures:
             capture.release()
