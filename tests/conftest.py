@@ -78,3 +78,36 @@ def demo_study(tmp_path_factory: pytest.TempPathFactory):
 
 #: The progress fractions the session's demo build reported.
 DEMO_PROGRESS: list[float] = []
+
+
+class SyncTabContext:
+    """A study model and a synchronous job runner for testing one tab on its own.
+
+    ``context`` is the :class:`app.tabs.TabContext` to give the tab; the messages of failed
+    jobs are collected in ``errors``.
+    """
+
+    def __init__(self, preferences_file) -> None:
+        from app.jobs import JobRunner
+        from app.study_model import StudyModel
+        from app.tabs import TabContext
+
+        self.model = StudyModel(preferences_file=preferences_file)
+        self.errors: list[str] = []
+
+        def run_job(fn, *args, title, on_success=None, **kwargs):
+            runner = JobRunner(synchronous=True)
+            runner.failed.connect(self.errors.append)
+            if on_success is not None:
+                runner.succeeded.connect(on_success)
+            runner.start(fn, *args, title=title, **kwargs)
+            return runner
+
+        self.run_job = run_job
+        self.context = TabContext(self.model, run_job)
+
+
+@pytest.fixture
+def tab_context(tmp_path) -> SyncTabContext:
+    """See :class:`SyncTabContext`; preferences go to ``tmp_path``."""
+    return SyncTabContext(tmp_path / "preferences.toml")

@@ -11,9 +11,6 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from app.jobs import JobRunner  # noqa: E402
-from app.study_model import StudyModel  # noqa: E402
-from app.tabs import TabContext  # noqa: E402
 from app.tabs.evaluation import EvaluationTab  # noqa: E402
 from tests.test_figures import build_tiny_study  # noqa: E402
 
@@ -26,19 +23,10 @@ def study(tmp_path_factory):
 
 
 @pytest.fixture
-def tab(qtbot, study, tmp_path):
-    model = StudyModel(preferences_file=tmp_path / "preferences.toml")
-    errors: list[str] = []
+def tab(qtbot, study, tmp_path, tab_context):
+    model, errors = tab_context.model, tab_context.errors
 
-    def run_job(fn, *args, title, on_success=None, **kwargs):
-        runner = JobRunner(synchronous=True)
-        runner.failed.connect(errors.append)
-        if on_success is not None:
-            runner.succeeded.connect(on_success)
-        runner.start(fn, *args, title=title, **kwargs)
-        return runner
-
-    tab = EvaluationTab(TabContext(model, run_job))
+    tab = EvaluationTab(tab_context.context)
     qtbot.addWidget(tab)
     tab.resize(1400, 860)
     tab.show()

@@ -12,9 +12,6 @@ pytest.importorskip("pytestqt")
 
 from PySide6.QtCore import QPoint, Qt  # noqa: E402
 
-from app.jobs import JobRunner  # noqa: E402
-from app.study_model import StudyModel  # noqa: E402
-from app.tabs import TabContext  # noqa: E402
 from app.tabs.review import ReviewTab  # noqa: E402
 from pipeline import corrections as C  # noqa: E402
 from pipeline.formats.trajectories import read_c3d  # noqa: E402
@@ -34,20 +31,11 @@ def study(demo_study, tmp_path):
 
 
 @pytest.fixture
-def tab(qtbot, study, tmp_path):
+def tab(qtbot, study, tmp_path, tab_context):
     """The tab alone, with the study model and a synchronous job runner (errors collected)."""
-    model = StudyModel(preferences_file=tmp_path / "preferences.toml")
-    errors: list[str] = []
+    model, errors = tab_context.model, tab_context.errors
 
-    def run_job(fn, *args, title, on_success=None, **kwargs):
-        runner = JobRunner(synchronous=True)
-        runner.failed.connect(errors.append)
-        if on_success is not None:
-            runner.succeeded.connect(on_success)
-        runner.start(fn, *args, title=title, **kwargs)
-        return runner
-
-    tab = ReviewTab(TabContext(model, run_job))
+    tab = ReviewTab(tab_context.context)
     qtbot.addWidget(tab)
     tab.resize(1400, 860)
     tab.show()
