@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@touch $(STAMP)
 
 demo: setup
-	$(BIN)/facelab demo --out $(STUDY) $(DEMO_ARGS)
+	$(BIN)/facelab demo --out $(STUDY) --force $(DEMO_ARGS)
 	@if [ -n "$$DISPLAY" ] || [ -n "$$WAYLAND_DISPLAY" ]; then \
 	  $(BIN)/facelab gui $(STUDY); \
 	else \
