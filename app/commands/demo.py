@@ -28,6 +28,17 @@ def run(args: argparse.Namespace) -> int:
             e = result.alignment_eval
             print(f"  against the truth: {100 * e.within_20ms:.1f} % of phone boundaries within "
                   f"20 ms, median error {e.median_abs_ms:.1f} ms")
+        if result.evaluation is not None:
+            pm = result.evaluation["pm"]
+            base = result.evaluation["baselines"]["phone_mean"]
+            print(f"Codebook (context {result.evaluation['context_level']}, top "
+                  f"{result.evaluation['top_n']}): PM train {pm['train_smoothed']:.3f}, test "
+                  f"{pm['test_smoothed']:.3f} smoothed; per-phone baseline "
+                  f"{base['test_smoothed']:.3f}; {study / 'results' / 'evaluation.json'}, "
+                  f"Figure 9 in {study / 'results' / 'sweep.json'}")
+        if result.video is not None:
+            print(f"MPEG-4: {len(result.fap_files)} .fap files in {study / 'results' / 'fap'}; "
+                  f"Mike speaking a test sentence: {result.video}")
     print(describe_demo(study))
     return 0
 
@@ -42,5 +53,5 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--force", action="store_true", help="replace an existing demo study")
     p.add_argument("--no-stages", action="store_true",
-                   help="only build the study; don't run tracking and the corpus on it")
+                   help="only build the study; don't run the pipeline's stages on it")
     p.set_defaults(func=run)
