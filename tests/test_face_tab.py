@@ -14,9 +14,6 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from app.jobs import JobRunner  # noqa: E402
-from app.study_model import StudyModel  # noqa: E402
-from app.tabs import TabContext  # noqa: E402
 from app.tabs.face import FaceTab  # noqa: E402
 from pipeline.model import save_model, train_model  # noqa: E402
 from pipeline.study import create_study  # noqa: E402
@@ -36,19 +33,9 @@ def study(tmp_path_factory):
 
 
 @pytest.fixture
-def tab(qtbot, study, tmp_path):
-    model = StudyModel(preferences_file=tmp_path / "preferences.toml")
-    errors = []
-
-    def run_job(fn, *args, title, on_success=None, **kwargs):
-        runner = JobRunner(synchronous=True)
-        if on_success is not None:
-            runner.succeeded.connect(on_success)
-        runner.failed.connect(errors.append)
-        runner.start(fn, *args, title=title, **kwargs)
-        return runner
-
-    tab = FaceTab(TabContext(model, run_job), open_stream=None)
+def tab(qtbot, study, tab_context):
+    model, errors = tab_context.model, tab_context.errors
+    tab = FaceTab(tab_context.context, open_stream=None)
     tab.errors = errors
     qtbot.addWidget(tab)
     tab.resize(1300, 700)

@@ -13,9 +13,6 @@ pytest.importorskip("pytestqt")
 
 from scipy.cluster.hierarchy import dendrogram  # noqa: E402
 
-from app.jobs import JobRunner  # noqa: E402
-from app.study_model import StudyModel  # noqa: E402
-from app.tabs import TabContext  # noqa: E402
 from app.tabs.similarity import SimilarityTab  # noqa: E402
 from pipeline.errors import FacelabError  # noqa: E402
 from pipeline.formats.phoneset import TR29_LABELS  # noqa: E402
@@ -39,17 +36,9 @@ def study(tmp_path_factory):
 
 
 @pytest.fixture
-def tab(qtbot, study, tmp_path):
-    model = StudyModel(preferences_file=tmp_path / "preferences.toml")
-
-    def run_job(fn, *args, title, on_success=None, **kwargs):
-        runner = JobRunner(synchronous=True)
-        if on_success is not None:
-            runner.succeeded.connect(on_success)
-        runner.start(fn, *args, title=title, **kwargs)
-        return runner
-
-    tab = SimilarityTab(TabContext(model, run_job))
+def tab(qtbot, study, tab_context):
+    model = tab_context.model
+    tab = SimilarityTab(tab_context.context)
     qtbot.addWidget(tab)
     tab.resize(1400, 860)
     model.open_study(study)
