@@ -5,7 +5,8 @@ Consumes a recording folder (FORMATS.md §3); produces, in an output folder (FOR
 ``NAME.head_pose.csv`` (frame, rotation vector, translation mm, fit residual mm), ``NAME.wav``
 (the take's audio: the C3D frames are at k / fps on its clock), where NAME is the take's folder
 name, and the 2-D tracks for review (``NAME.tracks2d.npz/.json``, :mod:`pipeline.track_store`).
-Stages: detection and labeling of the first frame → NCC tracking → triangulation →
+Stages: detection and labeling of one frame (the first unless told) → NCC tracking (forward
+and backward from it) → triangulation →
 head-motion removal (Arun) → resampling onto the audio clock.
 """
 from __future__ import annotations
@@ -31,7 +32,7 @@ class TakeTracking:
     name: str
     out_dir: Path
     n_frames: int
-    labeled_confidence: np.ndarray     # (M,) first-frame labeling confidence
+    labeled_confidence: np.ndarray     # (M,) labeling confidence (of the labelled frame)
     missing_fraction: float            # share of head-frame samples that are missing
     median_reproj_px: float
     median_rigid_residual_mm: float
@@ -44,34 +45,66 @@ class TakeTracking:
                 "pose": stem.with_suffix(".head_pose.csv"), "audio": stem.with_suffix(".wav")}
 
 
-def _first_frames(recording) -> tuple[np.ndarray, np.ndarray]:
+def _frames_at(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    """The left and right images of frame ``frame`` (decoded from the start: always exact)."""
     frames = []
     for path in (recording.left_path, recording.right_path):
         cap = cv2.VideoCapture(str(path))
-        ok, frame = cap.read()
-        cap.release()
+        try:
+            ok = all(cap.grab() for _ in range(frame))
+            ok, image = cap.read() if ok else (False, None)
+        finally:
+            cap.release()
         if not ok:
-            raise FacelabError("could not read the first frame", path=path)
-        frames.append(frame)
+            raise FacelabError(f"could not read frame {frame}", path=path)
+        frames.append(image)
     return frames[0], frames[1]
 
 
-def label_first_frame(recording, calibration, layout):
-    """Detect and label the markers in the first frame pair; refuse a layout that isn't seen."""
+def label_frame(recording, calibration, layout, *, frame: int = 0):
+    """Detect and label the markers in one frame pair; refuse a layout that isn't seen.
+
+    Parameters
+    ----------
+    recording, calibration, layout
+        The take (:func:`pipeline.formats.recording.read_recording`), its rig calibration and
+        marker layout.
+    frame
+        The frame to label (0: the first); pass the same number as ``start_frame`` to
+        :func:`track_take`.
+
+    Returns
+    -------
+    pipeline.labeling.Labeling
+        Pixel positions of every marker in both cameras (NaN where not labeled).
+
+    Raises
+    ------
+    FacelabError
+        The frame cannot be read, or fewer than 3 rigid markers could be labeled in it.
+    """
     from pipeline.detection import detect_candidates
     from pipeline.labeling import label_markers
 
-    left, right = _first_frames(recording)
+    if not isinstance(frame, (int, np.integer)) or frame < 0:
+        raise FacelabError(f"is {frame!r}; expected a frame number ≥ 0", field="frame")
+    left, right = _frames_at(recording, int(frame))
     labeling = label_markers(detect_candidates(left, layout), detect_candidates(right, layout),
                              calibration, layout)
     both = labeling.labeled.all(axis=0)
     rigid_ok = both[layout.rigid_indices].sum()
     if rigid_ok < 3:
+        where = "the first frame" if frame == 0 else f"frame {frame}"
         raise FacelabError(
-            f"only {rigid_ok} rigid markers could be labeled in the first frame (3 are needed); "
+            f"only {rigid_ok} rigid markers could be labeled in {where} (3 are needed); "
             f"unlabeled: {', '.join(labeling.unlabeled) or 'none'} — does the layout match "
             "what the cameras see?", path=recording.markers_path)
     return labeling
+
+
+def label_first_frame(recording, calibration, layout):
+    """:func:`label_frame` of frame 0."""
+    return label_frame(recording, calibration, layout, frame=0)
 
 
 #: Savitzky–Golay window (frames) for the head pose; 0 fits every frame on its own (the paper).
@@ -79,7 +112,7 @@ HEAD_SMOOTHING_FRAMES = 9
 
 
 def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
-               head_smoothing_frames: int = HEAD_SMOOTHING_FRAMES,
+               start_frame: int = 0, head_smoothing_frames: int = HEAD_SMOOTHING_FRAMES,
                progress=None, cancel=None) -> TakeTracking:
     """Track one take and write its trajectories (see the module docstring).
 
@@ -90,8 +123,11 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     out_dir
         Folder for the outputs (created).
     labeling
-        First-frame labels (:class:`pipeline.labeling.Labeling`), e.g. corrected by a person;
-        detected automatically when None. Markers left unlabeled stay missing.
+        Labels of frame ``start_frame`` (:class:`pipeline.labeling.Labeling`), e.g. corrected
+        by a person; detected automatically (:func:`label_frame`) when None. Markers left
+        unlabeled stay missing.
+    start_frame
+        The labelled frame: markers are tracked from it to the end and back to frame 0.
     head_smoothing_frames
         Window of the head pose's temporal smoothing (see
         :func:`pipeline.head_motion.remove_head_motion`); 0 for per-frame poses.
@@ -108,10 +144,10 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     name = Path(recording.folder).name
     report(0.0, f"{name}: labeling")
     if labeling is None:
-        labeling = label_first_frame(recording, calibration, layout)
+        labeling = label_frame(recording, calibration, layout, frame=start_frame)
     check_cancel(cancel)
     tracked = track_recording(recording.left_path, recording.right_path, labeling.left_px,
-                              labeling.right_px, layout, cancel=cancel,
+                              labeling.right_px, layout, start_frame=start_frame, cancel=cancel,
                               progress=lambda f, m="": report(0.02 + 0.93 * f, f"{name}: tracking"))
     report(0.95, f"{name}: triangulation")
     tracks = from_track_result(tracked, confidence=labeling.confidence,

@@ -17,13 +17,29 @@ A sample is rejected — reported missing (NaN, ``lost``) — when the score is 
 ``min_score``, the blob's area is off from the marker's recent area, or its motion disagrees with
 its neighbours'. While lost, a marker is searched for every frame around its last position moved
 with its neighbours, and reacquired when a blob of its colour and size is there with a good
-score that no other marker already claims. Frames are decoded in one thread per camera (OpenCV
-releases the GIL) through small bounded queues, so a take is never held in memory.
+score that no other marker already claims.
+
+Speed: the per-marker work (blob centroids, coverage centroids, area checks, template renewal)
+is vectorised across markers; only ``cv2.matchTemplate`` runs once per marker. The left camera
+is tracked in this process and the right one in a worker process (a fresh interpreter, never a
+fork), each decoding its own video in a thread through a small bounded queue and streaming its
+samples back in batches, so a take is never held in memory. Tracking may start at any labelled
+frame k: forward from k to the end, then backward from k to 0, the frames before k decoded in
+chunks after a seek that is checked against a checksum of every frame taken on the forward
+reading (a codec whose seek is not frame-exact falls back to reading from the start).
 """
 from __future__ import annotations
 
+import itertools
+import os
+import pickle
 import queue
+import subprocess
+import sys
+import tempfile
 import threading
+import traceback
+import zlib
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -68,8 +84,7 @@ class TrackingParams:
         membership-weighted centroid of the thresholded blob, whose membership is not linear in
         coverage and so is biased by up to ~0.1 px depending on the sticker's sub-pixel phase.
     coverage_rigid_only : use the coverage centroid for the layout's rigid markers only (they
-        fix the head pose, where the bias matters most); it costs about 0.8 ms per marker and
-        frame, so applying it to every marker makes tracking about 3 times slower.
+        fix the head pose, where the bias matters most); it is the costliest step per marker.
     """
     search_radius_px: int = 8
     lost_search_radius_px: int = 10
@@ -181,37 +196,68 @@ def _class_images_all(bgr_roi: np.ndarray, lut_list, edge_gain: float) -> list:
     return out
 
 
-def _blob(member: np.ndarray, cx: int, cy: int, radius: int, threshold: float):
-    """Membership-weighted centroid (x, y) and area of the thresholded blob at (cx, cy).
+def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median of each row of (K, P) ``values`` over its ``mask`` entries; NaN where none."""
+    k, p = values.shape
+    if p == 0:
+        return np.full(k, np.nan)
+    ordered = np.sort(np.where(mask, values, np.inf), axis=1)
+    n = mask.sum(axis=1)
+    rows = np.arange(k)
+    median = 0.5 * (ordered[rows, np.clip((n - 1) // 2, 0, None)]
+                    + ordered[rows, np.clip(n // 2, 0, p - 1)])
+    return np.where(n > 0, median, np.nan)
 
-    The centroid is taken twice, the second time in a window re-centred on the first, so a
-    match one pixel off does not clip the blob. The area is the sum of the memberships above
-    the threshold (pixels, continuous). Coordinates are those of ``member``; returns
-    (nan, nan, 0) when nothing passes.
+
+def _blobs(stack: np.ndarray, pad: int, cls: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+           radius: int, threshold: float):
+    """Membership-weighted centroids (x, y) and areas of the thresholded blobs at (cx, cy).
+
+    ``stack`` (C, h + 2 pad, w + 2 pad) holds the membership images of the C colour classes,
+    zero-padded by ``pad`` ≥ 1 pixels; ``cls``, ``cx``, ``cy`` (K,) ints give each blob's class
+    and integer start (unpadded coordinates). The centroid of the pixels above ``threshold``
+    within ± ``radius`` is taken twice, the second time in a window re-centred on the first
+    where it moved, so a match one pixel off does not clip the blob. Areas are the sums of the
+    memberships above the threshold (pixels, continuous). Returns three (K,) arrays, in
+    unpadded coordinates; (nan, nan, 0) where nothing passes.
     """
-    h, w = member.shape
-    x = y = np.nan
-    area = 0.0
+    k = len(cx)
+    x, y, area = np.full(k, np.nan), np.full(k, np.nan), np.zeros(k)
+    cx, cy = np.array(cx, dtype=np.intp), np.array(cy, dtype=np.intp)
+    offs = np.arange(-radius, radius + 1)
+    todo = np.arange(k)
     for _ in range(2):
-        x0, y0 = max(cx - radius, 0), max(cy - radius, 0)
-        x1, y1 = min(cx + radius + 1, w), min(cy + radius + 1, h)
-        if x1 <= x0 or y1 <= y0:
-            return np.nan, np.nan, 0.0
-        _, weights = cv2.threshold(member[y0:y1, x0:x1], threshold, 0.0, cv2.THRESH_TOZERO)
-        moments = cv2.moments(weights)
-        area = moments["m00"]
-        if area <= 1e-6:
-            return np.nan, np.nan, 0.0
-        x, y = x0 + moments["m10"] / area, y0 + moments["m01"] / area
-        if int(round(x)) == cx and int(round(y)) == cy:
+        if todo.size == 0:
             break
-        cx, cy = int(round(x)), int(round(y))
+        rows = np.clip(cy[todo, None] + offs + pad, 0, stack.shape[1] - 1)
+        cols = np.clip(cx[todo, None] + offs + pad, 0, stack.shape[2] - 1)
+        patch = stack[cls[todo, None, None], rows[:, :, None], cols[:, None, :]]
+        weights = np.where(patch > threshold, patch, 0.0).astype(np.float64)
+        m00 = weights.sum(axis=(1, 2))
+        found = m00 > 1e-6
+        safe = np.where(found, m00, 1.0)
+        mx = cx[todo] + weights.sum(axis=1) @ offs / safe
+        my = cy[todo] + weights.sum(axis=2) @ offs / safe
+        x[todo], y[todo] = np.where(found, mx, np.nan), np.where(found, my, np.nan)
+        area[todo] = np.where(found, m00, 0.0)
+        nx = np.rint(np.where(found, mx, 0.0)).astype(np.intp)
+        ny = np.rint(np.where(found, my, 0.0)).astype(np.intp)
+        moved = found & ((nx != cx[todo]) | (ny != cy[todo]))
+        cx[todo[moved]], cy[todo[moved]] = nx[moved], ny[moved]
+        todo = todo[moved]
     return x, y, area
 
 
-def _coverage_centroid(bgr: np.ndarray, x: float, y: float, area: float, *,
-                       iterations: int = 2) -> tuple[float, float]:
-    """Sub-pixel centre of the sticker near (x, y), linear in how much of each pixel it covers.
+def _plane_fit(design: np.ndarray, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Least-squares planes (K, 3, 3) of (K, P, 3) ``values`` on ``design`` over ``mask``."""
+    weighted = (design * mask[..., None]).transpose(0, 2, 1)                 # (K, 3, P)
+    # A tiny ridge keeps a degenerate fit (too few pixels: rejected anyway) solvable.
+    return np.linalg.solve(weighted @ design + 1e-9 * np.eye(3), weighted @ values)
+
+
+def _coverage_centroids(bgr: np.ndarray, x: np.ndarray, y: np.ndarray, area: np.ndarray, *,
+                        iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel centres of K stickers near (x, y), linear in how much of each pixel they cover.
 
     A pixel's colour is a mix of sticker and skin in proportion to the sticker's coverage, so
     its projection onto the sticker-minus-skin colour direction, clipped to [0, 1], is that
@@ -219,57 +265,89 @@ def _coverage_centroid(bgr: np.ndarray, x: float, y: float, area: float, *,
     to a ring around the blob, which also takes out a shading gradient; the sticker colour is
     the mean of the pixels farthest from the skin in colour. The centroid of the coverage is
     taken over a disc of radius ``r + 1`` px (``r = √(area / π)``), with a soft edge falling to
-    zero at ``r + 2`` px, twice, re-centred. ``bgr`` (h, w, 3) uint8, (x, y) and the result in
-    its pixel coordinates; returns (nan, nan) where the window leaves the image, a fifth of the
-    ring is not skin (the silhouette, the lips, a neighbour) or the sticker cannot be told from
-    the skin.
+    zero at ``r + 2`` px, twice, re-centred. All K stickers are handled at once.
+
+    Parameters
+    ----------
+    bgr : (h, w, 3) uint8
+        The image; (x, y) and the result are in its pixel coordinates.
+    x, y, area : (K,)
+        Blob centroids (px) and areas (px²).
+
+    Returns
+    -------
+    x, y : (K,)
+        NaN where the window leaves the image, a fifth of the ring is not skin (the
+        silhouette, the lips, a neighbour) or the sticker cannot be told from the skin.
     """
     h, w = bgr.shape[:2]
-    r_blob = float(np.sqrt(max(area, 1.0) / np.pi))
-    r_in, r_edge = r_blob + 1.0, r_blob + 2.0
-    r_ring0, r_ring1 = r_blob + 2.5, r_blob + 4.5
-    half = int(np.ceil(r_ring1)) + 1
+    out_x, out_y = np.full(len(x), np.nan), np.full(len(x), np.nan)
+    r_blob = np.sqrt(np.maximum(area, 1.0) / np.pi)
+    half = (np.ceil(r_blob + 4.5) + 1).astype(np.intp)
+    act = np.flatnonzero(np.isfinite(x) & np.isfinite(y))
+    x, y = np.asarray(x, float)[act], np.asarray(y, float)[act]
     for _ in range(iterations):
-        cx, cy = int(round(x)), int(round(y))
-        if cx - half < 0 or cy - half < 0 or cx + half >= w or cy + half >= h:
-            return np.nan, np.nan
-        patch = bgr[cy - half:cy + half + 1, cx - half:cx + half + 1].reshape(-1, 3).astype(float)
-        offs = np.arange(-half, half + 1, dtype=float)
-        gx = np.tile(offs, 2 * half + 1) + cx
-        gy = np.repeat(offs, 2 * half + 1) + cy
-        r = np.hypot(gx - x, gy - y)
-        ring = (r >= r_ring0) & (r <= r_ring1)
-        inner = r < r_edge
-        if ring.sum() < 8 or inner.sum() < 3:
-            return np.nan, np.nan
-        design = np.stack([np.ones_like(gx), gx - x, gy - y], axis=1)
-        plane, *_ = np.linalg.lstsq(design[ring], patch[ring], rcond=None)     # (3, 3)
-        # Refit without ring pixels that are not skin (a neighbouring sticker, the lips, the
-        # background beyond the silhouette).
-        off = np.linalg.norm(patch[ring] - design[ring] @ plane, axis=1)
-        keep = off <= max(2.5 * float(np.median(off)), 6.0)
-        if keep.mean() < 0.8:          # not on plain skin (the silhouette, the lips): no refinement
-            return np.nan, np.nan
-        plane, *_ = np.linalg.lstsq(design[ring][keep], patch[ring][keep], rcond=None)
-        skin = design @ plane
-        diff = patch - skin                                                    # colour − skin
-        # Shading: the sticker is lit like the skin around it, so its contrast scales with the
-        # skin's brightness across the window.
-        shade = np.clip(skin.sum(axis=1) / max(float(plane[0].sum()), 1.0), 0.5, 2.0)
-        dist = np.einsum("ij,ij->i", diff, diff) / shade ** 2
-        core = np.flatnonzero(inner)
-        core = core[np.argsort(dist[core])[-max(3, int(0.25 * core.size)):]]
-        direction = (diff[core] / shade[core, None]).mean(axis=0)
-        norm2 = float(direction @ direction)
-        if norm2 < 400.0:                                      # < 20 grey levels of contrast
-            return np.nan, np.nan
-        cover = np.clip(diff @ direction / (norm2 * shade), 0.0, 1.0)
-        weight = cover * np.clip((r_edge - r) / (r_edge - r_in), 0.0, 1.0)
-        total = weight.sum()
-        if total <= 1e-6:
-            return np.nan, np.nan
-        x, y = float(weight @ gx / total), float(weight @ gy / total)
-    return x, y
+        cx, cy = np.rint(x).astype(np.intp), np.rint(y).astype(np.intp)
+        hw = half[act]
+        inside = (cx - hw >= 0) & (cy - hw >= 0) & (cx + hw < w) & (cy + hw < h)
+        act, x, y, cx, cy = act[inside], x[inside], y[inside], cx[inside], cy[inside]
+        if act.size == 0:
+            return out_x, out_y
+        x, y, ok = _coverage_step(bgr, x, y, cx, cy, r_blob[act], int(half[act].max()))
+        act, x, y = act[ok], x[ok], y[ok]
+    out_x[act], out_y[act] = x, y
+    return out_x, out_y
+
+
+def _coverage_step(bgr, x, y, cx, cy, r_blob, big):
+    """One re-centring of :func:`_coverage_centroids`; returns new (x, y) and which succeeded."""
+    offs = np.arange(-big, big + 1)
+    k, s = len(x), len(offs)
+    rows, cols = cy[:, None] + offs, cx[:, None] + offs                      # (K, S)
+    # The window fits each sticker's own (smaller) one; what it reads beyond lies outside the
+    # sticker's ring and disc and carries no weight, so clipping at the border changes nothing.
+    patch = bgr[np.clip(rows, 0, bgr.shape[0] - 1)[:, :, None],
+                np.clip(cols, 0, bgr.shape[1] - 1)[:, None, :]].reshape(k, s * s, 3).astype(float)
+    gx = np.broadcast_to(cols[:, None, :], (k, s, s)).reshape(k, -1).astype(float)
+    gy = np.broadcast_to(rows[:, :, None], (k, s, s)).reshape(k, -1).astype(float)
+    dx, dy = gx - x[:, None], gy - y[:, None]
+    r = np.hypot(dx, dy)
+    r_in, r_edge = (r_blob + 1.0)[:, None], (r_blob + 2.0)[:, None]
+    ring = (r >= (r_blob + 2.5)[:, None]) & (r <= (r_blob + 4.5)[:, None])
+    inner = r < r_edge
+    n_ring, n_inner = ring.sum(axis=1), inner.sum(axis=1)
+    ok = (n_ring >= 8) & (n_inner >= 3)
+    design = np.stack([np.ones_like(dx), dx, dy], axis=2)                   # (K, P, 3)
+    plane = _plane_fit(design, patch, ring)
+    # Refit without ring pixels that are not skin (a neighbouring sticker, the lips, the
+    # background beyond the silhouette); not on plain skin when a fifth of the ring is off.
+    off = np.linalg.norm(patch - design @ plane, axis=2)
+    keep = ring & (off <= np.maximum(2.5 * _masked_median(off, ring), 6.0)[:, None])
+    ok &= keep.sum(axis=1) / np.maximum(n_ring, 1) >= 0.8
+    plane = _plane_fit(design, patch, keep)
+    skin = design @ plane
+    diff = patch - skin                                                      # colour − skin
+    # Shading: the sticker is lit like the skin around it, so its contrast scales with the
+    # skin's brightness across the window.
+    shade = np.clip(skin.sum(axis=2) / np.maximum(plane[:, 0].sum(axis=1), 1.0)[:, None],
+                    0.5, 2.0)
+    scaled = diff / shade[..., None]
+    dist = np.where(inner, (scaled ** 2).sum(axis=2), -np.inf)
+    n_core = np.maximum(3, (0.25 * n_inner).astype(np.intp))
+    top = np.argsort(dist, axis=1)[:, ::-1][:, :int(n_core.max())]
+    chosen = np.arange(top.shape[1])[None] < n_core[:, None]
+    direction = (np.take_along_axis(scaled, top[..., None], axis=1)
+                 * chosen[..., None]).sum(axis=1) / n_core[:, None]           # (K, 3)
+    norm2 = (direction ** 2).sum(axis=1)
+    ok &= norm2 >= 400.0                                    # ≥ 20 grey levels of contrast
+    norm2 = np.where(ok, norm2, 1.0)
+    cover = np.clip((diff @ direction[:, :, None])[..., 0] / (norm2[:, None] * shade),
+                    0.0, 1.0)
+    weight = cover * np.clip((r_edge - r) / (r_edge - r_in), 0.0, 1.0)
+    total = weight.sum(axis=1)
+    ok &= total > 1e-6
+    total = np.where(ok, total, 1.0)
+    return (weight * gx).sum(axis=1) / total, (weight * gy).sum(axis=1) / total, ok
 
 
 def _nan_median_rows(values: np.ndarray) -> np.ndarray:
@@ -285,24 +363,33 @@ def _nan_median_rows(values: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------ one camera
 
 class _CameraTracker:
-    """Tracking state of all markers in one camera (positions relative to the full image)."""
+    """Tracking state of all markers in one camera (positions relative to the full image).
+
+    Per-marker work is vectorised across markers; only the template match itself
+    (``cv2.matchTemplate``, C) runs once per marker.
+    """
 
     def __init__(self, initial_px: np.ndarray, class_index: np.ndarray, lut_list,
-                 params: TrackingParams) -> None:
+                 params: TrackingParams, refine: np.ndarray | None = None) -> None:
         self.p = params
-        self.cls = class_index
+        self.cls = np.asarray(class_index, dtype=np.intp)
         self.luts = lut_list
         m = len(initial_px)
+        t = 2 * params.template_radius_px + 1
         self.pos = np.asarray(initial_px, float).copy()          # last accepted position
         self.vel = np.zeros((m, 2))
         self.lost = ~np.isfinite(self.pos).all(axis=1)
-        self.templates: list[np.ndarray | None] = [None] * m
-        self.areas: list[list[float]] = [[] for _ in range(m)]   # recent good areas
+        self.templates = np.zeros((m, t, t), np.float32)
+        self.has_template = np.zeros(m, dtype=bool)
+        self.areas = np.full((m, params.area_memory), np.nan)    # recent good areas (ring)
+        self.area_next = np.zeros(m, dtype=np.intp)
         self.nbrs = self._neighbours(self.pos, params.neighbours)
         self.anchor = np.full((m, self.nbrs.shape[1], 2), np.nan)  # neighbours when m was lost
         self.started = False
+        self.refine = np.ones(m, dtype=bool) if refine is None else np.asarray(refine, bool)
+        self.pad = 2 * params.centroid_radius_px + 1
         self.bgr = np.zeros((0, 0, 3), np.uint8)                  # this frame's ROI
-        self.refine = np.ones(m, dtype=bool)     # markers that get the coverage centroid
+        self.enhanced = self.members = np.zeros((0, 0, 0), np.float32)
 
     @staticmethod
     def _neighbours(pos: np.ndarray, k: int) -> np.ndarray:
@@ -312,104 +399,128 @@ class _CameraTracker:
         return np.argsort(d, axis=1)[:, :min(k, max(len(pos) - 1, 1))]
 
     # -- per frame
-    def _roi(self, frame: np.ndarray, centres: np.ndarray) -> tuple[int, int, np.ndarray]:
+    def _prepare(self, frame: np.ndarray, centres: np.ndarray) -> np.ndarray:
+        """Crop the region around ``centres`` and make its class images; return its origin."""
         h, w = frame.shape[:2]
         ok = np.isfinite(centres).all(axis=1)
-        if not ok.any():
-            return 0, 0, frame[:0, :0]
         pad = max(self.p.search_radius_px, self.p.lost_search_radius_px) \
             + self.p.template_radius_px + 2
-        lo = np.floor(centres[ok].min(axis=0)).astype(int) - pad
-        hi = np.ceil(centres[ok].max(axis=0)).astype(int) + pad + 1
-        x0, y0 = max(lo[0], 0), max(lo[1], 0)
-        x1, y1 = min(hi[0], w), min(hi[1], h)
-        return x0, y0, frame[y0:max(y1, y0), x0:max(x1, x0)]
+        if ok.any():
+            lo = np.floor(centres[ok].min(axis=0)).astype(int) - pad
+            hi = np.ceil(centres[ok].max(axis=0)).astype(int) + pad + 1
+            x0, y0, x1, y1 = max(lo[0], 0), max(lo[1], 0), min(hi[0], w), min(hi[1], h)
+        else:
+            x0 = y0 = x1 = y1 = 0
+        self.bgr = roi = frame[y0:max(y1, y0), x0:max(x1, x0)]
+        images = _class_images_all(roi, self.luts, self.p.edge_gain) if roi.size else \
+            [(np.zeros(roi.shape[:2], np.float32),) * 2 for _ in self.luts]
+        q = self.pad
+        self.members = np.zeros((len(images), roi.shape[0] + 2 * q, roi.shape[1] + 2 * q),
+                                np.float32)
+        for c, (member, _) in enumerate(images):
+            self.members[c, q:q + roi.shape[0], q:q + roi.shape[1]] = member
+        self.enhanced = [enhanced for _, enhanced in images]
+        return np.array([x0, y0], float)
 
-    def _match(self, images, m: int, centre: np.ndarray, radius: int):
-        """Best match of marker m's template within ± radius of centre (ROI coordinates).
+    def _centroids(self, ms: np.ndarray, cx: np.ndarray, cy: np.ndarray):
+        """Blob centroids of markers ``ms`` at integer (cx, cy), coverage-refined where asked."""
+        x, y, area = _blobs(self.members, self.pad, self.cls[ms], cx, cy,
+                            self.p.centroid_radius_px, self.p.membership_threshold)
+        if not self.p.coverage_centroid:
+            return x, y, area
+        sel = np.flatnonzero(self.refine[ms] & np.isfinite(x))
+        if sel.size:
+            xc, yc = _coverage_centroids(self.bgr, x[sel], y[sel], area[sel])
+            with np.errstate(invalid="ignore"):
+                good = np.hypot(xc - x[sel], yc - y[sel]) <= 0.5   # else not a plain sticker
+            x[sel[good]], y[sel[good]] = xc[good], yc[good]
+        return x, y, area
 
-        Returns (x, y, area, score); x = nan when no search was possible or no blob is there.
+    def _match(self, ms: np.ndarray, centres: np.ndarray, radius: int):
+        """Best matches of markers ``ms``' templates within ± radius of (K, 2) ROI centres.
+
+        Returns (x, y, area, score), each (K,); x = nan where no search was possible or no
+        blob is there, score = nan where no search was possible.
         """
-        member, enhanced = images[self.cls[m]]
+        k = len(ms)
         t = self.p.template_radius_px
-        template = self.templates[m]
-        cx, cy = int(round(centre[0])), int(round(centre[1]))
-        h, w = member.shape
-        x0, y0 = cx - radius - t, cy - radius - t
-        x1, y1 = cx + radius + t + 1, cy + radius + t + 1
-        x0c, y0c, x1c, y1c = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
-        if x1c - x0c < 2 * t + 1 or y1c - y0c < 2 * t + 1 or template is None:
-            return np.nan, np.nan, 0, np.nan
-        result = cv2.matchTemplate(enhanced[y0c:y1c, x0c:x1c], template, cv2.TM_CCOEFF_NORMED)
-        _, score, _, loc = cv2.minMaxLoc(result)
-        mx, my = x0c + loc[0] + t, y0c + loc[1] + t
-        x, y, area = _blob(member, mx, my, self.p.centroid_radius_px, self.p.membership_threshold)
-        x, y = self._refine(x, y, area, m)
-        return x, y, area, min(max(float(score), 0.0), 1.0)
+        h, w = self.bgr.shape[:2]
+        c = np.rint(centres).astype(np.intp)
+        x0 = np.maximum(c[:, 0] - radius - t, 0)
+        y0 = np.maximum(c[:, 1] - radius - t, 0)
+        x1 = np.minimum(c[:, 0] + radius + t + 1, w)
+        y1 = np.minimum(c[:, 1] + radius + t + 1, h)
+        ok = (x1 - x0 >= 2 * t + 1) & (y1 - y0 >= 2 * t + 1) & self.has_template[ms]
+        mx, my = np.zeros(k, np.intp), np.zeros(k, np.intp)
+        score = np.full(k, np.nan)
+        cls = self.cls
+        for i in np.flatnonzero(ok).tolist():
+            m, a, b = int(ms[i]), int(x0[i]), int(y0[i])
+            result = cv2.matchTemplate(self.enhanced[cls[m]][b:int(y1[i]), a:int(x1[i])],
+                                       self.templates[m], cv2.TM_CCOEFF_NORMED)
+            _, best, _, loc = cv2.minMaxLoc(result)
+            mx[i], my[i], score[i] = a + loc[0] + t, b + loc[1] + t, best
+        x, y, area = np.full(k, np.nan), np.full(k, np.nan), np.zeros(k)
+        found = np.flatnonzero(ok)
+        if found.size:
+            x[found], y[found], area[found] = self._centroids(ms[found], mx[found], my[found])
+        return x, y, area, np.clip(score, 0.0, 1.0)
 
-    def _refine(self, x: float, y: float, area: float, m: int) -> tuple[float, float]:
-        """The coverage centroid near the blob's (x, y) (ROI coordinates), if it can be had."""
-        if not (self.p.coverage_centroid and self.refine[m] and np.isfinite(x)):
-            return x, y
-        xc, yc = _coverage_centroid(self.bgr, x, y, area)
-        if np.isfinite(xc) and np.hypot(xc - x, yc - y) <= 0.5:   # else not a plain sticker
-            return xc, yc
-        return x, y
+    def _area_off(self, ms: np.ndarray, area: np.ndarray) -> np.ndarray:
+        """|area − reference| in units of the allowed deviation (> 1: reject), (K,)."""
+        past = self.areas[ms]
+        ref = _masked_median(past, np.isfinite(past))
+        allowed = np.maximum(self.p.area_tolerance * np.nan_to_num(ref), self.p.area_slack_px)
+        empty = np.where(area >= 3, 0.0, np.inf)
+        return np.where(np.isfinite(ref), np.abs(area - np.nan_to_num(ref)) / allowed, empty)
 
-    def _accept(self, images, m: int, x: float, y: float, area: float, score: float) -> None:
-        _, enhanced = images[self.cls[m]]
+    def _accept(self, ms: np.ndarray, x: np.ndarray, y: np.ndarray, area: np.ndarray,
+                score: np.ndarray) -> None:
+        """Remember accepted samples' areas; renew templates from the good ones (ROI coords)."""
+        if ms.size == 0:
+            return
         t = self.p.template_radius_px
-        cx, cy = int(round(x)), int(round(y))
-        renew = self.templates[m] is None or (score >= self.p.template_score
-                                              and self._area_off(m, area) <= 0.5)
-        if renew and t <= cx < enhanced.shape[1] - t and t <= cy < enhanced.shape[0] - t:
-            self.templates[m] = enhanced[cy - t:cy + t + 1, cx - t:cx + t + 1].copy()
-        recent = self.areas[m]
-        recent.append(float(area))
-        if len(recent) > self.p.area_memory:
-            del recent[0]
+        renew = ~self.has_template[ms] | ((score >= self.p.template_score)
+                                          & (self._area_off(ms, area) <= 0.5))
+        cx, cy = np.rint(x).astype(np.intp), np.rint(y).astype(np.intp)
+        h, w = self.bgr.shape[:2]
+        renew &= (t <= cx) & (cx < w - t) & (t <= cy) & (cy < h - t)
+        offs = np.arange(-t, t + 1)
+        for c, enhanced in enumerate(self.enhanced):
+            sel = np.flatnonzero(renew & (self.cls[ms] == c))
+            if sel.size:
+                rows, cols = cy[sel, None] + offs, cx[sel, None] + offs
+                self.templates[ms[sel]] = enhanced[rows[:, :, None], cols[:, None, :]]
+                self.has_template[ms[sel]] = True
+        memory = self.areas.shape[1]
+        self.areas[ms, self.area_next[ms] % memory] = area
+        self.area_next[ms] += 1
 
-    def _area_off(self, m: int, area: float) -> float:
-        """|area − reference| in units of the allowed deviation (> 1: reject)."""
-        past = sorted(self.areas[m])
-        if not past:
-            return 0.0 if area >= 3 else np.inf
-        n = len(past)
-        ref = 0.5 * (past[(n - 1) // 2] + past[n // 2])
-        return abs(area - ref) / max(self.p.area_tolerance * ref, self.p.area_slack_px)
+    def _mark_lost(self, ms: np.ndarray) -> None:
+        self.lost[ms] = True
+        self.vel[ms] = 0.0
+        nb = self.nbrs[ms]
+        self.anchor[ms] = np.where(self.lost[nb][..., None], np.nan, self.pos[nb])
 
     def _start(self, frame: np.ndarray):
-        """Frame 0: centroid and template of every marker at its initial position."""
-        x0, y0, roi = self._roi(frame, self.pos)
-        self.bgr = roi
-        images = _class_images_all(roi, self.luts, self.p.edge_gain)
+        """The first frame: centroid and template of every marker at its initial position."""
+        origin = self._prepare(frame, self.pos)
         m_count = len(self.pos)
         out = np.full((m_count, 2), np.nan)
         scores = np.full(m_count, np.nan)
-        for m in np.flatnonzero(~self.lost):
-            member = images[self.cls[m]][0]
-            cx, cy = int(round(self.pos[m, 0] - x0)), int(round(self.pos[m, 1] - y0))
-            x, y, area = _blob(member, cx, cy, self.p.centroid_radius_px,
-                               self.p.membership_threshold)
-            x, y = self._refine(x, y, area, m)
-            if area >= 3:
-                self._accept(images, m, x, y, area, 1.0)
-            if area < 3 or self.templates[m] is None:
-                self.lost[m] = True
-                continue
-            out[m] = (x + x0, y + y0)
-            scores[m] = 1.0
+        ms = np.flatnonzero(~self.lost)
+        c = np.rint(self.pos[ms] - origin).astype(np.intp)
+        x, y, area = self._centroids(ms, c[:, 0], c[:, 1])
+        big = area >= 3
+        self._accept(ms[big], x[big], y[big], area[big], np.ones(int(big.sum())))
+        good = big & self.has_template[ms]
+        out[ms[good]] = np.stack([x[good], y[good]], axis=1) + origin
+        scores[ms[good]] = 1.0
+        self.lost[ms[~good]] = True
         self.pos = np.where(np.isfinite(out), out, self.pos)
-        for m in np.flatnonzero(self.lost):
-            self._mark_lost(m)
+        self._mark_lost(np.flatnonzero(self.lost))
         self.started = True
         return out, scores, self.lost.copy()
-
-    def _mark_lost(self, m: int) -> None:
-        self.lost[m] = True
-        self.vel[m] = 0.0
-        nb = self.nbrs[m]
-        self.anchor[m] = np.where(self.lost[nb, None], np.nan, self.pos[nb])
 
     def step(self, frame: np.ndarray):
         """Track one frame; return (positions (M, 2) with NaN, scores (M,), lost (M,))."""
@@ -418,58 +529,55 @@ class _CameraTracker:
         p = self.p
         prev = self.pos.copy()
         prev_lost = self.lost.copy()
-        predicted = prev + self.vel
-        x0, y0, roi = self._roi(frame, prev)
-        self.bgr = roi
-        images = _class_images_all(roi, self.luts, p.edge_gain)
+        origin = self._prepare(frame, prev)
         m_count = len(prev)
         new = np.full((m_count, 2), np.nan)
         areas = np.zeros(m_count)
         scores = np.full(m_count, np.nan)
-        for m in np.flatnonzero(~prev_lost):
-            x, y, area, score = self._match(images, m, predicted[m] - (x0, y0), p.search_radius_px)
-            scores[m] = score
-            if np.isfinite(x) and score >= p.min_score and self._area_off(m, area) <= 1.0:
-                new[m] = (x + x0, y + y0)
-                areas[m] = area
+        ms = np.flatnonzero(~prev_lost)
+        x, y, area, score = self._match(ms, prev[ms] + self.vel[ms] - origin, p.search_radius_px)
+        scores[ms] = score
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(x) & (score >= p.min_score) & (self._area_off(ms, area) <= 1.0)
+        new[ms[ok]] = np.stack([x[ok], y[ok]], axis=1) + origin
+        areas[ms[ok]] = area[ok]
         # Motion consistent with the neighbours' (catches jumps onto another blob).
         motion = new - prev
         neighbour_motion = _nan_median_rows(motion[self.nbrs])
         jump = np.linalg.norm(motion - np.where(np.isfinite(neighbour_motion),
                                                 neighbour_motion, 0.0), axis=1)
         new[np.isfinite(jump) & (jump > p.max_jump_px)] = np.nan
-        for m in np.flatnonzero(~prev_lost):
-            if np.isfinite(new[m, 0]):
-                self._accept(images, m, new[m, 0] - x0, new[m, 1] - y0, areas[m], scores[m])
-                self.vel[m] = new[m] - prev[m]
-                self.pos[m] = new[m]
-            else:
-                self._mark_lost(m)
-        self._reacquire(images, prev_lost, new, scores, (x0, y0))
+        kept = np.isfinite(new[ms, 0])
+        acc = ms[kept]
+        self._accept(acc, new[acc, 0] - origin[0], new[acc, 1] - origin[1], areas[acc],
+                     scores[acc])
+        self.vel[acc] = new[acc] - prev[acc]
+        self.pos[acc] = new[acc]
+        self._mark_lost(ms[~kept])
+        self._reacquire(np.flatnonzero(prev_lost), new, scores, origin)
         return new, scores, ~np.isfinite(new[:, 0])
 
-    def _reacquire(self, images, candidates: np.ndarray, new, scores, origin) -> None:
+    def _reacquire(self, candidates: np.ndarray, new, scores, origin) -> None:
         """Look for markers lost before this frame around their neighbour-moved last position."""
         p = self.p
-        x0, y0 = origin
-        for m in np.flatnonzero(candidates):
-            if self.templates[m] is None:
-                continue
+        for m in candidates[self.has_template[candidates]]:
             nb = self.nbrs[m]
             shift = _nan_median_rows((new[nb] - self.anchor[m])[None])[0]
             shift = np.where(np.isfinite(shift), shift, 0.0)
-            centre = self.pos[m] + shift
-            x, y, area, score = self._match(images, m, centre - (x0, y0), p.lost_search_radius_px)
-            scores[m] = score
-            if not (np.isfinite(x) and score >= p.reacquire_score and self._area_off(m, area) <= 1.0):
+            one = np.array([m])
+            x, y, area, score = self._match(one, (self.pos[m] + shift - origin)[None],
+                                            p.lost_search_radius_px)
+            scores[m] = score[0]
+            if not (np.isfinite(x[0]) and score[0] >= p.reacquire_score
+                    and self._area_off(one, area)[0] <= 1.0):
                 continue
-            found = np.array([x + x0, y + y0])
+            found = np.array([x[0], y[0]]) + origin
             same = (self.cls == self.cls[m]) & np.isfinite(new[:, 0])
             same[m] = False
             if same.any() and np.linalg.norm(new[same] - found, axis=1).min() < p.min_separation_px:
                 continue
             new[m] = found
-            self._accept(images, m, x, y, area, score)
+            self._accept(one, x, y, area, score)
             self.pos[m] = found
             self.vel[m] = 0.0
             self.lost[m] = False
@@ -477,20 +585,90 @@ class _CameraTracker:
 
 # ------------------------------------------------------------------------------ decoding
 
-class _FrameReader(threading.Thread):
-    """Decodes one video into a bounded queue (frames, then ``_END`` or the exception)."""
+#: Frames read per seek when a take is tracked backward from a labelled frame (bounds memory).
+BACKWARD_CHUNK_FRAMES = 32
+#: Samples sent together from a camera's tracker to the collector.
+_BATCH = 16
 
-    def __init__(self, path: Path, size: int) -> None:
-        super().__init__(daemon=True, name=f"decode {path.name}")
-        self.path = path
+
+def _open_video(path: Path) -> cv2.VideoCapture:
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        capture.release()
+        raise FacelabError("cannot be opened by OpenCV as a video", path=path)
+    return capture
+
+
+def _fingerprint(frame: np.ndarray) -> int:
+    """A checksum of a sparse pixel grid: tells whether a seek landed on the right frame."""
+    return zlib.crc32(np.ascontiguousarray(frame[::7, ::9]).data)
+
+
+def _forward_frames(path: Path, start: int, fingerprints: list):
+    """Frames ``start``, ``start + 1``, … to the end; the fingerprints of the skipped ones."""
+    capture = _open_video(path)
+    try:
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                return
+            if len(fingerprints) < start:
+                fingerprints.append(_fingerprint(frame))
+            else:
+                yield frame
+    finally:
+        capture.release()
+
+
+def _backward_frames(path: Path, last: int, fingerprints: list, chunk: int):
+    """Frames ``last``, ``last − 1``, … 0, decoded ``chunk`` at a time after a seek.
+
+    Every frame is checked against the fingerprint of the forward reading; where a seek is
+    not frame-exact (some codecs), the chunk is read again from the start of the video.
+    """
+    capture = _open_video(path)
+    exact_seek = True
+    try:
+        end = last
+        while end >= 0:
+            begin = max(end - chunk + 1, 0)
+            frames = _read_range(capture, path, begin, end, fingerprints, exact_seek)
+            if frames is None and exact_seek:
+                exact_seek = False
+                frames = _read_range(capture, path, begin, end, fingerprints, exact_seek)
+            if frames is None:
+                raise FacelabError(f"frames {begin}–{end} decode differently when read again",
+                                   path=path)
+            yield from reversed(frames)
+            end = begin - 1
+    finally:
+        capture.release()
+
+
+def _read_range(capture, path: Path, begin: int, end: int, fingerprints, seek: bool):
+    if seek:
+        capture.set(cv2.CAP_PROP_POS_FRAMES, begin)
+    else:
+        capture.open(str(path))
+        for _ in range(begin):
+            capture.grab()
+    frames = []
+    for k in range(begin, end + 1):
+        ok, frame = capture.read()
+        if not ok or _fingerprint(frame) != fingerprints[k]:
+            return None
+        frames.append(frame)
+    return frames
+
+
+class _FrameReader(threading.Thread):
+    """Runs a frame generator into a bounded queue (frames, then ``_END`` or the exception)."""
+
+    def __init__(self, frames, size: int, name: str) -> None:
+        super().__init__(daemon=True, name=f"decode {name}")
+        self.source = frames
         self.frames: queue.Queue = queue.Queue(maxsize=size)
         self.stop = threading.Event()
-        self.capture = cv2.VideoCapture(str(path))
-        if not self.capture.isOpened():
-            self.capture.release()
-            raise FacelabError("cannot be opened by OpenCV as a video", path=path)
-        count = self.capture.get(cv2.CAP_PROP_FRAME_COUNT)
-        self.expected = int(count) if count and count > 0 else 0
 
     def _put(self, item) -> bool:
         while not self.stop.is_set():
@@ -503,27 +681,202 @@ class _FrameReader(threading.Thread):
 
     def run(self) -> None:
         try:
-            while not self.stop.is_set():
-                ok, frame = self.capture.read()
-                if not ok:
-                    break
+            for frame in self.source:
                 if not self._put(frame):
-                    return
-            self._put(_END)
+                    break
+            else:
+                self._put(_END)
         except Exception as error:  # handed to the consumer, which raises it
             self._put(error)
         finally:
-            self.capture.release()
+            self.source.close()
 
-    def get(self):
-        item = self.frames.get()
-        if isinstance(item, Exception):
-            raise item
-        return item
+    def __iter__(self):
+        while True:
+            item = self.frames.get()
+            if item is _END:
+                return
+            if isinstance(item, Exception):
+                raise item
+            yield item
 
     def close(self) -> None:
         self.stop.set()
         self.join(timeout=5.0)
+
+
+# ------------------------------------------------------------------------------ one camera, whole take
+
+@dataclass(frozen=True)
+class _CameraJob:
+    """What one camera's tracking needs (picklable: it is sent to a worker process)."""
+    path: Path
+    initial_px: np.ndarray
+    class_index: np.ndarray
+    lut_list: list
+    params: TrackingParams
+    refine: np.ndarray | None
+    start_frame: int
+
+
+def _run_pass(job: _CameraJob, frames, first: int, direction: int, emit, cancel) -> tuple:
+    """Track ``frames`` (absolute indices ``first``, ``first + direction``, …) from the labels.
+
+    ``emit(first_index, direction, samples)`` receives the samples in batches; with
+    ``direction`` −1 the first frame (the labelled one) only starts the tracker. Returns
+    (number of frames, a copy of the first frame).
+    """
+    tracker = _CameraTracker(job.initial_px, job.class_index, job.lut_list, job.params, job.refine)
+    batch, count, head = [], 0, None
+    for frame in frames:
+        check_cancel(cancel)
+        sample = tracker.step(frame)
+        if count == 0:
+            head = frame.copy()
+        if direction > 0 or count > 0:
+            batch.append(sample)
+        count += 1
+        if len(batch) == _BATCH:
+            emit(first + direction * (count - len(batch)), direction, batch)
+            batch = []
+    if batch:
+        emit(first + direction * (count - len(batch)), direction, batch)
+    return count, head
+
+
+def _track_camera(job: _CameraJob, emit, cancel) -> int:
+    """Track one camera's video forward from ``job.start_frame``, then backward to frame 0.
+
+    Returns the number of frames of the video.
+    """
+    k = job.start_frame
+    fingerprints: list = []
+    reader = _FrameReader(_forward_frames(job.path, k, fingerprints), job.params.queue_size,
+                          job.path.name)
+    reader.start()
+    try:
+        count, head = _run_pass(job, reader, k, 1, emit, cancel)
+    finally:
+        reader.close()
+    if count == 0:
+        if k == 0:
+            raise FacelabError("has no frames that OpenCV can decode", path=job.path)
+        raise FacelabError(f"has {len(fingerprints)} frames; cannot start tracking at frame {k}",
+                           path=job.path, field="start_frame")
+    if k > 0:
+        back = _FrameReader(_backward_frames(job.path, k - 1, fingerprints,
+                                             BACKWARD_CHUNK_FRAMES), 2, job.path.name)
+        back.start()
+        try:
+            _run_pass(job, itertools.chain([head], back), k, -1, emit, cancel)
+        finally:
+            back.close()
+    return k + count
+
+
+def _camera_worker_main() -> None:
+    """Entry of the worker process: a pickled :class:`_CameraJob` on stdin; pickled messages
+    (``("batch", packed)``, ``("done", n)``, ``("error", message, path, field)``,
+    ``("crash", traceback)``, ``("cancelled",)``) on stdout. Closing stdin cancels it."""
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)                                   # stray prints cannot corrupt the stream
+    job = pickle.load(sys.stdin.buffer)
+    stop = threading.Event()
+
+    def watch() -> None:                            # the parent closed our stdin: stop
+        while os.read(0, 4096):
+            pass
+        stop.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+
+    def send(message) -> None:
+        pickle.dump(message, out, protocol=pickle.HIGHEST_PROTOCOL)
+        out.flush()
+
+    try:
+        send(("done", _track_camera(job, lambda *batch: send(("batch", _pack(*batch))),
+                                    stop.is_set)))
+    except CancelledError:
+        send(("cancelled",))
+    except FacelabError as error:
+        send(("error", error.message, error.path, error.field))
+    except Exception:  # a bug: its traceback is shown by the parent
+        send(("crash", traceback.format_exc()))
+    finally:
+        out.close()
+
+
+def _pack(first: int, direction: int, samples) -> tuple:
+    frames = first + direction * np.arange(len(samples))
+    return (frames, *(np.array(column) for column in zip(*samples)))
+
+
+# ------------------------------------------------------------------------------ both cameras
+
+class _Collector:
+    """Gathers both cameras' batches (one camera may run in a worker process)."""
+
+    def __init__(self, expected: int, progress, connection=None) -> None:
+        self.batches: tuple[list, list] = ([], [])
+        self.done = [0, 0]
+        self.counts: list[int | None] = [None, None]
+        self.expected = max(expected, 1)
+        self.progress = progress
+        self.reported = 0.0
+        self.connection = connection
+
+    def add(self, camera: int, packed: tuple) -> None:
+        self.batches[camera].append(packed)
+        self.done[camera] += len(packed[0])
+        if self.progress is not None:
+            fraction = min(sum(self.done) / (2 * self.expected), 0.99)
+            if fraction >= self.reported + 0.01:
+                self.reported = fraction
+                self.progress(fraction, f"frame {min(self.done)}")
+
+    def poll(self, timeout: float = 0.0) -> None:
+        """Take what the worker sent (waiting up to ``timeout`` s); raise its errors."""
+        while self.connection is not None:
+            message = self.connection.poll(timeout)
+            timeout = 0.0
+            if message is _END:
+                return
+            if message is None:
+                if self.counts[1] is not None:       # the worker ended after its results
+                    self.connection = None
+                    return
+                raise self.connection.died()
+            kind = message[0]
+            if kind == "batch":
+                self.add(1, message[1])
+            elif kind == "done":
+                self.counts[1] = message[1]
+            elif kind == "error":
+                raise FacelabError(message[1], path=message[2], field=message[3])
+            elif kind == "crash":
+                raise RuntimeError(f"the tracking worker failed:\n{message[1]}")
+            elif kind == "cancelled":
+                raise CancelledError("cancelled")
+
+    def result(self, names, paths) -> TrackResult:
+        n0, n1 = self.counts
+        if n0 != n1:
+            short = int(n1 < n0)
+            raise FacelabError(f"has {self.counts[short]} frames, but {paths[1 - short].name} has "
+                               f"{self.counts[1 - short]} (left and right must have the same "
+                               f"number of frames)", path=paths[short])
+        out = []
+        for camera in range(2):
+            m = len(names)
+            pos, score = np.full((n0, m, 2), np.nan), np.full((n0, m), np.nan)
+            lost = np.ones((n0, m), dtype=bool)
+            for frames, p, s, lo in self.batches[camera]:
+                pos[frames], score[frames], lost[frames] = p, s, lo
+            out.append((pos, score, lost))
+        (lp, ls, ll), (rp, rs, rl) = out
+        return TrackResult(names=names, left_px=lp, right_px=rp, score_left=ls,
+                           score_right=rs, lost_left=ll, lost_right=rl)
 
 
 def _check_inputs(initial_left_px, initial_right_px, layout: MarkerLayout):
@@ -540,9 +893,22 @@ def _check_inputs(initial_left_px, initial_right_px, layout: MarkerLayout):
     return arrays
 
 
+def _frame_count(paths) -> int:
+    """Frames the container says the left video has (0 when it does not say); opens both."""
+    counts = []
+    for path in paths:
+        if not path.is_file():
+            raise FacelabError("does not exist or is not a file", path=path)
+        capture = _open_video(path)
+        counts.append(max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0), 0))
+        capture.release()
+    return counts[0]
+
+
 def track_recording(left_video: str | PathLike, right_video: str | PathLike,
                     initial_left_px: np.ndarray, initial_right_px: np.ndarray,
                     layout: MarkerLayout, *, params: TrackingParams = TrackingParams(),
+                    start_frame: int = 0, parallel: bool = True,
                     progress=None, cancel=None) -> TrackResult:
     """Track every marker through both videos of a stereo take by NCC template matching.
 
@@ -551,12 +917,21 @@ def track_recording(left_video: str | PathLike, right_video: str | PathLike,
     left_video, right_video
         Video files of the left and right camera (same number of frames).
     initial_left_px, initial_right_px : (M, 2)
-        Marker positions in frame 0, distorted pixel coordinates, in layout order; NaN for a
-        marker not seen (it stays missing: there is nothing to search around).
+        Marker positions in frame ``start_frame``, distorted pixel coordinates, in layout
+        order; NaN for a marker not seen (it stays missing: there is nothing to search around).
     layout
         The marker layout; each marker's colour class makes its membership image.
     params
         :class:`TrackingParams`.
+    start_frame
+        The frame the initial positions belong to (0: the first). Markers are tracked from it
+        to the end and from it back to frame 0 (decoded in chunks of
+        :data:`BACKWARD_CHUNK_FRAMES` frames, so memory stays bounded); the result is indexed
+        by absolute frame either way.
+    parallel
+        Track the right camera in a worker process (decoding its own video) while this process
+        tracks the left one, so the two cores both work; False tracks both here, one after the
+        other (same results).
     progress, cancel
         ``progress(fraction, message)`` and ``cancel() -> bool`` callbacks.
 
@@ -568,63 +943,107 @@ def track_recording(left_video: str | PathLike, right_video: str | PathLike,
     Raises
     ------
     FacelabError
-        A video that cannot be opened or yields no frame, videos of different lengths, or
-        initial positions of the wrong shape.
+        A video that cannot be opened or yields no frame, videos of different lengths, a
+        ``start_frame`` outside the take, or initial positions of the wrong shape.
     CancelledError
         When ``cancel()`` returns True.
     """
     params.check()
     left0, right0 = _check_inputs(initial_left_px, initial_right_px, layout)
+    if not isinstance(start_frame, (int, np.integer)) or start_frame < 0:
+        raise FacelabError(f"is {start_frame!r}; expected a frame number ≥ 0", field="start_frame")
     paths = [Path(left_video), Path(right_video)]
-    for path in paths:
-        if not path.is_file():
-            raise FacelabError("does not exist or is not a file", path=path)
+    expected = _frame_count(paths)
     names = list(layout.colors)
     lut_list = [_membership_luts(layout.colors[n], params) for n in names]
     class_index = np.array([names.index(m.color) for m in layout.markers], dtype=int)
-    trackers = [_CameraTracker(init, class_index, lut_list, params) for init in (left0, right0)]
-    if params.coverage_rigid_only:
-        for tracker in trackers:
-            tracker.refine = np.array([marker.rigid for marker in layout.markers], dtype=bool)
-    readers = []
+    refine = np.array([marker.rigid for marker in layout.markers], dtype=bool) \
+        if params.coverage_rigid_only else None
+    jobs = [_CameraJob(path, init, class_index, lut_list, params, refine, int(start_frame))
+            for path, init in zip(paths, (left0, right0))]
+    work = expected + int(start_frame)
+    if not parallel:
+        collector = _Collector(work, progress)
+        for camera, job in enumerate(jobs):
+            collector.counts[camera] = _track_camera(
+                job, lambda *batch, c=camera: collector.add(c, _pack(*batch)), cancel)
+        return collector.result(layout.names, paths)
+    return _track_in_parallel(jobs, _Collector(work, progress), layout.names, paths, cancel)
+
+
+class _Worker:
+    """The right camera's tracking in a fresh Python process (not forked: the caller may have
+    threads, e.g. the GUI), its messages read by a thread into a queue."""
+
+    def __init__(self, job: _CameraJob) -> None:
+        root = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+        self.stderr = tempfile.TemporaryFile()
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", "from pipeline.tracking import _camera_worker_main as m; m()"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr, env=env)
+        self.messages: queue.Queue = queue.Queue()
+        pickle.dump(job, self.process.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+        self.process.stdin.flush()
+        self.reader = threading.Thread(target=self._read, daemon=True, name="tracking worker")
+        self.reader.start()
+
+    def _read(self) -> None:
+        try:
+            while True:
+                self.messages.put(pickle.load(self.process.stdout))
+        except (EOFError, OSError, pickle.UnpicklingError):
+            self.messages.put(None)
+
+    def poll(self, timeout: float):
+        """The next message, None when the worker ended, or _END when there is none yet."""
+        try:
+            return self.messages.get(timeout=timeout) if timeout > 0 else \
+                self.messages.get_nowait()
+        except queue.Empty:
+            return _END
+
+    def died(self) -> RuntimeError:
+        self.process.wait(timeout=5.0)
+        self.stderr.seek(0)
+        tail = self.stderr.read()[-3000:].decode(errors="replace")
+        return RuntimeError(f"the tracking worker ended (exit code {self.process.returncode}) "
+                            f"without its results:\n{tail}")
+
+    def close(self) -> None:
+        try:
+            self.process.stdin.close()               # asks the worker to stop
+        except OSError:
+            pass
+        try:
+            self.process.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self.reader.join(timeout=5.0)
+        self.process.stdout.close()
+        self.stderr.close()
+
+
+def _track_in_parallel(jobs, collector: _Collector, names, paths, cancel) -> TrackResult:
+    """Left camera here, right camera in a worker process, results streamed back."""
+    worker = _Worker(jobs[1])
+    collector.connection = worker
+
+    def emit(*batch):
+        collector.add(0, _pack(*batch))
+        collector.poll()
+
     try:
-        for path in paths:
-            readers.append(_FrameReader(path, params.queue_size))
-        for reader in readers:
-            reader.start()
-        samples = _track_frames(readers, trackers, progress, cancel)
+        collector.counts[0] = _track_camera(jobs[0], emit, cancel)
+        while collector.counts[1] is None:
+            check_cancel(cancel)
+            collector.poll(timeout=0.1)
     finally:
-        for reader in readers:
-            reader.close()
-    if not samples[0]:
-        raise FacelabError("has no frames that OpenCV can decode", path=paths[0])
-    (lp, ls, ll), (rp, rs, rl) = (tuple(np.array(column) for column in zip(*cam))
-                                  for cam in samples)
-    return TrackResult(names=layout.names, left_px=lp, right_px=rp, score_left=ls,
-                       score_right=rs, lost_left=ll, lost_right=rl)
+        worker.close()
+    return collector.result(names, paths)
 
 
-def _track_frames(readers, trackers, progress, cancel):
-    samples: tuple[list, list] = ([], [])
-    expected = max(readers[0].expected, 1)
-    k = 0
-    while True:
-        check_cancel(cancel)
-        frames = [reader.get() for reader in readers]
-        ended = [f is _END for f in frames]
-        if all(ended):
-            return samples
-        if any(ended):
-            short = readers[ended.index(True)]
-            other = readers[ended.index(False)]
-            raise FacelabError(f"ends after {k} frames, but {other.path.name} has more "
-                               f"(left and right must have the same number of frames)",
-                               path=short.path)
-        for c in range(2):
-            samples[c].append(trackers[c].step(frames[c]))
-        k += 1
-        if progress is not None and k % 15 == 0:
-            progress(min(k / expected, 0.99), f"frame {k}")
-
-
-__all__ = ["TrackingParams", "TrackResult", "track_recording", "CancelledError"]
+__all__ = ["TrackingParams", "TrackResult", "track_recording", "BACKWARD_CHUNK_FRAMES",
+           "CancelledError"]
