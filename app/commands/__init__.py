@@ -23,8 +23,10 @@ COMMAND_MODULES = (
     "app.commands.import_textgrid",
     "app.commands.train",
     "app.commands.synthesize",
+    "app.commands.live",
     "app.commands.fap",
     "app.commands.export_video",
+    "app.commands.say",
     "app.commands.evaluate",
     "app.commands.sweep",
 )

@@ -1,4 +1,5 @@
-"""``facelab synthesize``: a model + speech (+ its alignment or text) → OUT.c3d and OUT.pcs.csv."""
+"""``facelab synthesize``: a model + speech (+ its alignment or text, or ``--no-transcript``:
+recognised phones) → OUT.c3d and OUT.pcs.csv (and OUT.recognised.TextGrid without a transcript)."""
 from __future__ import annotations
 
 import argparse
@@ -20,8 +21,8 @@ def _alignment(args: argparse.Namespace, audio):
         text = args.audio.with_suffix(".txt").read_text(encoding="utf-8").strip()
     if not text:
         raise FacelabError("has neither a phone alignment (--textgrid, or a .TextGrid beside it) "
-                           "nor a transcript (--text, or a .txt beside it); synthesis without a "
-                           "transcript is not supported yet", path=args.audio)
+                           "nor a transcript (--text, or a .txt beside it); add --no-transcript to "
+                           "synthesize from phones recognised in the audio", path=args.audio)
     from pipeline.alignment import align_utterance
     from pipeline.hmm import load_hmm
 
@@ -45,6 +46,27 @@ def _write_fap(args: argparse.Namespace, model, result) -> None:
     print(f"written {write_fap(seq, args.fap)}: {seq.n_frames} frames, {seq.mask.sum()} FAPs")
 
 
+def _transcript_free(args: argparse.Namespace, model, audio, out: Path):
+    """--no-transcript: phones recognised by the aligner's HMMs (phone loop, optional bigram)."""
+    from app.commands import progress_bar
+    from app.commands.live import load_aligner, load_or_train_bigram
+    from pipeline.formats.textgrid import write_textgrid
+    from pipeline.live import synthesize_transcript_free
+
+    hmm = load_aligner(args.aligner, args.model)
+    bigram = load_or_train_bigram(args.bigram, args.model, hmm)
+    with progress_bar("recognising") as progress:
+        result = synthesize_transcript_free(model, hmm, audio, bigram=bigram, top_n=args.top,
+                                            context=args.context, knot_factor_m=args.knots,
+                                            progress=progress)
+    grid = out.with_name(out.name + ".recognised.TextGrid")
+    write_textgrid(result.alignment, grid)
+    n = sum(iv.label not in ("sil", "sp") for iv in result.alignment.phones)
+    print(f"recognised {n} phones without a transcript ({'with' if bigram else 'no'} phone "
+          f"bigram): written {grid}")
+    return result
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -55,12 +77,15 @@ def run(args: argparse.Namespace) -> int:
 
     model = load_model(args.model)
     audio = load_audio(args.audio)
-    alignment = _alignment(args, audio)
-    result = synthesize_utterance(model, audio, alignment, top_n=args.top, context=args.context,
-                                  knot_factor_m=args.knots)
     out = Path(args.out)
     if out.suffix == ".c3d":
         out = out.with_suffix("")
+    if args.no_transcript:
+        result = _transcript_free(args, model, audio, out)
+    else:
+        alignment = _alignment(args, audio)
+        result = synthesize_utterance(model, audio, alignment, top_n=args.top,
+                                      context=args.context, knot_factor_m=args.knots)
     c3d = out.with_name(out.name + ".c3d")
     csv = out.with_name(out.name + ".pcs.csv")
     write_c3d(Trajectories(model.layout_names, result.positions_mm, model.fps), c3d)
@@ -88,8 +113,14 @@ def register(sub) -> None:
     source = p.add_mutually_exclusive_group()
     source.add_argument("--textgrid", type=Path, metavar="T", help="its phone alignment")
     source.add_argument("--text", metavar="TEXT", help="its transcript (aligned first)")
+    source.add_argument("--no-transcript", action="store_true",
+                        help="no transcript: recognise the phones in the audio with the aligner's "
+                             "HMMs (writes OUT.recognised.TextGrid)")
     p.add_argument("--aligner", type=Path, metavar="PATH",
-                   help="HMM aligner for --text (default: 'aligner' beside MODEL)")
+                   help="HMM aligner for --text / --no-transcript (default: 'aligner' beside MODEL)")
+    p.add_argument("--bigram", type=Path, default=None, metavar="B",
+                   help="with --no-transcript: phone bigram .json, or a corpus to count one from "
+                        "(default: phone_bigram.json beside MODEL if it exists)")
     p.add_argument("--out", type=Path, required=True, metavar="OUT", help="output stem")
     p.add_argument("--top", type=int, default=None, help="top N (default: the model's)")
     p.add_argument("--context", type=int, default=None, help="context level (default: the model's)")
