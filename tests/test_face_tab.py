@@ -1,9 +1,12 @@
 """GUI tests of the Face tab: a take of a small synthetic corpus (with the model trained on it
-beside), typed Turkish text through the built-in voice, playback on the timer clock, the
-exaggeration slider, and a screenshot (docs/screenshots/face.png when run under Xvfb).
+beside), typed Turkish text through the built-in voice with its voice / rate / pitch controls,
+playback on the timer clock, the exaggeration slider, the three modes, and screenshots (into
+the test's folder; docs/screenshots/face*.png are made on the 60-sentence demo study by
+tools/screenshot_face.py).
 
 References: the FAP decoder's own vertices for the take's measured FAPs (pipeline.fap.encode_faps
-+ FapDecoder.deform), and the clock's timer against the frames shown.
++ FapDecoder.deform), the clock's timer against the frames shown, and pipeline.tts.say called
+directly with the same voice settings.
 """
 from __future__ import annotations
 
@@ -20,7 +23,6 @@ from pipeline.study import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui
-SCREENSHOT = Path(__file__).resolve().parents[1] / "docs" / "screenshots" / "face.png"
 
 
 @pytest.fixture(scope="module")
@@ -106,14 +108,62 @@ def test_typed_text_is_spoken_and_synthesized(tab, qtbot, tmp_path):
     assert (tmp_path / "say.mp4").stat().st_size > 1000
 
 
-def test_screenshot(tab, study, qtbot):
+def test_text_mode_voice_rate_and_pitch_reach_the_voice(tab, qtbot):
+    pytest.importorskip("espeakng_loader")
+    from pipeline.tts import say
+    assert tab.voice_combo.count() >= 13 and tab.voice_combo.currentData() == "m1"
+    tab.voice_combo.setCurrentIndex(tab.voice_combo.findData("f2"))
+    durations = {}
+    for rate in (110, 250):
+        tab.rate_spin.setValue(rate)
+        tab.pitch_spin.setValue(70)
+        tab.say("Bugün hava çok güzel")
+        assert not tab.errors, tab.errors
+        assert tab.mode_bar.currentIndex() == 1 and tab.clock.playing      # plays at once
+        reference = say("Bugün hava çok güzel", tab.study_model(), voice="f2", rate_wpm=rate,
+                        pitch=70)
+        assert tab.animation.duration_s == pytest.approx(reference.duration_s, abs=0.01)
+        durations[rate] = tab.animation.duration_s
+    assert durations[110] > 1.5 * (durations[250] - 0.4) + 0.4
+    tab.pause()
+    tab.say("   ")
+    assert "Type some Turkish text" in tab.status.text()
+    tab.say("Bugün quiz var")
+    assert tab.errors and "quiz" in tab.errors[-1]
+
+
+def test_modes_show_their_own_controls(tab, study):
+    tab.open_path(take_of(study))
+    assert tab.mode_bar.currentIndex() == 0 and tab.playback.isVisibleTo(tab)
+    tab.set_mode(2)
+    assert tab.live.view.isVisibleTo(tab) and not tab.playback.isVisibleTo(tab)
+    assert not any(v.isVisibleTo(tab) for v in tab.views.values())
+    tab.set_mode(1)
+    assert tab.say_button.isVisibleTo(tab) and tab.playback.isVisibleTo(tab)
+    assert not tab.live.view.isVisibleTo(tab)
+
+
+def save_screenshot(tab, target: Path) -> None:
+    assert tab.grab().save(str(target)) and target.stat().st_size > 10_000
+
+
+def test_screenshot_text_mode(tab, qtbot, tmp_path):
+    pytest.importorskip("espeakng_loader")
+    tab.show()
+    tab.text_edit.setText("Merhaba, nasılsın?")
+    tab.say(tab.text_edit.text())
+    tab.pause()
+    seq = tab.animation.tracks["synthesized"]
+    tab.seek(int(np.argmax(seq.values[:, 2])) / seq.fps)
+    qtbot.wait(200)
+    save_screenshot(tab, tmp_path / "face-text.png")
+
+
+def test_screenshot(tab, study, qtbot, tmp_path):
     tab.open_path(take_of(study))
     tab.exaggeration_slider.setValue(200)
     seq = tab.animation.tracks["measured"]
     tab.seek(int(np.argmax(np.abs(seq.values[:, 2]))) / seq.fps)
     tab.show()
     qtbot.wait(200)
-    image = tab.grab()
-    target = SCREENSHOT if tab.views["measured"].available else SCREENSHOT.with_name("face-offscreen.png")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    assert image.save(str(target)) and target.stat().st_size > 10_000
+    save_screenshot(tab, tmp_path / "face.png")

@@ -1,7 +1,7 @@
 """An audio level meter: a horizontal bar of the latest level in dBFS, with a held peak.
 
-Consumes levels in dBFS (``set_level_dbfs(-18.0)``; ``-inf`` for silence); produces only a
-view. Green up to ``-12`` dBFS, yellow up to ``-3``, red above (clipping risk). The peak
+Consumes levels in dBFS (``set_level_dbfs(-18.0)``; ``-inf``, NaN or anything at or below
+the floor reads "silent"); produces only a view. Green up to ``-12`` dBFS, yellow up to ``-3``, red above (clipping risk). The peak
 marker holds for ``hold_s`` seconds, then falls. Run ``python -m widgets.level_meter`` for a
 demo with a synthetic signal.
 """
@@ -85,7 +85,8 @@ class LevelMeter(QWidget):
             painter.setPen(QPen(QColor("white"), 2))
             painter.drawLine(int(x), 1, int(x), h - 1)
         painter.setPen(QColor(200, 200, 200))
-        text = "silent" if not math.isfinite(self._level) else f"{self._level:.0f} dBFS"
+        quiet = not math.isfinite(self._level) or self._level <= self.floor_dbfs
+        text = "silent" if quiet else f"{self._level:.0f} dBFS"
         painter.drawText(QRectF(0, 0, w - 4, h), Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter,
                          text)
         painter.end()

@@ -1,14 +1,21 @@
-"""The Face tab: watch Mike speak an utterance with its audio (for speech therapists).
+"""The Face tab: watch Mike speak — a file, typed Turkish text, or the microphone live.
 
-Consumes an audio file (synthesized by the study's model), a measured take (``uNNN.c3d`` of a
-corpus, with the synthesized track beside it when the study has a model), a synthesized result
-(``.fap`` or ``.c3d``), or typed Turkish text (spoken by the built-in voice, then synthesized);
-loading runs as a job (:mod:`pipeline.video_export` sources). Produces a view: one
-:class:`widgets.face_view.FaceView` per track (measured and synthesized side by side), play /
-pause, a scrub slider, speed 0.25×–1× (audio time-stretched, pitch kept), a loop selection,
-front / profile view, an exaggeration slider that scales the displacements, and "Export
-video…". The animation follows :class:`pipeline.playback.PlaybackClock` — the audio clock when
-a sound device plays, a timer otherwise, with a visible note saying so.
+Three modes, chosen in a bar at the top (for speech therapists):
+
+- **Open file**: an audio file (synthesized by the study's model), a measured take (``uNNN.c3d``
+  of a corpus, with the synthesized track beside it when the study has a model) or a
+  synthesized result (``.fap`` or ``.c3d``); loading runs as a job (:mod:`pipeline.video_export`).
+- **Type text**: Turkish text spoken by the built-in voice with a voice, rate (wpm) and pitch
+  chosen beside the text box, then synthesized (:func:`pipeline.tts.say`, a job) and played.
+- **Live microphone**: start / stop, a level meter, a latency readout, the recognised phone and
+  Mike moving with the stream (:class:`app.tabs.face_live.LiveRunner`); "Play a file as the
+  microphone" where there is no sound card; "Save as take…" keeps what was captured.
+
+File and text results play with one :class:`widgets.face_view.FaceView` per track (measured and
+synthesized side by side), play / pause, a scrub slider, speed 0.25×–1× (audio time-stretched,
+pitch kept), a loop selection, front / profile view, an exaggeration slider that scales the
+displacements, and "Export video…". The animation follows :class:`pipeline.playback.PlaybackClock`
+— the audio clock when a sound device plays, a timer otherwise, with a visible note saying so.
 """
 from __future__ import annotations
 
@@ -18,28 +25,30 @@ from pathlib import Path
 import numpy as np
 from PySide6.QtCore import Qt, QTimer
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDoubleSpinBox, QFileDialog, QHBoxLayout,
-                               QLabel, QLineEdit, QPushButton, QSlider, QVBoxLayout, QWidget)
+                               QLabel, QLineEdit, QPushButton, QSlider, QSpinBox, QStackedWidget,
+                               QTabBar, QVBoxLayout, QWidget)
 
 from app.tabs import TabContext
+from app.tabs.face_live import LiveMode
 from pipeline.playback import PlaybackClock
 from pipeline.video_export import (FaceAnimation, animation_from_audio, animation_from_result,
-                                   animation_from_take, animation_from_text, export_video,
-                                   face_vertices, frame_at)
+                                   animation_from_take, export_video, face_vertices, frame_at)
 
 log = logging.getLogger(__name__)
 
 SPEEDS = (1.0, 0.75, 0.5, 0.25)
 SCRUB_STEPS_PER_S = 100
 TICK_MS = 30
+MODES = ("Open file", "Type text", "Live microphone")
 
 
 class FaceTab(QWidget):
-    """Mike speaking, with the audio, measured and synthesized side by side."""
+    """Mike speaking, with the audio, measured and synthesized side by side, or live."""
 
     title = "Face"
 
     def __init__(self, context: TabContext, parent: QWidget | None = None, *,
-                 open_stream="default") -> None:
+                 open_stream="default", synthesizer_factory=None) -> None:
         super().__init__(parent)
         from pipeline.face_model import load_mike
         from pipeline.fap_decoder import FapDecoder
@@ -55,26 +64,36 @@ class FaceTab(QWidget):
         self.exaggeration = 1.0
         self.trained = None
         self._build()
+        self.live = LiveMode(self, synthesizer_factory=synthesizer_factory)
+        self.mode_stack.addWidget(self.live.controls)
+        self.views_row.addWidget(self.live.view, 1)
+        self.live.view.hide()
         self.timer = QTimer(self)
         self.timer.setInterval(TICK_MS)
         self.timer.timeout.connect(self.tick)
+        context.model.studyOpened.connect(self._forget_model)
+        context.model.studyClosed.connect(self._forget_model)
+
+    def _forget_model(self, *_args) -> None:
+        """Another study: its own model is loaded when next needed; live stops."""
+        self.trained = None
+        self.live.stop()
 
     # --- layout --------------------------------------------------------------------------------
     def _build(self) -> None:
-        self.open_button = QPushButton("Open audio, take or result…", self)
-        self.open_button.clicked.connect(self.ask_open)
-        self.text_edit = QLineEdit(self)
-        self.text_edit.setPlaceholderText("Type Turkish text for Mike to say")
-        self.say_button = QPushButton("Say", self)
-        self.say_button.clicked.connect(lambda: self.say(self.text_edit.text()))
-        self.text_edit.returnPressed.connect(self.say_button.click)
-        top = QHBoxLayout()
-        for w in (self.open_button, self.text_edit, self.say_button):
-            top.addWidget(w)
+        self.mode_bar = QTabBar(self)
+        for name in MODES:
+            self.mode_bar.addTab(name)
+        self.mode_bar.currentChanged.connect(self.set_mode)
+        self.mode_stack = QStackedWidget(self)
+        self.mode_stack.addWidget(self._file_row())
+        self.mode_stack.addWidget(self._text_row())
         self.status = QLabel("Open something to play, or type text.", self)
         self.note = QLabel("", self)
         self.note.setStyleSheet("color: #b36b00; font-weight: bold")
+        self.note.setWordWrap(True)
         self.views_row = QHBoxLayout()
+        self.playback = QWidget(self)
         self.play_button = QPushButton("Play", self)
         self.play_button.clicked.connect(self.toggle_play)
         self.scrub = QSlider(Qt.Orientation.Horizontal, self)
@@ -95,27 +114,98 @@ class FaceTab(QWidget):
         self.exaggeration_slider.setRange(0, 300)
         self.exaggeration_slider.setValue(100)
         self.exaggeration_slider.valueChanged.connect(lambda v: self.set_exaggeration(v / 100))
+        self.exaggeration_slider.setMaximumWidth(180)
         self.exaggeration_label = QLabel("exaggeration 100 %", self)
         self.export_button = QPushButton("Export video…", self)
         self.export_button.clicked.connect(self.ask_export)
-        controls = QHBoxLayout()
+        transport = QHBoxLayout(self.playback)
+        transport.setContentsMargins(0, 0, 0, 0)
         for w in (self.play_button, self.scrub, self.time_label, QLabel("speed", self),
                   self.speed_combo, self.loop_check, self.loop_start, self.loop_end,
-                  self.view_combo, self.exaggeration_label, self.exaggeration_slider,
                   self.export_button):
-            controls.addWidget(w, 3 if w is self.scrub else 0)
+            transport.addWidget(w, 3 if w is self.scrub else 0)
+        controls = QHBoxLayout()
+        controls.addWidget(self.playback, 1)
+        controls.addStretch(0)
+        for w in (self.view_combo, self.exaggeration_label, self.exaggeration_slider):
+            controls.addWidget(w)
         layout = QVBoxLayout(self)
-        layout.addLayout(top)
+        layout.addWidget(self.mode_bar)
+        layout.addWidget(self.mode_stack)
         layout.addWidget(self.status)
         layout.addWidget(self.note)
         layout.addLayout(self.views_row, 1)
         layout.addLayout(controls)
         self._enable(False)
 
+    def _file_row(self) -> QWidget:
+        row = QWidget(self)
+        self.open_button = QPushButton("Open audio, take or result…", row)
+        self.open_button.clicked.connect(self.ask_open)
+        box = QHBoxLayout(row)
+        box.setContentsMargins(0, 0, 0, 0)
+        box.addWidget(self.open_button)
+        box.addWidget(QLabel("a .wav with its .TextGrid, a take (.c3d) or a result "
+                             "(.fap, .c3d)", row), 1)
+        return row
+
+    def _text_row(self) -> QWidget:
+        from pipeline.tts import (DEFAULT_PITCH, DEFAULT_RATE_WPM, MAIN_VOICES, PITCH_RANGE,
+                                  RATE_RANGE_WPM)
+        row = QWidget(self)
+        self.text_edit = QLineEdit(row)
+        self.text_edit.setPlaceholderText("Type Turkish text for Mike to say, e.g. "
+                                          "Merhaba, nasılsın?")
+        self.voice_combo = QComboBox(row)
+        for name in MAIN_VOICES:
+            self.voice_combo.addItem(f"{name} ({'male' if name[0] == 'm' else 'female'})", name)
+        self.voice_combo.setToolTip("The built-in Turkish voice: male m1–m8, female f1–f5")
+        self.rate_spin = QSpinBox(row, minimum=RATE_RANGE_WPM[0], maximum=RATE_RANGE_WPM[1],
+                                  singleStep=10, suffix=" wpm")
+        self.rate_spin.setValue(DEFAULT_RATE_WPM)
+        self.rate_spin.setToolTip("Speaking rate, words per minute (slower helps lip reading)")
+        self.pitch_spin = QSpinBox(row, minimum=PITCH_RANGE[0], maximum=PITCH_RANGE[1],
+                                   singleStep=5)
+        self.pitch_spin.setValue(DEFAULT_PITCH)
+        self.pitch_spin.setToolTip("Pitch 0–100 (50: the voice's own)")
+        self.say_button = QPushButton("Say", row)
+        self.say_button.clicked.connect(lambda: self.say(self.text_edit.text()))
+        self.text_edit.returnPressed.connect(self.say_button.click)
+        box = QHBoxLayout(row)
+        box.setContentsMargins(0, 0, 0, 0)
+        for w in (self.text_edit, QLabel("voice", row), self.voice_combo, QLabel("rate", row),
+                  self.rate_spin, QLabel("pitch", row), self.pitch_spin, self.say_button):
+            box.addWidget(w, 1 if w is self.text_edit else 0)
+        return row
+
     def _enable(self, on: bool) -> None:
         for w in (self.play_button, self.scrub, self.speed_combo, self.loop_check,
                   self.loop_start, self.loop_end, self.export_button):
             w.setEnabled(on)
+
+    def set_mode(self, index: int) -> None:
+        """Show the controls of mode ``index`` (0 file, 1 text, 2 live)."""
+        if self.mode_bar.currentIndex() != index:
+            self.mode_bar.setCurrentIndex(index)      # comes back here through the signal
+            return
+        live = index == 2
+        self.mode_stack.setCurrentIndex(index)
+        if live:
+            self.pause()
+        else:
+            self.live.stop()
+        self.playback.setVisible(not live)
+        for view in self.views.values():
+            view.setVisible(not live)
+        self.live.view.setVisible(live)
+        if live:
+            self.live.entered()
+        elif self.animation is None:
+            self.status.setText("Open something to play." if index == 0 else
+                                "Type Turkish text and press Say.")
+        if not live:
+            self.note.setText(self.clock.note if self.clock is not None else "")
+            self.note.setVisible(bool(self.note.text()))
 
     # --- loading -------------------------------------------------------------------------------
     def study_model(self):
@@ -138,23 +228,40 @@ class FaceTab(QWidget):
 
     def open_path(self, path) -> None:
         """A ``.wav`` (synthesized), a take ``.c3d`` (beside ``neutral.c3d``), or a result."""
+        from pipeline.errors import FacelabError
         path = Path(path)
+        self.set_mode(0)
         if path.suffix.lower() == ".wav":
-            self._load(animation_from_audio, path, self._need_model(), title="Synthesize")
+            try:
+                model = self._need_model()
+            except FacelabError:
+                return
+            self._load(animation_from_audio, path, model, title="Synthesize")
         elif path.suffix.lower() == ".c3d" and (path.parent / "neutral.c3d").is_file():
             self._load(animation_from_take, path, model=self.study_model(), title="Load take")
         else:
             self._load(animation_from_result, path, model=self.study_model(), title="Load result")
 
     def say(self, text: str) -> None:
-        """Speak ``text`` with the built-in Turkish voice, synthesize, and show it."""
+        """Speak ``text`` with the chosen voice, rate and pitch, synthesize, show and play it."""
         from pipeline.errors import FacelabError
-        if text.strip():
-            try:
-                model = self._need_model()
-            except FacelabError:
-                return
-            self._load(animation_from_text, text, model, title="Say")
+        from pipeline.tts import say
+        self.set_mode(1)
+        if not text.strip():
+            self.status.setText("Type some Turkish text first.")
+            return
+        try:
+            model = self._need_model()
+        except FacelabError:
+            return
+        self.status.setText("Say…")
+        self.context.job(say, text, model, voice=self.voice_combo.currentData(),
+                         rate_wpm=self.rate_spin.value(), pitch=self.pitch_spin.value(),
+                         title="Say", on_success=self._said)
+
+    def _said(self, animation: FaceAnimation) -> None:
+        self.set_animation(animation)
+        self.play()
 
     def _need_model(self):
         from pipeline.errors import FacelabError
@@ -183,9 +290,9 @@ class FaceTab(QWidget):
             view.close()
             view.deleteLater()
         self.views = {k: FaceView(self.face, title=k, parent=self) for k in animation.tracks}
-        for view in self.views.values():
+        for i, view in enumerate(self.views.values()):
             view.set_view(self.view_combo.currentText())
-            self.views_row.addWidget(view, 1)
+            self.views_row.insertWidget(i, view, 1)
         self.clock = PlaybackClock(duration_s=animation.duration_s, samples=animation.samples,
                                    rate_hz=animation.rate_hz, open_stream=self.open_stream)
         self.clock.set_speed(SPEEDS[self.speed_combo.currentIndex()])
@@ -259,7 +366,7 @@ class FaceTab(QWidget):
             self.clock.set_loop(None)
 
     def set_view(self, view: str) -> None:
-        for v in self.views.values():
+        for v in [*self.views.values(), self.live.view]:
             v.set_view(view)
 
     def set_exaggeration(self, factor: float) -> None:
@@ -283,8 +390,13 @@ class FaceTab(QWidget):
                          exaggeration=self.exaggeration, title="Export video",
                          on_success=lambda p: self.status.setText(f"written {p}"))
 
-    def closeEvent(self, event) -> None:  # noqa: N802 - Qt override
+    def shutdown(self) -> None:
+        """Stop playback and the live input, and wait for the live worker (window closing)."""
         self.timer.stop()
+        self.live.close()
         if self.clock is not None:
             self.clock.close()
+
+    def closeEvent(self, event) -> None:  # noqa: N802 - Qt override
+        self.shutdown()
         super().closeEvent(event)
