@@ -17,6 +17,9 @@ automatic tracks), then one line per applied correction — an edit, an undo (it
 redo — each written with one ``write`` and fsynced. Replaying every line in order over the
 automatic tracks gives the state the session had, so a crash loses at most the edit being
 written; a torn last line is dropped (and cut off) on open.
+
+Frame pairs for reviewing are read by :class:`pipeline.video_frames.StereoFrames` (re-exported
+here).
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ import numpy as np
 from pipeline.atomic import write_text_atomic
 from pipeline.errors import FacelabError, check_cancel
 from pipeline.track_store import SOURCES, Tracks2D
+from pipeline.video_frames import StereoFrames, read_frame  # noqa: F401 - StereoFrames re-exported
 
 KIND = "facelab-corrections/1"
 TRACKED, MANUAL, INTERPOLATED, MISSING = (SOURCES.index(s) for s in SOURCES)
@@ -233,25 +237,6 @@ def find_gap(tracks: Tracks2D, camera: int, marker: int, frame: int) -> tuple[in
 
 
 # ------------------------------------------------------------------------------ re-tracking
-
-#: a frame at most this far ahead of the decoder is reached by reading on, not by seeking
-#: (OpenCV's FFmpeg seek in the demo's .mkv files costs about as much as 10–20 decodes)
-FORWARD_READ_FRAMES = 12
-
-
-def read_frame(capture: cv2.VideoCapture, frame: int, path) -> np.ndarray:
-    """Decode frame ``frame`` of an open capture (reads on, or seeks with CAP_PROP_POS_FRAMES)."""
-    position = int(capture.get(cv2.CAP_PROP_POS_FRAMES))
-    if 0 < frame - position <= FORWARD_READ_FRAMES:     # near ahead: decoding on beats a seek
-        for _ in range(frame - position):
-            capture.grab()
-    elif position != frame:
-        capture.set(cv2.CAP_PROP_POS_FRAMES, frame)
-    ok, image = capture.read()
-    if not ok:
-        raise FacelabError(f"has no frame {frame} that OpenCV can decode", path=path)
-    return image
-
 
 def retrack(tracks: Tracks2D, layout, *, from_frame: int, cameras=(0, 1), markers=None,
             last_frame: int | None = None, agree_frames: int = 10, agree_px: float = 0.5,
@@ -501,53 +486,3 @@ def export(tracks: Tracks2D, out_dir: str | Path, *, recording_dir=None, progres
     if progress is not None:
         progress(1.0, "exported")
     return result
-
-
-class StereoFrames:
-    """Random access to the frame pairs of a recording, with a small LRU cache.
-
-    Sequential reads continue the decoder; other frames seek with ``CAP_PROP_POS_FRAMES``
-    (exact on lossless intra-frame codecs such as FFV1 and HuffYUV).
-
-    Parameters
-    ----------
-    left_path, right_path
-        The two videos.
-    cache_size
-        Frame pairs kept.
-    """
-
-    def __init__(self, left_path, right_path, *, cache_size: int = 24) -> None:
-        from collections import OrderedDict
-
-        self.paths = (Path(left_path), Path(right_path))
-        self.captures = [cv2.VideoCapture(str(p)) for p in self.paths]
-        for capture, path in zip(self.captures, self.paths):
-            if not capture.isOpened():
-                self.close()
-                raise FacelabError("cannot be opened by OpenCV as a video", path=path)
-        self.cache: OrderedDict = OrderedDict()
-        self.cache_size = cache_size
-        from concurrent.futures import ThreadPoolExecutor
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="facelab-decode")
-
-    def get(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """(left, right) BGR images of ``frame``."""
-        if frame in self.cache:
-            self.cache.move_to_end(frame)
-            return self.cache[frame]
-        # The two cameras decode in parallel (OpenCV releases the GIL while decoding).
-        futures = [self._pool.submit(read_frame, c, frame, p)
-                   for c, p in zip(self.captures, self.paths)]
-        pair = tuple(f.result() for f in futures)
-        self.cache[frame] = pair
-        while len(self.cache) > self.cache_size:
-            self.cache.popitem(last=False)
-        return pair
-
-    def close(self) -> None:
-        pool = getattr(self, "_pool", None)
-        if pool is not None:
-            pool.shutdown(wait=True)
-        for capture in self.captures:
-            capture.release()

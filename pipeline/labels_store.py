@@ -1,5 +1,8 @@
 """Marker labels that a person set (or confirmed) on one frame of a take, saved as they change.
 
+Tracking starts from the labeled frame (any frame of the take; forward to the end and back
+to frame 0), so the file records which frame it is.
+
 Consumes an automatic :class:`pipeline.labeling.Labeling` (or nothing) and small edits a person
 makes; produces :class:`FrameLabels`, saved as ``OUT/NAME.labels.json`` (format
 ``facelab-labels/1``) beside the take's tracking results, and turned back into a
@@ -9,7 +12,9 @@ Edits are small invertible values (:class:`LabelEdit`, a tuple of :class:`PointC
 :func:`apply_edit` applies one and returns the inverse, so an undo stack only keeps edits.
 Builders: :func:`assign_edit` (give a clicked candidate a marker name; a marker that held the
 same candidate loses it), :func:`swap_edit` (exchange two markers' positions) and
-:func:`absent_edit` (mark a marker absent).
+:func:`absent_edit` (mark a marker absent). :class:`ReplaceLabels` replaces the labels as a
+whole — e.g. by the automatic labels of another frame, which then becomes the labeled frame;
+its inverse gives the old labels back.
 
 JSON layout::
 
@@ -45,7 +50,7 @@ class FrameLabels:
     px : (2, M, 2) float64 distorted pixel positions (camera 0 = left, 1 = right); NaN = absent.
     confidence : (M,) float64 0–1; automatic labeling confidence, 1 once a person set it.
     manual : (2, M) bool, True where a person set (or cleared) the position.
-    frame : frame index the labels belong to (tracking starts at frame 0).
+    frame : frame index (0-based) the labels belong to; tracking starts from it.
     recording : the recording folder ("" when unknown).
     """
     names: tuple[str, ...]
@@ -105,13 +110,11 @@ def to_labeling(labels: FrameLabels):
     """A :class:`~pipeline.labeling.Labeling` for ``track_take(labeling=...)``.
 
     The head pose is unknown (NaN) and candidate indices are -1: tracking needs only the
-    positions and confidences. Refuses labels of another frame than 0, where tracking starts.
+    positions and confidences. The labels' frame is ``labels.frame``: pass it on as
+    ``track_take(..., start_frame=labels.frame)``.
     """
     from pipeline.labeling import Labeling
 
-    if labels.frame != 0:
-        raise FacelabError(f"belong to frame {labels.frame}; tracking starts from frame 0, so "
-                           "label frame 0", field="frame")
     m = len(labels.names)
     labeled = labels.labeled
     unlabeled = tuple(n for n, ok in zip(labels.names, labeled.all(axis=0)) if not ok)
@@ -131,11 +134,24 @@ def _check_change(labels: FrameLabels, change: PointChange) -> None:
                            field="marker")
 
 
-def apply_edit(labels: FrameLabels, edit: LabelEdit) -> tuple[FrameLabels, LabelEdit]:
+@dataclass(frozen=True, eq=False)
+class ReplaceLabels:
+    """One undo step that replaces the labels as a whole (their frame included)."""
+    labels: FrameLabels
+    text: str = ""
+
+
+def apply_edit(labels: FrameLabels, edit: LabelEdit | ReplaceLabels
+               ) -> tuple[FrameLabels, LabelEdit | ReplaceLabels]:
     """Apply ``edit``; return the new labels and the edit that undoes it.
 
-    ``apply_edit(*apply_edit(labels, edit))`` gives back ``labels``, values and flags.
+    ``apply_edit(*apply_edit(labels, edit))`` gives back ``labels``, values, flags and frame.
     """
+    if isinstance(edit, ReplaceLabels):
+        if edit.labels.names != labels.names:
+            raise FacelabError(f"label markers {', '.join(edit.labels.names)}; these labels have "
+                               f"{', '.join(labels.names)}", field="markers")
+        return edit.labels, ReplaceLabels(labels, edit.text)
     px, conf, manual = labels.px.copy(), labels.confidence.copy(), labels.manual.copy()
     inverse = []
     for change in edit.changes:

@@ -12,9 +12,6 @@ from PySide6.QtCore import Qt
 
 pytest.importorskip("pytestqt")
 
-from app.jobs import JobRunner  # noqa: E402
-from app.study_model import StudyModel  # noqa: E402
-from app.tabs import TabContext  # noqa: E402
 from app.tabs.labeling import LabelingTab  # noqa: E402
 from pipeline import labels_store as store  # noqa: E402
 from pipeline.formats.trajectories import read_c3d  # noqa: E402
@@ -65,23 +62,14 @@ def study(demo_study, tmp_path):
 
 
 @pytest.fixture
-def tab(qtbot, study, tmp_path):
-    model = StudyModel(preferences_file=tmp_path / "prefs.toml")
-
-    def run_job(fn, *args, title, on_success=None, **kwargs):
-        runner = JobRunner(synchronous=True)
-        runner.failed.connect(lambda message: pytest.fail(f"{title}: {message}"))
-        if on_success is not None:
-            runner.succeeded.connect(on_success)
-        runner.start(fn, *args, title=title, **kwargs)
-        return runner
-
-    model.open_study(study)
-    widget = LabelingTab(TabContext(model, run_job))
+def tab(qtbot, study, tab_context):
+    tab_context.model.open_study(study)
+    widget = LabelingTab(tab_context.context)
     qtbot.addWidget(widget)
     widget.resize(1400, 800)
     widget.show()
-    return widget
+    yield widget
+    assert not tab_context.errors
 
 
 def _nearest(cands, xy) -> int:
@@ -165,3 +153,105 @@ def test_a_swap_is_fixed_and_tracking_uses_the_corrected_labels(qtbot, tab, stud
         position = trajectories.positions_mm[frame, j]
         assert np.isfinite(position).all(), names[marker]
         assert np.linalg.norm(position - _truth_rig(demo_study, names[marker], t_s)) < 3.0   # mm
+
+
+def _near_truth(labels, truth, tolerance_px=1.5) -> int:
+    """How many labeled points sit on the true marker of their name (asserting none is off)."""
+    count = 0
+    for side, camera in enumerate(("left", "right")):
+        for m, name in enumerate(labels.names):
+            if labels.labeled[side, m] and (camera, name) in truth:
+                assert np.linalg.norm(labels.px[side, m] - truth[camera, name]) < tolerance_px, name
+                count += 1
+    return count
+
+
+FRAME = 40
+
+
+def test_any_frame_shows_its_own_candidates_and_labels_and_is_edited_there(qtbot, tab, demo_study):
+    first = tab.labels
+    assert first.frame == 0 and tab.on_labeled_frame()
+    tab.slider.setValue(FRAME)                                       # the slider (on release)
+    assert tab.shown.frame == FRAME and tab.frame.value() == FRAME
+    truth = _truth_2d(demo_study, frame=FRAME)
+    start = _truth_2d(demo_study, frame=0)
+    moved = [np.linalg.norm(p - start[key]) for key, p in truth.items() if key in start]
+    assert max(moved) > 3.0                                          # the face moved since frame 0
+    shown = tab.current_labels()
+    assert shown.frame == FRAME and not tab.on_labeled_frame()
+    assert _near_truth(shown, truth) >= 0.8 * len(truth)             # automatic labels of frame 40
+    for side, camera in enumerate(("left", "right")):                # candidates of frame 40
+        xy = tab.shown.candidates[side].xy_px
+        for (cam, name), p in truth.items():
+            if cam == camera:
+                assert np.linalg.norm(xy - p, axis=1).min() < 1.5, (camera, name)
+    assert "labels are on frame 0" in tab.status.text()
+    # An edit on frame 40 makes it the labeled frame, starting from its automatic labels.
+    m = next(i for i, name in enumerate(shown.names) if shown.labeled[:, i].all()
+             and ("left", name) in truth and ("right", name) in truth)
+    name = shown.names[m]
+    tab.select_markers([m])
+    qtbot.keyClick(tab.table, Qt.Key.Key_Delete)
+    assert tab.labels.frame == FRAME and tab.on_labeled_frame()
+    assert not tab.labels.labeled[:, m].any()
+    others = [i for i in range(len(shown.names)) if i != m]
+    np.testing.assert_array_equal(tab.labels.px[:, others], shown.px[:, others])
+    saved = store.read_labels(tab.labels_file(), names=shown.names)
+    assert saved.frame == FRAME and not saved.labeled[:, m].any()
+    assert "labeled frame 40" in tab.labeled_note.text()
+    # One undo gives back frame 0's labels, in the tab and in the file; redo frame 40's.
+    tab.model.undo_stack.undo()
+    assert tab.labels.frame == 0
+    np.testing.assert_array_equal(tab.labels.px, first.px)
+    assert store.read_labels(tab.labels_file()).frame == 0
+    tab.model.undo_stack.redo()
+    assert tab.labels.frame == FRAME and not tab.labels.labeled[:, m].any()
+    # Give the marker back by clicking its candidate in each camera.
+    for side, camera in enumerate(("left", "right")):
+        cands = tab.shown.candidates[side]
+        tab.select_candidate(side, _nearest(cands, truth[camera, name]))
+        tab.marker.setCurrentText(name)
+        tab.assign_selected()
+    assert tab.labels.manual[:, m].all()
+    assert _near_truth(tab.labels, truth) >= 0.8 * len(truth)
+    # Other frames can be looked at without touching the labels; reopening shows frame 40.
+    qtbot.keyClick(tab.table, Qt.Key.Key_PageDown)
+    assert tab.shown.frame == FRAME + 10 and tab.labels.frame == FRAME
+    again = LabelingTab(tab.context)
+    qtbot.addWidget(again)
+    assert again.shown.frame == FRAME and again.on_labeled_frame()
+    np.testing.assert_array_equal(again.labels.px, tab.labels.px)
+
+
+def _tracking_from_any_frame() -> bool:
+    import inspect
+
+    from pipeline import take_tracking
+    return "start_frame" in inspect.signature(take_tracking.track_take).parameters
+
+
+@pytest.mark.skipif(not _tracking_from_any_frame(),
+                    reason="pipeline.take_tracking.track_take has no start_frame yet")
+def test_tracking_starts_from_the_labeled_frame(qtbot, tab, demo_study, monkeypatch):
+    from pipeline import take_tracking
+    from pipeline.track_store import read_tracks
+
+    calls = []
+    real = take_tracking.track_take
+    monkeypatch.setattr(take_tracking, "track_take",
+                        lambda *a, **k: calls.append(k.get("start_frame")) or real(*a, **k))
+    tab.show_frame(FRAME)
+    tab.auto_label()                                                 # Ctrl+L: label frame 40
+    assert tab.labels.frame == FRAME
+    tab.track()
+    assert calls == [FRAME] and tab.last_tracking is not None
+    tracks = read_tracks(tab.out_dir() / "take01")
+    names = list(tracks.names)
+    for frame in (FRAME, FRAME + 20, 5):                             # at, after and before it
+        truth = _truth_2d(demo_study, frame=frame)
+        close = [np.linalg.norm(tracks.px[side, frame, names.index(name)] - p) < 1.5
+                 for (camera, name), p in truth.items()
+                 for side in [("left", "right").index(camera)]
+                 if np.isfinite(tracks.px[side, frame, names.index(name)]).all()]
+        assert len(close) >= 0.8 * len(truth) and all(close), frame

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -78,6 +79,24 @@ def test_any_sequence_of_edits_is_undone_by_its_inverses(steps):
     _same(labels, start)
 
 
+def test_replacing_the_labels_by_another_frames_is_undone_exactly(rng, tmp_path):
+    labels = _labels(rng)
+    other = L.FrameLabels(NAMES, rng.uniform(0, 640, (2, 4, 2)), np.full(4, 0.5),
+                          np.zeros((2, 4), bool), 37, "rec")
+    new, inverse = L.apply_edit(labels, L.ReplaceLabels(other, "label frame 37"))
+    assert new is other and new.frame == 37 and inverse.text == "label frame 37"
+    back, again = L.apply_edit(new, inverse)
+    assert back.frame == 0
+    np.testing.assert_array_equal(back.px, labels.px)
+    assert again.labels is other
+    path = tmp_path / "take.labels.json"                      # the file records the frame
+    L.write_labels(new, path)
+    assert json.loads(path.read_text(encoding="utf-8"))["frame"] == 37
+    assert L.read_labels(path, names=NAMES).frame == 37
+    with pytest.raises(FacelabError, match="markers"):
+        L.apply_edit(labels, L.ReplaceLabels(L.empty_labels(("x", "y")), "wrong layout"))
+
+
 def test_labels_round_trip_through_json(tmp_path, rng):
     labels, _ = L.apply_edit(_labels(rng), L.absent_edit(_labels(rng), "a", cameras=(0,)))
     path = L.labels_path(tmp_path / "results", "take01")
@@ -113,5 +132,5 @@ def test_to_labeling_keeps_positions_and_names_the_unlabeled(rng):
     np.testing.assert_array_equal(labeling.labeled, labels.labeled)
     back = L.from_labeling(labeling, NAMES)
     np.testing.assert_array_equal(back.px, labels.px)
-    with pytest.raises(FacelabError, match="frame 0"):
-        L.to_labeling(L.empty_labels(NAMES, frame=5))
+    later = L.to_labeling(replace(labels, frame=5))          # any frame: tracking starts there
+    np.testing.assert_array_equal(later.left_px, labels.px[0])

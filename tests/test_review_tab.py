@@ -134,3 +134,31 @@ def test_screenshot(qtbot, tab, study):
     image = tab.grab()
     target = study / "review.png"
     assert image.save(str(target)) and target.stat().st_size > 10_000
+
+
+def test_scrubbing_shows_the_exact_frame_in_any_order(qtbot, tab, study):
+    """Frames reached through the timeline in any order (seeks, cache hits, prefetched
+    neighbours) are the frames OpenCV decodes reading the video from the start."""
+    import cv2
+
+    from pipeline.formats.recording import read_recording
+
+    recording = read_recording(study / "recordings" / "take01")
+    reference = [[], []]
+    for camera, path in enumerate((recording.left_path, recording.right_path)):
+        capture = cv2.VideoCapture(str(path))
+        for _ in range(50):
+            reference[camera].append(capture.read()[1])
+        capture.release()
+    order = [int(f) for f in np.random.default_rng(9).permutation(50)[:12]] + [30, 29, 28, 31]
+    for frame in order:
+        tab.timeline.scrub_to(frame)
+        qtbot.waitUntil(lambda: tab.frame == frame, timeout=5_000)
+        left, right = tab.frames.get(frame)
+        np.testing.assert_array_equal(left, reference[0][frame], err_msg=f"left {frame}")
+        np.testing.assert_array_equal(right, reference[1][frame], err_msg=f"right {frame}")
+    # Once a frame is drawn its neighbours are decoded in the background, both directions.
+    qtbot.waitUntil(lambda: tab.frames.is_cached(33) and tab.frames.is_cached(27), timeout=10_000)
+    for frame in (27, 32, 33):
+        np.testing.assert_array_equal(tab.frames.get(frame)[0], reference[0][frame])
+    assert tab.errors == []

@@ -28,20 +28,30 @@ from PySide6.QtWidgets import (QGraphicsItem, QGraphicsPixmapItem, QGraphicsScen
 #: point styles: tracked = filled disc, manual = diamond, interpolated = dashed ring,
 #: missing = cross (drawn where a position is known, e.g. the last one), candidate = square.
 STYLES = ("tracked", "manual", "interpolated", "missing", "candidate")
+_YELLOW = QColor("yellow")
 RADIUS_PX = 6.0           # on screen, independent of zoom
 ZOOM_STEP = 1.25
 
 
-def bgr_to_qimage(image: np.ndarray) -> QImage:
-    """A QImage that owns a copy of the (H, W, 3) BGR or (H, W) grey uint8 ``image``."""
+def _checked(image: np.ndarray) -> np.ndarray:
     array = np.ascontiguousarray(image)
     if array.dtype != np.uint8 or array.ndim not in (2, 3) or (
             array.ndim == 3 and array.shape[2] != 3):
         raise ValueError(f"expected an (H, W, 3) or (H, W) uint8 image, got {array.shape} "
                          f"{array.dtype}")
+    return array
+
+
+def _borrowed_qimage(array: np.ndarray) -> QImage:
+    """A QImage over ``array``'s pixels (valid only while ``array`` lives and is unchanged)."""
     h, w = array.shape[:2]
     fmt = QImage.Format.Format_BGR888 if array.ndim == 3 else QImage.Format.Format_Grayscale8
-    return QImage(array.data, w, h, array.strides[0], fmt).copy()   # copy: owns its pixels
+    return QImage(array.data, w, h, array.strides[0], fmt)
+
+
+def bgr_to_qimage(image: np.ndarray) -> QImage:
+    """A QImage that owns a copy of the (H, W, 3) BGR or (H, W) grey uint8 ``image``."""
+    return _borrowed_qimage(_checked(image)).copy()   # copy: owns its pixels
 
 
 class _PointItem(QGraphicsItem):
@@ -53,6 +63,7 @@ class _PointItem(QGraphicsItem):
         self.color = QColor("yellow")
         self.style = "tracked"
         self.selected = False
+        self._key = None                  # (rgba, style, label, selected) last configured
         self.setFlag(QGraphicsItem.GraphicsItemFlag.ItemIgnoresTransformations)
         self.setZValue(10)
         self.label = QGraphicsSimpleTextItem(self)
@@ -71,8 +82,14 @@ class _PointItem(QGraphicsItem):
         return path
 
     def configure(self, color: QColor, style: str, label: str, selected: bool) -> None:
+        """Set the look; does nothing (no repaint) when it is unchanged."""
+        key = (color.rgba(), style, label, selected)
+        if key == self._key:
+            return
+        self._key = key
         self.color, self.style, self.selected = color, style, selected
-        self.label.setText(label)
+        if label != self.label.text():
+            self.label.setText(label)
         self.label.setBrush(QBrush(color.lighter(130)))
         self.update()
 
@@ -154,7 +171,10 @@ class FrameView(QGraphicsView):
             self._image_size = None
             return
         size = (int(image.shape[1]), int(image.shape[0]))
-        self._pixmap.setPixmap(QPixmap.fromImage(bgr_to_qimage(image)))
+        array = _checked(image)
+        # QPixmap.fromImage converts into the pixmap's own pixels: the QImage only borrows
+        # ``array`` for the call, so no copy is made on the way.
+        self._pixmap.setPixmap(QPixmap.fromImage(_borrowed_qimage(array)))
         if size != self._image_size:
             self._image_size = size
             self.scene().setSceneRect(QRectF(-0.5, -0.5, size[0], size[1]))
@@ -193,10 +213,14 @@ class FrameView(QGraphicsView):
             style = styles[i] if styles is not None else "tracked"
             if style not in STYLES:
                 raise ValueError(f"point {i} has style {style!r}; expected one of {STYLES}")
-            item.configure(_qcolor(colors[i]) if colors is not None else QColor("yellow"),
-                           style, labels[i] if labels is not None else "", i in self._selected)
-            item.setPos(float(xy[i, 0]), float(xy[i, 1]))
-            item.setVisible(True)
+            color = _qcolor(colors[i]) if colors is not None else _YELLOW
+            item.configure(color, style, labels[i] if labels is not None else "",
+                           i in self._selected)
+            pos = QPointF(float(xy[i, 0]), float(xy[i, 1]))
+            if item.pos() != pos:
+                item.setPos(pos)
+            if not item.isVisible():
+                item.setVisible(True)
 
     def set_title(self, text: str) -> None:
         """A caption drawn in the image's top-left corner."""
@@ -209,8 +233,10 @@ class FrameView(QGraphicsView):
         if new != self._selected:
             self._selected = new
             for item in self._items:
-                item.selected = item.index in new
-                item.update()
+                if item.selected != (item.index in new):
+                    item.selected = item.index in new
+                    item._key = None
+                    item.update()
             self.selectionChanged.emit()
 
     # --- data out ------------------------------------------------------------------------
@@ -331,11 +357,16 @@ class FrameView(QGraphicsView):
         self._items[index].setPos(x, y)
 
 
+_NAMED: dict[str, QColor] = {}
+
+
 def _qcolor(value) -> QColor:
     if isinstance(value, QColor):
         return value
     if isinstance(value, str):
-        return QColor(value)
+        if value not in _NAMED:
+            _NAMED[value] = QColor(value)
+        return _NAMED[value]
     r, g, b = (int(v) for v in value[:3])
     return QColor(r, g, b)
 

@@ -18,13 +18,19 @@ MIN_INTERVAL_MS = 30
 
 
 def heat_rgba(values: np.ndarray, *, high_is_bad: bool, limits=None) -> np.ndarray:
-    """(N, M) values → (N, M, 4) uint8 colours: green (good) … red (bad); NaN grey."""
+    """(N, M) values → (N, M, 4) uint8 colours: green (good) … red (bad); NaN grey.
+
+    ``limits`` (lo, hi) default to the 2nd and 98th percentiles; values that are all alike are
+    all green (nothing stands out)."""
     v = np.asarray(values, dtype=float)
     finite = np.isfinite(v)
     lo, hi = limits if limits is not None else (
         (np.nanpercentile(v, 2), np.nanpercentile(v, 98)) if finite.any() else (0.0, 1.0))
-    t = np.clip((v - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
-    t = np.where(finite, t if high_is_bad else 1.0 - t, 0.0)
+    if hi - lo <= 1e-12 * max(abs(hi), 1.0):          # all values alike: none stands out
+        t = np.zeros_like(v)
+    else:
+        t = np.clip((v - lo) / (hi - lo), 0.0, 1.0)
+        t = np.where(finite, t if high_is_bad else 1.0 - t, 0.0)
     rgba = np.empty(v.shape + (4,), np.uint8)
     rgba[..., 0] = (40 + 215 * np.clip(2 * t, 0, 1)).astype(np.uint8)
     rgba[..., 1] = (200 * np.clip(2 - 2 * t, 0, 1)).astype(np.uint8)

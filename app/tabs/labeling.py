@@ -1,4 +1,4 @@
-"""The Labeling tab: check and correct the first-frame marker labels of a take, then track it.
+"""The Labeling tab: check and correct the marker labels of any frame of a take, then track it.
 
 Consumes a recording of the open study, its calibration and marker layout; shows any frame's
 left and right image with the marker candidates (:func:`pipeline.detection.detect_candidates`)
@@ -7,11 +7,16 @@ Produces ``results/tracking/NAME.labels.json`` (:mod:`pipeline.labels_store`), s
 edit, and — on Track — the take's tracking results (:func:`pipeline.take_tracking.track_take`
 with the corrected labels), run as a job.
 
-Edits are :class:`pipeline.labels_store.LabelEdit` values pushed on the study's undo stack.
-Labels are edited on frame 0, where tracking starts; other frames show automatic labels only.
-Keys: Return / A assign the selected candidate to the chosen marker, S swap the two selected
-markers, Delete mark the selected marker absent, Ctrl+L label automatically, Ctrl+T track,
-Ctrl+Z / Ctrl+Shift+Z undo / redo (the Edit menu), Alt+Left / Alt+Right previous / next frame, Home frame 0.
+One frame of the take is the labeled frame (saved in the labels file; tracking runs forward
+and backward from it, ``track_take(..., start_frame=frame)``). Any other frame shows its own
+candidates and automatic labels; the first edit there (or Ctrl+L) makes it the labeled frame,
+starting from its automatic labels — one undo step, which undo takes back.
+Edits are :class:`pipeline.labels_store.LabelEdit` / ``ReplaceLabels`` values pushed on the
+study's undo stack. Keys: Return / A assign the selected candidate to the chosen marker, S swap
+the two selected markers, Delete mark the selected marker absent, Ctrl+L label this frame
+automatically, Ctrl+T track from the labeled frame, Ctrl+Z / Ctrl+Shift+Z undo / redo (the
+Edit menu), Alt+Left / Alt+Right previous / next frame, PgUp / PgDown 10 frames back / on,
+Home frame 0, Ctrl+G go to the labeled frame.
 """
 from __future__ import annotations
 
@@ -19,12 +24,11 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from PySide6.QtCore import QEvent, Qt
 from PySide6.QtGui import QColor, QKeySequence, QUndoCommand
 from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QGridLayout, QHBoxLayout, QHeaderView,
-                               QLabel, QPushButton, QSpinBox, QSplitter, QTableWidget,
+                               QLabel, QPushButton, QSlider, QSpinBox, QSplitter, QTableWidget,
                                QTableWidgetItem, QVBoxLayout, QWidget)
 
 from app.tabs import TabContext
@@ -49,16 +53,16 @@ class FrameDetections:
 
 
 def read_frame_pair(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
-    """(left, right) BGR images of frame ``frame`` of a recording."""
+    """(left, right) BGR images of frame ``frame`` of a recording (exact frame, any order)."""
+    from pipeline.video_frames import VideoFrames
+
     images = []
     for path in (recording.left_path, recording.right_path):
-        capture = cv2.VideoCapture(str(path))
-        capture.set(cv2.CAP_PROP_POS_FRAMES, int(frame))
-        ok, image = capture.read()
-        capture.release()
-        if not ok:
-            raise FacelabError(f"frame {frame} cannot be read", path=path)
-        images.append(image)
+        video = VideoFrames(path)
+        try:
+            images.append(video.read(int(frame)))
+        finally:
+            video.close()
     return images[0], images[1]
 
 
@@ -97,14 +101,14 @@ class LabelCommand(QUndoCommand):
 
 
 class LabelingTab(QWidget):
-    """First-frame labels of a take: view, correct, save, track (see the module docstring)."""
+    """Labels of any frame of a take: view, correct, save, track (see the module docstring)."""
 
     title = "Labeling"
 
     def __init__(self, context: TabContext, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.context, self.model = context, context.model
-        self.labels: store.FrameLabels | None = None     # the edited (frame-0) labels
+        self.labels: store.FrameLabels | None = None     # the labeled frame's (saved) labels
         self.shown: FrameDetections | None = None        # the frame on screen
         self.layout_markers = None
         self.selected_candidate: tuple[int, int] | None = None   # (camera, candidate index)
@@ -121,15 +125,27 @@ class LabelingTab(QWidget):
         self.take.currentIndexChanged.connect(lambda _i: self.open_take())
         self.frame = QSpinBox(self)
         self.frame.setPrefix("frame ")
+        self.frame.setToolTip("Frame shown (Alt+Left / Alt+Right, PgUp / PgDown)")
         self.frame.editingFinished.connect(lambda: self.show_frame(self.frame.value()))
+        self.slider = QSlider(Qt.Orientation.Horizontal, self)
+        self.slider.setToolTip("Frame shown: drag and release, or use the arrow keys")
+        self.slider.setTracking(False)             # one frame on release, not one per pixel
+        self.slider.setPageStep(10)
+        self.slider.valueChanged.connect(self.show_frame)
+        self.labeled_note = QLabel(self)
+        self.labeled_note.setToolTip("The frame the labels belong to; tracking starts there")
         self.marker = QComboBox(self)
         self.status = QLabel(self)
         self.status.setWordWrap(True)
         top = QHBoxLayout()
-        for widget in (QLabel("Take", self), self.take, self.frame, QLabel("Marker", self),
-                       self.marker):
+        for widget in (QLabel("Take", self), self.take, self.frame):
             top.addWidget(widget)
-        top.addWidget(self.status, 1)
+        top.addWidget(self.slider, 1)
+        top.addWidget(self.labeled_note)
+        marker_row = QHBoxLayout()
+        marker_row.addWidget(QLabel("Marker", self))
+        marker_row.addWidget(self.marker)
+        marker_row.addWidget(self.status, 1)
         self.views = (FrameView(self), FrameView(self))
         for side, view in enumerate(self.views):
             view.set_title(("left", "right")[side])
@@ -158,6 +174,8 @@ class LabelingTab(QWidget):
             button.clicked.connect(slot)
             buttons.addWidget(button)
             self.buttons[key] = button
+        self.buttons["auto"].setToolTip("Label the shown frame automatically; it becomes the "
+                                        "labeled frame, where tracking starts")
         side = QWidget(self)
         side_layout = QVBoxLayout(side)
         side_layout.setContentsMargins(0, 0, 0, 0)
@@ -170,6 +188,7 @@ class LabelingTab(QWidget):
         body.setStretchFactor(1, 2)
         layout = QVBoxLayout(self)
         layout.addLayout(top)
+        layout.addLayout(marker_row)
         layout.addWidget(body, 1)
         self._keys = {QKeySequence(keys).toString(): slot for keys, slot in (
             ("Return", self.assign_selected), ("Enter", self.assign_selected),
@@ -177,6 +196,9 @@ class LabelingTab(QWidget):
             ("Ctrl+L", self.auto_label), ("Ctrl+T", self.track),
             ("Alt+Left", lambda: self.show_frame(self.frame.value() - 1)),
             ("Alt+Right", lambda: self.show_frame(self.frame.value() + 1)),
+            ("PgUp", lambda: self.show_frame(self.frame.value() - 10)),
+            ("PgDown", lambda: self.show_frame(self.frame.value() + 10)),
+            ("Ctrl+G", lambda: self.show_frame(self.labels.frame if self.labels else 0)),
             ("Home", lambda: self.show_frame(0)))}
         for widget in (self, self.table, *self.views):
             widget.installEventFilter(self)
@@ -227,8 +249,6 @@ class LabelingTab(QWidget):
         from pipeline.formats.markers import read_markers
         from pipeline.formats.recording import read_recording
 
-        from pipeline.errors import FacelabError
-
         if self.model.path is None or not self.take.currentText():
             return
         try:
@@ -239,62 +259,96 @@ class LabelingTab(QWidget):
             self.status.setText(f"This take cannot be labeled: {error}")
             return
         self._colors = marker_colors(self.layout_markers)
-        self.frame.setRange(0, max(recording.n_frames - 1, 0))
+        last = max(recording.n_frames - 1, 0)
+        self.frame.setRange(0, last)
+        self.frame.setSuffix(f" / {last}")
+        self.slider.blockSignals(True)
+        self.slider.setRange(0, last)
+        self.slider.blockSignals(False)
         self.marker.clear()
         self.marker.addItems(list(self.layout_markers.names))
         path = self.labels_file()
         self.labels = store.read_labels(path, names=self.layout_markers.names) if path.is_file() else None
-        self.show_frame(0)
+        if self.labels is not None and not 0 <= self.labels.frame <= last:
+            self.status.setText(f"{path.name} labels frame {self.labels.frame}, which this take "
+                                f"(frames 0…{last}) does not have; showing frame 0")
+            self.labels = None
+        self.shown = None
+        self.show_frame(self.labels.frame if self.labels is not None else 0)
 
     def show_frame(self, frame: int) -> None:
         """Detect and label frame ``frame`` as a job, then show it."""
         if self.model.path is None or not self.take.currentText():
             return
         frame = min(max(int(frame), 0), self.frame.maximum())
-        self.frame.setValue(frame)
+        for widget in (self.frame, self.slider):
+            widget.blockSignals(True)
+            widget.setValue(frame)
+            widget.blockSignals(False)
         self.status.setText(f"Reading frame {frame}…")
         self.context.job(detect_frame, str(self.recording_dir()), frame,
                          title=f"Labeling frame {frame}", on_success=self._detected)
 
     def _detected(self, shown: FrameDetections) -> None:
+        if shown.frame != self.frame.value():               # a frame asked for before the last
+            return
         self.shown = shown
         self.selected_candidate = None
-        if shown.frame == 0 and self.labels is None:       # first visit: keep the automatic labels
+        if self.labels is None:                             # first visit: keep the automatic labels
             self.labels = shown.labels
             self._save()
         self._draw()
 
     # --- drawing --------------------------------------------------------------------------
-    def editable(self) -> bool:
+    def on_labeled_frame(self) -> bool:
+        """The frame shown is the labeled frame (its labels are the saved ones)."""
         return self.shown is not None and self.labels is not None and self.shown.frame == self.labels.frame
+
+    def editable(self) -> bool:
+        """Edits can be made (on any frame: elsewhere the first one relabels that frame)."""
+        return self.shown is not None and self.labels is not None
 
     def current_labels(self) -> store.FrameLabels | None:
         if self.shown is None:
             return None
-        return self.labels if self.editable() else self.shown.labels
+        return self.labels if self.on_labeled_frame() else self.shown.labels
 
     def _draw(self) -> None:
         labels, shown = self.current_labels(), self.shown
         if labels is None:
             return
         colors = [self._colors[m.color] for m in self.layout_markers.markers]
+        selected = self.selected_markers()       # named on the images (all names would overlap)
         for side, view in enumerate(self.views):
             cands = shown.candidates[side]
             xy = np.vstack([cands.xy_px.reshape(-1, 2), labels.px[side]])
             point_colors = [self._colors[c] for c in cands.color] + colors
-            texts = [""] * len(cands) + [f"{n} {labels.confidence[m]:.2f}"
+            texts = [""] * len(cands) + [f"{n} {labels.confidence[m]:.2f}" if m in selected else ""
                                          for m, n in enumerate(labels.names)]
             styles = ["candidate"] * len(cands) + ["manual" if labels.manual[side, m] else "tracked"
                                                    for m in range(len(labels.names))]
             view.set_image(shown.images[side])
             view.set_points(xy, colors=point_colors, labels=texts, styles=styles, draggable=False)
+            view.blockSignals(True)
+            view.set_selected([len(cands) + m for m in selected])
+            view.blockSignals(False)
         self._fill_table(labels)
         seen = labels.labeled
-        note = "" if self.editable() else " — automatic labels only; labels are edited on frame 0"
+        note = "" if self.on_labeled_frame() else (
+            f" automatically — the labels are on frame {self.labels.frame}; an edit here (or "
+            "Ctrl+L) labels this frame instead")
         self.status.setText(f"Frame {shown.frame}: {int(seen[0].sum())} left / {int(seen[1].sum())} "
                             f"right of {len(labels.names)} markers labeled{note}")
-        for key in ("assign", "swap", "absent"):
+        self._show_labeled_frame()
+        for key in ("assign", "swap", "absent", "auto"):
             self.buttons[key].setEnabled(self.editable())
+
+    def _show_labeled_frame(self) -> None:
+        frame = self.labels.frame if self.labels is not None else None
+        self.labeled_note.setText("" if frame is None else f"labeled frame {frame}: tracking starts there")
+        self.buttons["track"].setToolTip("" if frame is None else
+                                         f"Track the take forward and backward from frame {frame}")
+        self.buttons["track"].setEnabled(frame is not None)
 
     def _fill_table(self, labels: store.FrameLabels) -> None:
         selected = self.selected_markers()
@@ -336,12 +390,15 @@ class LabelingTab(QWidget):
         self.point_clicked(camera, index)
 
     def select_markers(self, markers) -> None:
+        self.table.blockSignals(True)
         self.table.clearSelection()
         mode = self.table.selectionMode()
         self.table.setSelectionMode(QAbstractItemView.SelectionMode.MultiSelection)
         for m in markers:
             self.table.selectRow(int(m))
         self.table.setSelectionMode(mode)
+        self.table.blockSignals(False)
+        self._row_selected()
 
     def selected_markers(self) -> list[int]:
         return sorted({index.row() for index in self.table.selectionModel().selectedRows()})
@@ -350,18 +407,33 @@ class LabelingTab(QWidget):
         rows = self.selected_markers()
         if len(rows) == 1:
             self.marker.setCurrentIndex(rows[0])
+        if self.shown is not None:
+            self._draw()
 
     # --- edits ----------------------------------------------------------------------------
-    def push(self, edit: store.LabelEdit) -> None:
-        """Apply ``edit`` to the current take's labels as one undoable step."""
-        self.model.undo_stack.push(LabelCommand(self, self.take.currentText(), edit))
+    def push(self, edit) -> None:
+        """Apply ``edit`` (a ``LabelEdit`` or ``ReplaceLabels``) to the current take's labels as
+        one undoable step. Shown on another frame than the labeled one, a point edit first
+        makes the shown frame the labeled frame (its automatic labels), in the same step."""
+        take, stack = self.take.currentText(), self.model.undo_stack
+        if isinstance(edit, store.LabelEdit) and self.shown is not None and not self.on_labeled_frame():
+            stack.beginMacro(f"{edit.text} (labeling frame {self.shown.frame})")
+            stack.push(LabelCommand(self, take, self._relabel_edit()))
+            stack.push(LabelCommand(self, take, edit))
+            stack.endMacro()
+            return
+        stack.push(LabelCommand(self, take, edit))
 
-    def apply_edit(self, take: str, edit: store.LabelEdit) -> store.LabelEdit:
+    def _relabel_edit(self) -> store.ReplaceLabels:
+        """Make the shown frame the labeled frame, with its automatic labels."""
+        return store.ReplaceLabels(self.shown.labels, f"label frame {self.shown.frame}")
+
+    def apply_edit(self, take: str, edit) -> store.LabelEdit | store.ReplaceLabels:
         """Apply ``edit`` to the labels of ``take``, save them, redraw; return the inverse."""
         if take == self.take.currentText() and self.labels is not None:
             self.labels, inverse = store.apply_edit(self.labels, edit)
             self._save()
-            if self.editable():
+            if self.shown is not None:
                 self._draw()
             return inverse
         path = self.labels_file(take)
@@ -378,7 +450,7 @@ class LabelingTab(QWidget):
             return
         camera, index = self.selected_candidate
         xy = self.shown.candidates[camera].xy_px[index]
-        self.push(store.assign_edit(self.labels, camera, self.marker.currentIndex(), xy))
+        self.push(store.assign_edit(self.current_labels(), camera, self.marker.currentIndex(), xy))
         self.selected_candidate = None
 
     def swap_selected(self) -> None:
@@ -386,38 +458,36 @@ class LabelingTab(QWidget):
         if not self.editable() or len(rows) != 2:
             self.status.setText("Select two markers in the list (Ctrl+click) to swap them.")
             return
-        self.push(store.swap_edit(self.labels, rows[0], rows[1]))
+        self.push(store.swap_edit(self.current_labels(), rows[0], rows[1]))
 
     def mark_absent(self) -> None:
         rows = self.selected_markers() or [self.marker.currentIndex()]
         if not self.editable():
             return
         for m in rows:
-            self.push(store.absent_edit(self.labels, m))
+            self.push(store.absent_edit(self.current_labels(), m))
 
     def auto_label(self) -> None:
-        """Replace the labels by the automatic ones of frame 0 (one undoable step)."""
-        if self.shown is None or self.shown.frame != 0 or self.labels is None:
-            self.show_frame(0)
+        """Make the shown frame the labeled frame with its automatic labels (one undoable step)."""
+        if self.shown is None or self.labels is None:
             return
-        auto = self.shown.labels
-        changes = tuple(store.PointChange(c, m, store.point_xy(auto, c, m), False, float(auto.confidence[m]))
-                        for c in (0, 1) for m in range(len(auto.names)))
-        self.push(store.LabelEdit(changes, "automatic labels"))
+        self.push(store.ReplaceLabels(self.shown.labels, f"automatic labels of frame {self.shown.frame}"))
 
     # --- tracking -------------------------------------------------------------------------
     def track(self):
-        """Track the take from the corrected frame-0 labels, as a job; returns its runner."""
+        """Track the take forward and backward from the labeled frame, as a job; returns its
+        runner."""
         from pipeline.take_tracking import track_take
 
         if self.labels is None:
             self.status.setText("Nothing to track: no labels yet.")
             return None
         labeling = store.to_labeling(self.labels)
-        take = self.take.currentText()
-        self.status.setText(f"Tracking {take}…")
+        take, frame = self.take.currentText(), int(self.labels.frame)
+        self.status.setText(f"Tracking {take} from frame {frame}…")
         return self.context.job(track_take, str(self.recording_dir()), str(self.out_dir()),
-                                labeling=labeling, title=f"Tracking {take}",
+                                labeling=labeling, start_frame=frame,
+                                title=f"Tracking {take} from frame {frame}",
                                 on_success=self._tracked)
 
     def _tracked(self, result) -> None:

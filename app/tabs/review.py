@@ -8,6 +8,8 @@ Keys: ←/→ frame, Home/End first/last frame, N / Shift+N next/previous suspec
 suspect list jumps, M mark missing, I interpolate the gap, S swap the two selected markers from
 this frame on, R re-track forward, Ctrl+Z / Ctrl+Shift+Z undo / redo, Ctrl+E export.
 Corrections act in the active camera (the one last clicked; Tab toggles it).
+Frames come from :class:`pipeline.video_frames.StereoFrames`: exact frame seeks, an LRU cache,
+and the frames around the one shown decoded in the background once it is drawn.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import Qt
+from PySide6.QtCore import Qt, QTimer
 from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QListWidget, QListWidgetItem,
                                QPushButton, QSplitter, QVBoxLayout, QWidget)
@@ -168,7 +170,8 @@ class ReviewTab(QWidget):
             recording = read_recording(editor.base.recording)
             self.calibration = read_calibration(recording.calibration_path)
             self.layout_ = read_markers(recording.markers_path)
-            self.frames = corrections.StereoFrames(recording.left_path, recording.right_path)
+            self.frames = corrections.StereoFrames(recording.left_path, recording.right_path,
+                                                   n_frames=editor.tracks.n_frames)
         except FacelabError as error:
             self.status.setText(str(error))
             self.context.model.undo_stack.clear()
@@ -194,6 +197,12 @@ class ReviewTab(QWidget):
             self.frames.close()
         self.editor, self.frames = None, None
 
+    def shutdown(self) -> None:
+        """Stop the frame prefetcher and release the videos (the window is closing)."""
+        if self.frames is not None:
+            self.frames.close()
+            self.frames = None
+
     @property
     def n_frames(self) -> int:
         return self.editor.tracks.n_frames if self.editor is not None else 0
@@ -210,25 +219,36 @@ class ReviewTab(QWidget):
 
     def show_frame(self, frame: int) -> None:
         """Decode and draw frame ``frame`` (clamped to the take)."""
-        if self.editor is None:
+        if self.editor is None or self.frames is None:
             return
         self.frame = int(np.clip(frame, 0, self.n_frames - 1))
-        left, right = self.frames.get(self.frame)
+        try:
+            left, right = self.frames.get(self.frame)
+        except FacelabError as error:                 # a slot: say so, never raise
+            left = right = None
+            self.status.setText(str(error))
         self.stereo.set_images(left, right)
         self._draw_points()
         self.timeline.set_frame(self.frame)
         self.frame_label.setText(f"frame {self.frame} / {self.n_frames - 1}")
+        QTimer.singleShot(0, self._prefetch)          # once this frame is drawn
+
+    def _prefetch(self) -> None:
+        if self.frames is not None:
+            self.frames.prefetch(self.frame)
 
     def _draw_points(self) -> None:
         t, f = self.tracks, self.frame
         names = np.array(SOURCES)[t.source[:, f]]                      # (2, M)
         xy = t.px[:, f].copy()
-        for cam in (0, 1):                                              # missing: last place
-            for m in np.flatnonzero(~np.isfinite(xy[cam]).all(axis=1)):
-                seen = np.flatnonzero(np.isfinite(t.px[cam, :f + 1, m]).all(axis=1))
-                if seen.size:
-                    xy[cam, m] = t.px[cam, seen[-1], m]
-                names[cam, m] = "missing"
+        missing = ~np.isfinite(xy).all(axis=2)                          # (2, M)
+        if missing.any():                                               # missing: last place
+            seen = np.isfinite(t.px[:, :f + 1]).all(axis=3)             # (2, f + 1, M)
+            last = f - np.argmax(seen[:, ::-1], axis=1)                 # (2, M) last seen frame
+            ever = seen.any(axis=1) & missing
+            cam, m = np.nonzero(ever)
+            xy[cam, m] = t.px[cam, last[cam, m], m]
+            names[missing] = "missing"
         selected = set(self.stereo.selected())
         labels = [n if i in selected else "" for i, n in enumerate(t.names)]
         for view, cam in zip(self.stereo.views, (0, 1)):
