@@ -294,6 +294,9 @@ class MainWindow(QMainWindow):
 
 def run_gui(study: str | None = None, *, argv: list[str] | None = None) -> int:
     """Show the main window (opening ``study`` if given) and run until it closes; exit status."""
+    from widgets.gl_setup import share_gl_contexts
+
+    share_gl_contexts()
     app = QApplication.instance() or QApplication(list(argv) if argv is not None else sys.argv[:1])
     app.setApplicationName("facelab")
     app.setApplicationDisplayName("facelab")

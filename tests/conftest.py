@@ -40,6 +40,9 @@ def pytest_configure(config: pytest.Config) -> None:
         xvfb = None
     has_x = xvfb is not None and xvfb.display is not None and bool(os.environ.get("DISPLAY"))
     os.environ["QT_QPA_PLATFORM"] = "xcb" if has_x else "offscreen"
+    from widgets.gl_setup import share_gl_contexts
+
+    share_gl_contexts()          # before pytest-qt creates the QApplication
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

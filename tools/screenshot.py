@@ -21,6 +21,9 @@ def main() -> int:
     study = Path(sys.argv[1])
     out = Path(sys.argv[2] if len(sys.argv) > 2 else "docs/screenshots")
     out.mkdir(parents=True, exist_ok=True)
+    from widgets.gl_setup import share_gl_contexts
+
+    share_gl_contexts()
     app = QApplication(sys.argv[:1])
     window = MainWindow()
     window.resize(1280, 780)

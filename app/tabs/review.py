@@ -101,6 +101,7 @@ class ReviewTab(QWidget):
         self.stereo.pointDragged.connect(lambda cam, _i, _x, _y: self._set_camera(cam))
         self.stereo.selectionChanged.connect(self._on_selection)
         self.view3d = Markers3DView(self)
+        self.view3d.setMinimumSize(220, 180)
         self.suspect_list = QListWidget(self)
         self.suspect_list.itemActivated.connect(self._on_suspect_activated)
         side = QSplitter(Qt.Orientation.Vertical, self)
