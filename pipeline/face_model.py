@@ -4,7 +4,9 @@ Consumes a mesh (Wavefront OBJ, or PLY in ASCII or binary) and a feature-point f
 TOML (``facelab-fdp/1``, described in docs/mike.md) or Xface's XML ``.fdp`` (MPEG4.md §7.1) —
 and produces a :class:`FaceModel`: neutral vertices in the head frame (FORMATS.md: +x toward the
 face's own left, +y up, +z toward the viewer, mm), triangles, feature point id → vertex index,
-and named vertex regions. :func:`load_mike` loads facelab's own face from resources/mike/
+and named vertex regions. :data:`SKIN_RGB` / :data:`REGION_RGB` and :func:`triangle_colors_rgb` are
+the one definition of the face's display colours (skin, lips, mouth, eyes) that the 3-D view and
+the video export share. :func:`load_mike` loads facelab's own face from resources/mike/
 (built by tools/build_mike.py). The FAPU of a face come from its own feature points
 (:meth:`FaceModel.fapu`, :func:`pipeline.fapu.fapu_from_feature_points`).
 """
@@ -22,6 +24,15 @@ from pipeline.errors import FacelabError
 from pipeline.fapu import FAPU, fapu_from_feature_points
 
 FDP_FORMAT = "facelab-fdp/1"
+#: Display colour of the skin, 8-bit RGB.
+SKIN_RGB = (225, 180, 150)
+#: Display colours of named regions, 8-bit RGB, applied in this order (later ones win) to the
+#: triangles whose three vertices all lie in the region; a region of one vertex (Mike's iris is
+#: the eyeball's front pole) colours the triangles around that vertex.
+REGION_RGB = {"upper_lip": (190, 110, 110), "lower_lip": (190, 110, 110),
+              "mouth_cavity": (90, 30, 40), "left_eyeball": (235, 235, 235),
+              "right_eyeball": (235, 235, 235), "left_iris": (40, 60, 90),
+              "right_iris": (40, 60, 90)}
 MIKE_FOLDER = Path(__file__).resolve().parents[1] / "resources" / "mike"
 
 
@@ -86,6 +97,26 @@ class FaceModel:
         if missing:
             raise FacelabError(f"{purpose} needs feature points this face does not label: "
                                f"{', '.join(missing)}", field=self.name)
+
+
+def triangle_colors_rgb(face: FaceModel) -> np.ndarray:
+    """(F, 3) uint8 RGB display colour of each triangle of ``face``.
+
+    :data:`SKIN_RGB`, except triangles whose three vertices all lie in a region named in
+    :data:`REGION_RGB` (lips, mouth cavity, eyeballs, irises), which take its colour, and the
+    triangles around a one-vertex region (the iris: the eyeball's pole); a face without those
+    regions is all skin.
+    """
+    tri = np.asarray(face.triangles)
+    colors = np.tile(np.array(SKIN_RGB, np.uint8), (len(tri), 1))
+    for name, rgb in REGION_RGB.items():
+        if name in face.regions:
+            index = np.asarray(face.regions[name], dtype=np.int64)
+            member = np.zeros(face.n_vertices, bool)
+            member[index] = True
+            inside = member[tri].any(axis=1) if len(index) == 1 else member[tri].all(axis=1)
+            colors[inside] = rgb
+    return colors
 
 
 # --- meshes --------------------------------------------------------------------------------

@@ -2,10 +2,13 @@
 
 Consumes an utterance's audio (mono samples at a rate) and its duration, and produces the
 playback position in seconds of the utterance at any moment: :class:`PlaybackClock`. While a
-sound device plays, the audio clock drives the position (samples delivered to the device);
-without one a monotonic timer does, and :attr:`PlaybackClock.note` says so, for the GUI to
-show. Speeds 0.25×–1× slow the audio without changing its pitch by :func:`time_stretch`
-(WSOLA: waveform-similarity overlap-add), and a selection can loop.
+sound device plays, the audio clock drives the position: the sample being heard, i.e. the
+samples delivered to the device before its latest request, plus the time since that request,
+less the device's output latency (so the animation matches what is heard, not what was
+buffered, and moves smoothly between the device's blocks); without one a monotonic timer does,
+and :attr:`PlaybackClock.note` says so, for the GUI to show. Speeds 0.25×–1× slow the audio
+without changing its pitch by :func:`time_stretch` (WSOLA: waveform-similarity overlap-add),
+and a selection can loop.
 
 No Qt here: the GUI polls :meth:`PlaybackClock.position_s` from a timer.
 """
@@ -88,8 +91,11 @@ class AudioStream:
     """What :class:`PlaybackClock` needs from an output stream: ``start``, ``stop``, ``close``.
 
     ``open_stream(rate_hz, callback)`` returns one; the device calls ``callback(n) ->
-    (n,) float32`` for the next ``n`` samples.
+    (n,) float32`` for the next ``n`` samples. ``latency`` (optional, s): the time from a
+    callback's return to its first sample being heard (PortAudio's output latency).
     """
+
+    latency: float = 0.0
 
     def start(self) -> None: ...
     def stop(self) -> None: ...
@@ -143,12 +149,16 @@ class PlaybackClock:
         self._stretched: dict[float, np.ndarray] = {}
         self._read_at = 0           # next sample of the stretched audio to deliver
         self._delivered = 0
+        self._last_fill = (0, 0.0, 0)   # (samples delivered before it, time, size) of the
+        self.latency_s = 0.0            # latest device request; the device's output latency
         self.mode = "timer"
         self.note = "" if self.samples is None else TIMER_NOTE
         if self.samples is not None and self._open is not None:
             try:
                 self._stream = self._open(self.rate_hz, self._fill)
                 self.mode, self.note = "audio", ""
+                latency = getattr(self._stream, "latency", 0.0)
+                self.latency_s = float(latency) if isinstance(latency, (int, float)) else 0.0
             except Exception as error:          # no PortAudio, no device: the timer runs
                 self._stream = None
                 self.note = f"{TIMER_NOTE} ({error})"
@@ -159,10 +169,18 @@ class PlaybackClock:
         if not self.playing:
             return self._anchor_pos
         if self.mode == "audio":
-            elapsed = (self._delivered - self._anchor_time) / self.rate_hz * self.speed
+            elapsed = max(self.heard_samples() - self._anchor_time, 0.0) / self.rate_hz \
+                * self.speed
         else:
             elapsed = (self._now() - self._anchor_time) * self.speed
         return self._wrap(self._anchor_pos + elapsed)
+
+    def heard_samples(self) -> float:
+        """Samples of the device's output heard by now: those delivered before its latest
+        request, plus the time since then (at most that request's size), less its latency."""
+        before, at, n = self._last_fill
+        since = min(max(self._now() - at, 0.0) * self.rate_hz, n)
+        return before + since - self.latency_s * self.rate_hz
 
     def _wrap(self, pos: float) -> float:
         if self.loop is not None:
@@ -229,6 +247,7 @@ class PlaybackClock:
 
     # --- audio -------------------------------------------------------------------------------
     def _restart(self) -> None:
+        # audio: the samples delivered from now on are heard latency_s after their request
         self._anchor_time = self._delivered if self.mode == "audio" else self._now()
         self._read_at = int(round(self._anchor_pos / self.speed * self.rate_hz))
 
@@ -246,7 +265,9 @@ class PlaybackClock:
     def _fill(self, n: int) -> np.ndarray:
         """The next ``n`` samples for the device (silence when paused or past the end)."""
         out = np.zeros(n, dtype=np.float32)
+        self._last_fill = (self._delivered, self._now(), n)
         if not self.playing or self.samples is None:
+            self._delivered += n
             return out
         audio = self.stretched()
         done = 0

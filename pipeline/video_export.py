@@ -5,7 +5,8 @@ synthesized result (``.c3d`` in a model's layout, or a ``.fap`` file), an audio 
 trained model, or Turkish text (spoken by the built-in voice, :mod:`pipeline.demo.voice`), and
 produces a :class:`FaceAnimation`: one or two FAP tracks (measured / synthesized) with the
 audio. :func:`face_vertices` decodes a track on a face (:class:`pipeline.fap_decoder.FapDecoder`)
-with an exaggeration factor; :func:`render_frame` rasterises the face with numpy and OpenCV
+with an exaggeration factor; :func:`frames_between` interpolates decoded frames at a
+playback clock's time; :func:`render_frame` rasterises the face with numpy and OpenCV
 (orthographic, flat Lambert shading, painter's order; front or profile view);
 :func:`export_video` writes an H.264 MP4 with an AAC audio track through the ffmpeg binary of
 ``imageio-ffmpeg``.
@@ -25,11 +26,6 @@ from pipeline.errors import FacelabError, check_cancel
 from pipeline.fapu import FapSequence
 
 VIEWS = ("front", "profile", "side-by-side")
-SKIN_BGR = (150, 180, 225)
-REGION_BGR = {"upper_lip": (110, 110, 190), "lower_lip": (110, 110, 190),
-              "mouth_cavity": (40, 30, 90), "left_eyeball": (235, 235, 235),
-              "right_eyeball": (235, 235, 235), "left_iris": (90, 60, 40),
-              "right_iris": (90, 60, 40)}
 
 
 @dataclass(frozen=True)
@@ -199,17 +195,55 @@ def frame_at(seq: FapSequence, time_s: float) -> int:
     return int(np.clip(round(float(time_s) * seq.fps), 0, max(seq.n_frames - 1, 0)))
 
 
+def frames_between(frames: np.ndarray, fps: float, time_s: float,
+                   out: np.ndarray | None = None) -> np.ndarray:
+    """``frames`` at ``time_s``, linearly interpolated between the two frames around it.
+
+    For playback at a display rate other than the FAP rate: the face shown at the clock's time
+    instead of the nearest frame's (which is up to half a frame, 20 ms at 25 fps, off).
+
+    Parameters
+    ----------
+    frames : (T, ...) float, frame k at k / fps seconds (vertex displacements, (T, V, 3) mm).
+    fps : frame rate, Hz.
+    time_s : time, s; clipped to [0, (T - 1) / fps].
+    out : optional (...) array to write the result into (no allocation per call).
+
+    Returns
+    -------
+    (...) float: ``(1 - w) · frames[k] + w · frames[k + 1]`` with ``k + w = time_s · fps``.
+    """
+    last = len(frames) - 1
+    x = min(max(float(time_s) * float(fps), 0.0), float(max(last, 0)))
+    k = min(int(x), max(last - 1, 0))
+    w = x - k if last > 0 else 0.0
+    if out is None:
+        out = np.empty(frames.shape[1:], dtype=float)
+    if w == 0.0:
+        out[...] = frames[k]
+    else:
+        np.multiply(frames[k], 1.0 - w, out=out)
+        out += w * frames[k + 1]
+    return out
+
+
 # --- rendering -----------------------------------------------------------------------------
 def _colors(face) -> np.ndarray:
-    tri = np.asarray(face.triangles)
-    colors = np.tile(np.array(SKIN_BGR, float), (len(tri), 1))
-    for name in ("upper_lip", "lower_lip", "mouth_cavity", "left_eyeball", "right_eyeball",
-                 "left_iris", "right_iris"):
-        if name in face.regions:
-            member = np.zeros(face.n_vertices, bool)
-            member[np.asarray(face.regions[name])] = True
-            colors[member[tri].all(axis=1)] = REGION_BGR[name]
-    return colors
+    """(F, 3) float BGR triangle colours: :func:`pipeline.face_model.triangle_colors_rgb`."""
+    from pipeline.face_model import triangle_colors_rgb
+    return triangle_colors_rgb(face)[:, ::-1].astype(float)
+
+
+def _camera(face, view: str, size: tuple[int, int], scale: float | None, ss: int):
+    """(image-x axis, sign, pixels per mm, centre mm, to-viewer unit vector) of a view."""
+    neutral = np.asarray(face.vertices_mm)
+    axis, sign = (0, 1.0) if view == "front" else (2, -1.0)
+    span = max(np.ptp(neutral[:, axis]), np.ptp(neutral[:, 1])) * 1.1
+    k = (scale or min(size) / span) * ss
+    centre = (neutral.max(0) + neutral.min(0)) / 2
+    to_viewer = np.zeros(3)
+    to_viewer[2 if view == "front" else 0] = 1.0
+    return axis, sign, k, centre, to_viewer
 
 
 def render_frame(vertices_mm: np.ndarray, face, *, view: str = "front",
@@ -219,42 +253,37 @@ def render_frame(vertices_mm: np.ndarray, face, *, view: str = "front",
 
     Orthographic camera looking at the face (``front``: from +z; ``profile``: from the face's
     own left, +x), flat Lambert shading with a light from the viewer and above, triangles
-    drawn far to near, 2× supersampled. ``scale`` is pixels per mm (default: fit Mike's
-    neutral head).
+    drawn far to near (painter's algorithm, back faces culled), 2×
+    supersampled and area-averaged down. ``colors`` is (F, 3) BGR per triangle (default the
+    face's display colours, :func:`pipeline.face_model.triangle_colors_rgb`); ``scale`` is
+    pixels per mm (default: fit the face's neutral head).
     """
     if view not in ("front", "profile"):
         raise FacelabError(f"view is {view!r}; expected 'front' or 'profile'", field="view")
     w, h = size
-    v = np.asarray(vertices_mm, dtype=float)
-    neutral = np.asarray(face.vertices_mm)
-    axes = (0, 2) if view == "front" else (2, 0)       # (image x, depth)
-    sign = (1.0, 1.0) if view == "front" else (-1.0, 1.0)
     ss = 2
-    span = max(np.ptp(neutral[:, axes[0]]), np.ptp(neutral[:, 1])) * 1.1
-    k = (scale or min(w, h) / span) * ss
-    centre = (neutral.max(0) + neutral.min(0)) / 2
-    u = (sign[0] * (v[:, axes[0]] - centre[axes[0]]) * k + w * ss / 2)
-    r = (-(v[:, 1] - centre[1]) * k + h * ss / 2)
-    depth = sign[1] * v[:, axes[1]] if view == "front" else v[:, 0]
+    v = np.asarray(vertices_mm, dtype=float)
+    axis, sign, k, centre, to_viewer = _camera(face, view, size, scale, ss)
     tri = np.asarray(face.triangles)
     p = v[tri]
     normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    to_viewer = np.zeros(3)
-    to_viewer[2 if view == "front" else 0] = 1.0
     light = to_viewer * 0.85 + np.array([0.0, 0.45, 0.0])
     light /= np.linalg.norm(light)
-    facing = normal @ to_viewer
     shade = 0.25 + 0.75 * np.abs(normal @ light)
-    colors = _colors(face) if colors is None else colors
+    colors = _colors(face) if colors is None else np.asarray(colors, dtype=float)
+    depth = p[:, :, 2 if view == "front" else 0].mean(axis=1)
+    keep = normal @ to_viewer >= -0.05     # back faces: hidden, or behind the open back
+    order = np.flatnonzero(keep)[np.argsort(depth[keep], kind="stable")]
+    # fixed point with 3 fractional bits (cv2 shift) in the supersampled image
+    u = sign * (v[:, axis] - centre[axis]) * k + w * ss / 2
+    r = -(v[:, 1] - centre[1]) * k + h * ss / 2
+    corners = np.round(np.stack([u, r], axis=1) * 8).astype(np.int32)[tri[order]]
+    shaded = np.clip(colors[order] * shade[order, None], 0, 255).tolist()
     image = np.full((h * ss, w * ss, 3), 40, np.uint8)
-    points = np.round(np.stack([u, r], axis=1) * 16).astype(np.int32)
-    order = np.argsort(depth[tri].mean(axis=1))
-    for f in order:
-        if facing[f] < -0.05 and view == "front":
-            continue
-        color = tuple(float(c) for c in np.clip(colors[f] * shade[f], 0, 255))
-        cv2.fillConvexPoly(image, points[tri[f]], color, lineType=cv2.LINE_AA, shift=4)
+    fill = cv2.fillConvexPoly
+    for polygon, color in zip(corners, shaded):
+        fill(image, polygon, color, cv2.LINE_8, 3)
     return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA)
 
 
@@ -281,15 +310,91 @@ def ffmpeg_exe() -> str:
     return imageio_ffmpeg.get_ffmpeg_exe()
 
 
+#: x264 settings of the export: constant quality (CRF 20) with a fast preset. Measured on
+#: 1920×480 side-by-side frames on 2 busy cores: ``superfast`` encodes 102 frames/s,
+#: ``veryfast`` 57 and the default ``medium`` about 20; superfast files are about 3× larger
+#: than veryfast's, still only about 1.3 Mbit/s.
+X264_PARAMS = ("-preset", "superfast", "-crf", "20")
+
+
+class _Encoder:
+    """Frames to the ffmpeg binary (H.264 + the audio as AAC) from a worker thread.
+
+    :meth:`put` queues a (H, W, 3) uint8 BGR frame and returns at once unless ``depth`` frames
+    wait; the thread writes them to ffmpeg's stdin (the write releases the GIL), so rendering
+    and encoding overlap. :meth:`finish` waits for ffmpeg and raises a :class:`FacelabError`
+    with its message if it failed; ``abort=True`` stops it instead.
+    """
+
+    def __init__(self, target: Path, frame_size: tuple[int, int], *, fps: float,
+                 audio_path: str | None, log_path: Path, depth: int = 8) -> None:
+        import queue
+        import subprocess
+        import threading
+
+        width, height = frame_size
+        command = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y",
+                   "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{width}x{height}",
+                   "-r", f"{fps:.6g}", "-i", "-"]
+        if audio_path:
+            command += ["-i", audio_path, "-map", "0:v:0", "-map", "1:a:0", "-c:a", "aac"]
+        command += ["-c:v", "libx264", *X264_PARAMS, "-pix_fmt", "yuv420p", str(target)]
+        self.log_path = log_path
+        self.log = open(log_path, "wb")
+        self.process = subprocess.Popen(command, stdin=subprocess.PIPE,
+                                        stdout=subprocess.DEVNULL, stderr=self.log)
+        self.queue: queue.Queue = queue.Queue(maxsize=depth)
+        self.failed = False
+        self.thread = threading.Thread(target=self._run, name="facelab-video-encoder",
+                                       daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while (frame := self.queue.get()) is not None:
+            if not self.failed:
+                try:
+                    self.process.stdin.write(memoryview(np.ascontiguousarray(frame)))
+                except (BrokenPipeError, OSError):
+                    self.failed = True         # ffmpeg quit: finish() reports why
+
+    def put(self, frame: np.ndarray) -> None:
+        if self.failed:
+            self.finish()
+        self.queue.put(frame)
+
+    def finish(self, *, abort: bool = False) -> None:
+        if self.thread.is_alive():
+            if abort:
+                self.failed = True
+            self.queue.put(None)
+            self.thread.join()
+        try:
+            self.process.stdin.close()
+        except OSError:
+            self.failed = True
+        if abort:
+            self.process.kill()
+        code = self.process.wait()
+        self.log.close()
+        if code != 0 and not abort:
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+            raise FacelabError(f"ffmpeg failed while encoding (exit {code}): "
+                               f"{lines[0] if lines else 'no message'}")
+
+
 def export_video(animation: FaceAnimation, out_path: str | PathLike, *, face=None,
                  view: str = "front", exaggeration: float = 1.0, fps: float | None = None,
                  size: tuple[int, int] = (480, 480), progress=None, cancel=None) -> Path:
     """Render every frame of ``animation`` on ``face`` (default Mike) and write an MP4.
 
+    Frames are rendered on the calling thread (:func:`render_view`) while a worker thread
+    feeds them to the ffmpeg binary of imageio-ffmpeg (H.264, :data:`X264_PARAMS`, 4:2:0; the
+    audio as AAC).
+
     Parameters
     ----------
     animation : the tracks (all drawn side by side) and the audio (muxed as AAC).
-    out_path : the ``.mp4`` to write (atomically).
+    out_path : the ``.mp4`` to write (atomically; nothing is left on error or cancel).
     view : ``front``, ``profile`` or ``side-by-side``.
     exaggeration : scales the displacements from the neutral face.
     fps : video frame rate, Hz; default the first track's.
@@ -299,7 +404,6 @@ def export_video(animation: FaceAnimation, out_path: str | PathLike, *, face=Non
     -------
     The written path.
     """
-    import imageio_ffmpeg
     import soundfile
 
     from pipeline.face_model import load_mike
@@ -324,21 +428,22 @@ def export_video(animation: FaceAnimation, out_path: str | PathLike, *, face=Non
         if animation.samples is not None and len(animation.samples):
             wav = str(Path(tmp) / "audio.wav")
             soundfile.write(wav, np.clip(animation.samples, -1, 1), animation.rate_hz)
-        frame = None
-        for i in range(n):
-            check_cancel(cancel)
-            t = i / fps
-            frame = render_view({k: v[frame_at(animation.tracks[k], t)] for k, v in verts.items()},
-                                face, view=view, size=size, colors=colors)
-            if i == 0:
-                writer = imageio_ffmpeg.write_frames(
-                    str(target), (frame.shape[1], frame.shape[0]), fps=fps, codec="libx264",
-                    pix_fmt_in="rgb24", pix_fmt_out="yuv420p", macro_block_size=1,
-                    audio_path=wav, audio_codec="aac" if wav else None,
-                    ffmpeg_log_level="error")
-                writer.send(None)
-            writer.send(np.ascontiguousarray(frame[:, :, ::-1]))
-            if progress is not None and (i % 10 == 0 or i == n - 1):
-                progress((i + 1) / n, f"frame {i + 1}/{n}")
-        writer.close()
+        encoder, finished = None, False
+        try:
+            for i in range(n):
+                check_cancel(cancel)
+                t = i / fps
+                frame = render_view({k: v[frame_at(animation.tracks[k], t)]
+                                     for k, v in verts.items()}, face, view=view, size=size,
+                                    colors=colors)
+                if encoder is None:
+                    encoder = _Encoder(target, (frame.shape[1], frame.shape[0]), fps=fps,
+                                       audio_path=wav, log_path=Path(tmp) / "ffmpeg.log")
+                encoder.put(frame)
+                if progress is not None and (i % 10 == 0 or i == n - 1):
+                    progress((i + 1) / n, f"frame {i + 1}/{n}")
+            finished = True
+        finally:
+            if encoder is not None:
+                encoder.finish(abort=not finished)
     return out

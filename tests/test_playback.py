@@ -111,10 +111,11 @@ def test_no_sound_device_falls_back_to_the_timer_with_a_note():
 
 
 class FakeStream:
-    """Pulls blocks from the clock's callback like a sound device."""
+    """Pulls blocks from the clock's callback like a sound device, with an output latency."""
 
-    def __init__(self, rate, callback):
+    def __init__(self, rate, callback, latency=0.0):
         self.callback, self.played, self.running = callback, [], False
+        self.latency = latency
 
     def start(self):
         self.running = True
@@ -129,18 +130,67 @@ class FakeStream:
         self.played.append(self.callback(n))
 
 
-def test_audio_clock_follows_samples_delivered_and_plays_stretched_audio():
+def audio_clock(x, *, latency=0.0, now=None):
+    streams = []
+
+    def opener(rate, callback):
+        streams.append(FakeStream(rate, callback, latency))
+        return streams[-1]
+
+    clock = PlaybackClock(duration_s=len(x) / RATE, samples=x, rate_hz=RATE, open_stream=opener,
+                          now=now or FakeTime())
+    return clock, streams
+
+
+def test_audio_clock_follows_samples_heard_and_plays_stretched_audio():
     t = np.arange(RATE) / RATE
     x = 0.5 * np.sin(2 * np.pi * 200 * t)
-    streams = []
-    clock = PlaybackClock(duration_s=1.0, samples=x, rate_hz=RATE,
-                          open_stream=lambda r, cb: streams.append(FakeStream(r, cb)) or streams[-1])
+    now = FakeTime()
+    clock, streams = audio_clock(x, now=now)
     assert clock.mode == "audio" and clock.note == ""
     clock.set_speed(0.5)
     clock.play()
-    for _ in range(10):
+    for _ in range(10):                     # a device asks for a block as the last one ends
         streams[0].pull(1024)
+        now.t += 1024 / RATE
     assert clock.position_s() == pytest.approx(10 * 1024 / RATE * 0.5)
     played = np.concatenate(streams[0].played)
     np.testing.assert_allclose(played, clock.stretched()[:len(played)], atol=1e-6)
     assert abs(f0_autocorrelation(played[2048:], RATE) / 200 - 1) < 0.02
+
+
+def test_audio_clock_moves_smoothly_within_a_block_and_lags_by_the_latency():
+    x = np.zeros(RATE)
+    now = FakeTime()
+    latency = 0.05
+    clock, streams = audio_clock(x, latency=latency, now=now)
+    clock.play()
+    block = 2048                            # 93 ms: much longer than a display frame
+    positions = []
+    for _ in range(6):
+        streams[0].pull(block)
+        for _ in range(4):
+            positions.append((now.t, clock.position_s()))
+            now.t += block / RATE / 4
+    times, pos = np.array(positions).T
+    # heard = delivered before the last request + time since, less the latency (clipped at 0)
+    expected = np.clip(times - times[0] - latency, 0, None)
+    np.testing.assert_allclose(pos, expected, atol=1e-9)
+    # the device stalls: the clock waits at the end of what it was given, less the latency
+    now.t += 1.0
+    assert clock.position_s() == pytest.approx(6 * block / RATE - latency)
+
+
+def test_audio_clock_seek_holds_until_the_new_samples_are_heard():
+    now = FakeTime()
+    clock, streams = audio_clock(np.zeros(2 * RATE), latency=0.02, now=now)
+    clock.play()
+    streams[0].pull(512)
+    now.t += 512 / RATE
+    clock.seek(1.0)
+    assert clock.position_s() == pytest.approx(1.0)
+    streams[0].pull(512)                     # the first samples from 1.0 s …
+    now.t += 0.01                            # … are not heard before the latency
+    assert clock.position_s() == pytest.approx(1.0)
+    now.t += 0.012                           # 22 ms after the request: 2 ms heard
+    assert clock.position_s() == pytest.approx(1.0 + 0.002)
