@@ -32,13 +32,15 @@ from app.tabs import TabContext
 from app.tabs.face_live import LiveMode
 from pipeline.playback import PlaybackClock
 from pipeline.video_export import (FaceAnimation, animation_from_audio, animation_from_result,
-                                   animation_from_take, export_video, face_vertices, frame_at)
+                                   animation_from_take, export_video, face_vertices,
+                                   frames_between)
 
 log = logging.getLogger(__name__)
 
 SPEEDS = (1.0, 0.75, 0.5, 0.25)
 SCRUB_STEPS_PER_S = 100
-TICK_MS = 30
+#: The display tick: faster than the 25 fps FAP rate, so the face follows the clock closely.
+TICK_MS = 20
 MODES = ("Open file", "Type text", "Live microphone")
 
 
@@ -70,6 +72,7 @@ class FaceTab(QWidget):
         self.live.view.hide()
         self.timer = QTimer(self)
         self.timer.setInterval(TICK_MS)
+        self.timer.setTimerType(Qt.TimerType.PreciseTimer)
         self.timer.timeout.connect(self.tick)
         context.model.studyOpened.connect(self._forget_model)
         context.model.studyClosed.connect(self._forget_model)
@@ -312,7 +315,7 @@ class FaceTab(QWidget):
         """(V, 3) vertices of track ``label`` at ``time_s``, with the exaggeration, mm."""
         seq = self.animation.tracks[label]
         return self.decoder.neutral_mm + self.exaggeration * \
-            self.displacements[label][frame_at(seq, time_s)]
+            frames_between(self.displacements[label], seq.fps, time_s)
 
     def show_time(self, time_s: float) -> None:
         for label, view in self.views.items():
@@ -325,7 +328,10 @@ class FaceTab(QWidget):
     def tick(self) -> None:
         if self.clock is None:
             return
-        self.show_time(self.clock.position_s())
+        # Show the face for the moment the frame reaches the screen: the clock's position plus
+        # the views' measured render-and-swap time.
+        ahead_s = sum(v.render_latency_s for v in self.views.values()) if self.clock.playing else 0.0
+        self.show_time(min(self.clock.position_s() + ahead_s, self.clock.duration_s))
         if not self.clock.playing:
             self.timer.stop()
             self.play_button.setText("Play")
