@@ -4,12 +4,10 @@ video export >= 2x real time).
 
 Playback: a fresh Python starts its own Xvfb (PyVirtualDisplay), opens a
 :class:`widgets.face_view.FaceView` whose 3-D view is 640x480 on the ``xcb`` platform (Mesa's
-software OpenGL), and plays a 60 s animation (``--quick``: 10 s) in two loops. ``tab``: what the
-Face tab does today — a 30 ms coarse ``QTimer`` reads
-:meth:`pipeline.playback.PlaybackClock.position_s` and shows the nearest FAP frame (25 fps, so
-at most 25 distinct frames/s and up to 20 ms of rounding). ``interpolated``: the loop proposed
-for the tab — a 20 ms precise timer shows the face at the clock's position plus the view's
-:attr:`~widgets.face_view.FaceView.render_latency_s`, interpolated between FAP frames
+software OpenGL), and plays a 60 s animation (``--quick``: 10 s) in the Face tab's loop
+(``interpolated``; the older nearest-frame loop, ``tab``, a 30 ms coarse timer showing the
+nearest 25 fps FAP frame, is kept in the child for comparison): a 20 ms precise timer shows
+the face at the clock's position plus the view's :attr:`~widgets.face_view.FaceView.render_latency_s`, interpolated between FAP frames
 (:func:`pipeline.video_export.frames_between`). Two clocks: the timer clock (this machine has
 no sound card) and the audio clock fed by a simulated sound device, a thread that pulls
 512-sample blocks from the clock's callback at the real sample rate and plays each one block
@@ -228,7 +226,7 @@ def _uptime() -> str:
 def run(quick: bool) -> list[Row]:
     seconds = 10.0 if quick else 60.0
     rows = []
-    for loop in ("tab", "interpolated"):
+    for loop in ("interpolated",):          # the Face tab's loop (app/tabs/face.py tick)
         load = _uptime()
         result = _child(_PLAYBACK, seconds, loop)
         for mode, r in result.items():

@@ -27,19 +27,12 @@ samples back in batches, so a take is never held in memory. Tracking may start a
 frame k: forward from k to the end, then backward from k to 0, the frames before k decoded in
 chunks after a seek that is checked against a checksum of every frame taken on the forward
 reading (a codec whose seek is not frame-exact falls back to reading from the start).
+The decoding, the worker process and the collector of the two cameras' samples are in
+:mod:`pipeline.tracking_streams`.
 """
 from __future__ import annotations
 
 import itertools
-import os
-import pickle
-import queue
-import subprocess
-import sys
-import tempfile
-import threading
-import traceback
-import zlib
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -49,8 +42,8 @@ import numpy as np
 
 from pipeline.errors import CancelledError, FacelabError, check_cancel
 from pipeline.formats.markers import ColorClass, MarkerLayout
-
-_END = object()
+from pipeline.tracking_streams import (_Collector, _FrameReader, _backward_frames, _forward_frames,
+                                       _open_video, _pack, _track_in_parallel)
 
 
 @dataclass(frozen=True)
@@ -583,129 +576,13 @@ class _CameraTracker:
             self.lost[m] = False
 
 
-# ------------------------------------------------------------------------------ decoding
+# ------------------------------------------------------------------------------ one camera, whole take
 
 #: Frames read per seek when a take is tracked backward from a labelled frame (bounds memory).
 BACKWARD_CHUNK_FRAMES = 32
 #: Samples sent together from a camera's tracker to the collector.
 _BATCH = 16
 
-
-def _open_video(path: Path) -> cv2.VideoCapture:
-    capture = cv2.VideoCapture(str(path))
-    if not capture.isOpened():
-        capture.release()
-        raise FacelabError("cannot be opened by OpenCV as a video", path=path)
-    return capture
-
-
-def _fingerprint(frame: np.ndarray) -> int:
-    """A checksum of a sparse pixel grid: tells whether a seek landed on the right frame."""
-    return zlib.crc32(np.ascontiguousarray(frame[::7, ::9]).data)
-
-
-def _forward_frames(path: Path, start: int, fingerprints: list):
-    """Frames ``start``, ``start + 1``, … to the end; the fingerprints of the skipped ones."""
-    capture = _open_video(path)
-    try:
-        while True:
-            ok, frame = capture.read()
-            if not ok:
-                return
-            if len(fingerprints) < start:
-                fingerprints.append(_fingerprint(frame))
-            else:
-                yield frame
-    finally:
-        capture.release()
-
-
-def _backward_frames(path: Path, last: int, fingerprints: list, chunk: int):
-    """Frames ``last``, ``last − 1``, … 0, decoded ``chunk`` at a time after a seek.
-
-    Every frame is checked against the fingerprint of the forward reading; where a seek is
-    not frame-exact (some codecs), the chunk is read again from the start of the video.
-    """
-    capture = _open_video(path)
-    exact_seek = True
-    try:
-        end = last
-        while end >= 0:
-            begin = max(end - chunk + 1, 0)
-            frames = _read_range(capture, path, begin, end, fingerprints, exact_seek)
-            if frames is None and exact_seek:
-                exact_seek = False
-                frames = _read_range(capture, path, begin, end, fingerprints, exact_seek)
-            if frames is None:
-                raise FacelabError(f"frames {begin}–{end} decode differently when read again",
-                                   path=path)
-            yield from reversed(frames)
-            end = begin - 1
-    finally:
-        capture.release()
-
-
-def _read_range(capture, path: Path, begin: int, end: int, fingerprints, seek: bool):
-    if seek:
-        capture.set(cv2.CAP_PROP_POS_FRAMES, begin)
-    else:
-        capture.open(str(path))
-        for _ in range(begin):
-            capture.grab()
-    frames = []
-    for k in range(begin, end + 1):
-        ok, frame = capture.read()
-        if not ok or _fingerprint(frame) != fingerprints[k]:
-            return None
-        frames.append(frame)
-    return frames
-
-
-class _FrameReader(threading.Thread):
-    """Runs a frame generator into a bounded queue (frames, then ``_END`` or the exception)."""
-
-    def __init__(self, frames, size: int, name: str) -> None:
-        super().__init__(daemon=True, name=f"decode {name}")
-        self.source = frames
-        self.frames: queue.Queue = queue.Queue(maxsize=size)
-        self.stop = threading.Event()
-
-    def _put(self, item) -> bool:
-        while not self.stop.is_set():
-            try:
-                self.frames.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def run(self) -> None:
-        try:
-            for frame in self.source:
-                if not self._put(frame):
-                    break
-            else:
-                self._put(_END)
-        except Exception as error:  # handed to the consumer, which raises it
-            self._put(error)
-        finally:
-            self.source.close()
-
-    def __iter__(self):
-        while True:
-            item = self.frames.get()
-            if item is _END:
-                return
-            if isinstance(item, Exception):
-                raise item
-            yield item
-
-    def close(self) -> None:
-        self.stop.set()
-        self.join(timeout=5.0)
-
-
-# ------------------------------------------------------------------------------ one camera, whole take
 
 @dataclass(frozen=True)
 class _CameraJob:
@@ -774,110 +651,7 @@ def _track_camera(job: _CameraJob, emit, cancel) -> int:
     return k + count
 
 
-def _camera_worker_main() -> None:
-    """Entry of the worker process: a pickled :class:`_CameraJob` on stdin; pickled messages
-    (``("batch", packed)``, ``("done", n)``, ``("error", message, path, field)``,
-    ``("crash", traceback)``, ``("cancelled",)``) on stdout. Closing stdin cancels it."""
-    out = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)                                   # stray prints cannot corrupt the stream
-    job = pickle.load(sys.stdin.buffer)
-    stop = threading.Event()
-
-    def watch() -> None:                            # the parent closed our stdin: stop
-        while os.read(0, 4096):
-            pass
-        stop.set()
-
-    threading.Thread(target=watch, daemon=True).start()
-
-    def send(message) -> None:
-        pickle.dump(message, out, protocol=pickle.HIGHEST_PROTOCOL)
-        out.flush()
-
-    try:
-        send(("done", _track_camera(job, lambda *batch: send(("batch", _pack(*batch))),
-                                    stop.is_set)))
-    except CancelledError:
-        send(("cancelled",))
-    except FacelabError as error:
-        send(("error", error.message, error.path, error.field))
-    except Exception:  # a bug: its traceback is shown by the parent
-        send(("crash", traceback.format_exc()))
-    finally:
-        out.close()
-
-
-def _pack(first: int, direction: int, samples) -> tuple:
-    frames = first + direction * np.arange(len(samples))
-    return (frames, *(np.array(column) for column in zip(*samples)))
-
-
 # ------------------------------------------------------------------------------ both cameras
-
-class _Collector:
-    """Gathers both cameras' batches (one camera may run in a worker process)."""
-
-    def __init__(self, expected: int, progress, connection=None) -> None:
-        self.batches: tuple[list, list] = ([], [])
-        self.done = [0, 0]
-        self.counts: list[int | None] = [None, None]
-        self.expected = max(expected, 1)
-        self.progress = progress
-        self.reported = 0.0
-        self.connection = connection
-
-    def add(self, camera: int, packed: tuple) -> None:
-        self.batches[camera].append(packed)
-        self.done[camera] += len(packed[0])
-        if self.progress is not None:
-            fraction = min(sum(self.done) / (2 * self.expected), 0.99)
-            if fraction >= self.reported + 0.01:
-                self.reported = fraction
-                self.progress(fraction, f"frame {min(self.done)}")
-
-    def poll(self, timeout: float = 0.0) -> None:
-        """Take what the worker sent (waiting up to ``timeout`` s); raise its errors."""
-        while self.connection is not None:
-            message = self.connection.poll(timeout)
-            timeout = 0.0
-            if message is _END:
-                return
-            if message is None:
-                if self.counts[1] is not None:       # the worker ended after its results
-                    self.connection = None
-                    return
-                raise self.connection.died()
-            kind = message[0]
-            if kind == "batch":
-                self.add(1, message[1])
-            elif kind == "done":
-                self.counts[1] = message[1]
-            elif kind == "error":
-                raise FacelabError(message[1], path=message[2], field=message[3])
-            elif kind == "crash":
-                raise RuntimeError(f"the tracking worker failed:\n{message[1]}")
-            elif kind == "cancelled":
-                raise CancelledError("cancelled")
-
-    def result(self, names, paths) -> TrackResult:
-        n0, n1 = self.counts
-        if n0 != n1:
-            short = int(n1 < n0)
-            raise FacelabError(f"has {self.counts[short]} frames, but {paths[1 - short].name} has "
-                               f"{self.counts[1 - short]} (left and right must have the same "
-                               f"number of frames)", path=paths[short])
-        out = []
-        for camera in range(2):
-            m = len(names)
-            pos, score = np.full((n0, m, 2), np.nan), np.full((n0, m), np.nan)
-            lost = np.ones((n0, m), dtype=bool)
-            for frames, p, s, lo in self.batches[camera]:
-                pos[frames], score[frames], lost[frames] = p, s, lo
-            out.append((pos, score, lost))
-        (lp, ls, ll), (rp, rs, rl) = out
-        return TrackResult(names=names, left_px=lp, right_px=rp, score_left=ls,
-                           score_right=rs, lost_left=ll, lost_right=rl)
-
 
 def _check_inputs(initial_left_px, initial_right_px, layout: MarkerLayout):
     m = len(layout.markers)
@@ -962,87 +736,16 @@ def track_recording(left_video: str | PathLike, right_video: str | PathLike,
     jobs = [_CameraJob(path, init, class_index, lut_list, params, refine, int(start_frame))
             for path, init in zip(paths, (left0, right0))]
     work = expected + int(start_frame)
-    if not parallel:
-        collector = _Collector(work, progress)
+    collector = _Collector(work, progress)
+    if parallel:
+        _track_in_parallel(_track_camera, jobs, collector, cancel)
+    else:
         for camera, job in enumerate(jobs):
             collector.counts[camera] = _track_camera(
                 job, lambda *batch, c=camera: collector.add(c, _pack(*batch)), cancel)
-        return collector.result(layout.names, paths)
-    return _track_in_parallel(jobs, _Collector(work, progress), layout.names, paths, cancel)
-
-
-class _Worker:
-    """The right camera's tracking in a fresh Python process (not forked: the caller may have
-    threads, e.g. the GUI), its messages read by a thread into a queue."""
-
-    def __init__(self, job: _CameraJob) -> None:
-        root = str(Path(__file__).resolve().parents[1])
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
-        self.stderr = tempfile.TemporaryFile()
-        self.process = subprocess.Popen(
-            [sys.executable, "-c", "from pipeline.tracking import _camera_worker_main as m; m()"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr, env=env)
-        self.messages: queue.Queue = queue.Queue()
-        pickle.dump(job, self.process.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-        self.process.stdin.flush()
-        self.reader = threading.Thread(target=self._read, daemon=True, name="tracking worker")
-        self.reader.start()
-
-    def _read(self) -> None:
-        try:
-            while True:
-                self.messages.put(pickle.load(self.process.stdout))
-        except (EOFError, OSError, pickle.UnpicklingError):
-            self.messages.put(None)
-
-    def poll(self, timeout: float):
-        """The next message, None when the worker ended, or _END when there is none yet."""
-        try:
-            return self.messages.get(timeout=timeout) if timeout > 0 else \
-                self.messages.get_nowait()
-        except queue.Empty:
-            return _END
-
-    def died(self) -> RuntimeError:
-        self.process.wait(timeout=5.0)
-        self.stderr.seek(0)
-        tail = self.stderr.read()[-3000:].decode(errors="replace")
-        return RuntimeError(f"the tracking worker ended (exit code {self.process.returncode}) "
-                            f"without its results:\n{tail}")
-
-    def close(self) -> None:
-        try:
-            self.process.stdin.close()               # asks the worker to stop
-        except OSError:
-            pass
-        try:
-            self.process.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
-        self.reader.join(timeout=5.0)
-        self.process.stdout.close()
-        self.stderr.close()
-
-
-def _track_in_parallel(jobs, collector: _Collector, names, paths, cancel) -> TrackResult:
-    """Left camera here, right camera in a worker process, results streamed back."""
-    worker = _Worker(jobs[1])
-    collector.connection = worker
-
-    def emit(*batch):
-        collector.add(0, _pack(*batch))
-        collector.poll()
-
-    try:
-        collector.counts[0] = _track_camera(jobs[0], emit, cancel)
-        while collector.counts[1] is None:
-            check_cancel(cancel)
-            collector.poll(timeout=0.1)
-    finally:
-        worker.close()
-    return collector.result(names, paths)
+    (lp, ls, ll), (rp, rs, rl) = collector.result(len(layout.names), paths)
+    return TrackResult(names=layout.names, left_px=lp, right_px=rp, score_left=ls,
+                       score_right=rs, lost_left=ll, lost_right=rl)
 
 
 __all__ = ["TrackingParams", "TrackResult", "track_recording", "BACKWARD_CHUNK_FRAMES",

@@ -4,7 +4,9 @@ Consumes a study folder (layout in :mod:`pipeline.study`); produces the stages' 
 ``results/tracking/`` (``facelab track`` of every recording), ``corpus/`` (``facelab corpus`` of
 the tracked takes with the audio-only speakers) and the corpus's phone alignments
 (``corpus/SPK/UID.TextGrid``, ``facelab align --train``: an HMM aligner trained on the study's
-own voices, saved as ``results/model/aligner.json`` + ``.npz``). When the study holds demo truth,
+own voices, saved as ``results/model/aligner.json`` + ``.npz``), and the phone bigram of the
+train split's alignments for transcript-free and live synthesis (``results/model/phone_bigram.json``,
+:func:`pipeline.phone_recognition.train_bigram`). When the study holds demo truth,
 the alignments are scored against it (``results/alignment_eval.json``). Then the codebook is
 trained on the corpus's train split (``results/model/codebook``), evaluated
 (``results/evaluation.json``, FORMATS.md §9) and swept over context levels and N
@@ -162,18 +164,24 @@ def add_visual_truth(study: Path, corpus: Path) -> int:
 
 
 def align_study(study: Path, corpus: Path, *, progress=None, cancel=None):
-    """Train the aligner on the corpus's voices, align every utterance into the corpus, and
+    """Train the aligner on the corpus's voices, align every utterance into the corpus, count
+    the phone bigram of the train split's alignments (``results/model/phone_bigram.json``), and
     score the alignments against the demo truth when the study has it."""
     import json
     from dataclasses import asdict
 
     from pipeline.alignment import align_corpus, evaluate_alignments
     from pipeline.atomic import write_text_atomic
+    from pipeline.hmm import load_hmm
+    from pipeline.phone_recognition import BIGRAM_FILE, save_bigram, train_bigram
 
     model = study / "results" / "model" / "aligner"
     model.parent.mkdir(parents=True, exist_ok=True)
     summary = align_corpus(corpus, corpus, train=True, save_model=model, progress=progress,
                            cancel=cancel)
+    hmm = load_hmm(model)
+    save_bigram(train_bigram(corpus, features=hmm.features, cancel=cancel),
+                model.parent / BIGRAM_FILE)
     truth = study / "truth" / "speakers"
     evaluation = None
     if truth.is_dir():

@@ -75,6 +75,10 @@ def test_outputs_follow_the_formats(demo_study, staged):
             assert (tracks / f"{take}{suffix}").is_file()
         assert validate_path(tracks / f"{take}.c3d") == []
         assert validate_path(tracks / f"{take}.quality.csv") == []
+    from pipeline.phone_recognition import load_bigram
+
+    bigram = load_bigram(demo_study / "results" / "model" / "phone_bigram.json")
+    assert bigram.utterances == len(read_corpus(staged.corpus).train_ids)
 
 
 def test_corpus_matches_the_truth(demo_study, staged):

@@ -347,3 +347,48 @@ def test_play_a_file_as_the_microphone_in_real_time(make_tab, qtbot, study):
     assert tab.live.frames_drawn > 0 and tab.live.start_button.text() == "Start microphone"
     assert not tab.live.play_file(study / "missing.wav")
     assert "missing.wav" in tab.note.text()
+
+
+def test_default_synthesizer_uses_the_bigram_beside_the_model(qtbot, tab_context, study,
+                                                              monkeypatch):
+    """Without a factory the tab builds LiveSynthesizer(model, hmm) itself, with
+    results/model/phone_bigram.json when it is there; an unreadable one is reported."""
+    import soundfile
+    from pipeline.hmm import load_hmm
+    from pipeline.live import LiveSynthesizer
+    from pipeline.model import load_model
+    from pipeline.phone_recognition import BIGRAM_FILE, load_bigram, save_bigram, train_bigram
+
+    model = load_model(study / "results" / "model" / "codebook")
+    hmm = load_hmm(study / "results" / "model" / "aligner")
+    wav = sorted((study / "corpus" / "spk01").glob("u*.wav"))[-1]
+    samples, _ = soundfile.read(wav, dtype="float32")
+
+    def run(synthesizer):
+        frames = [f for k in range(0, len(samples), BLOCK)
+                  for f in synthesizer.push(samples[k:k + BLOCK])] + synthesizer.flush()
+        return [f.phone for f in frames], np.stack([f.faps for f in frames])
+
+    tab = FaceTab(tab_context.context, open_stream=None)
+    qtbot.addWidget(tab)
+    tab_context.model.open_study(study)
+    tab.set_mode(2)
+    path = study / "results" / "model" / BIGRAM_FILE
+    assert not path.exists()
+    flat = run(tab.live.synthesizer_factory(model, hmm))
+    reference = run(LiveSynthesizer(model, hmm))
+    assert flat[0] == reference[0]
+    np.testing.assert_array_equal(flat[1], reference[1])
+    save_bigram(train_bigram(study / "corpus", features=hmm.features), path)
+    try:
+        with_bigram = run(tab.live.synthesizer_factory(model, hmm))
+        expected = run(LiveSynthesizer(model, hmm, bigram=load_bigram(path)))
+        assert with_bigram[0] == expected[0]
+        np.testing.assert_array_equal(with_bigram[1], expected[1])
+        assert with_bigram[0] != flat[0] or not np.allclose(with_bigram[1], flat[1])
+        path.write_text("not a bigram", encoding="utf-8")
+        made = use_input(monkeypatch, samples)
+        assert not tab.live.start_microphone()
+        assert BIGRAM_FILE in tab.status.text() and not made
+    finally:
+        path.unlink()

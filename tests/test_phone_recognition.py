@@ -221,3 +221,39 @@ def test_bad_parameters_are_refused(setup):
         StreamingRecogniser(hmm, lookahead_s=-0.1)
     with pytest.raises(FacelabError, match=r"\(F, 39\)"):
         StreamingRecogniser(hmm).push(np.zeros((4, 13)))
+
+
+def test_workflow_writes_the_train_split_bigram_beside_the_aligner(tmp_path, monkeypatch):
+    """pipeline.workflow.align_study: results/model/phone_bigram.json loads, carries the HMMs'
+    feature settings, and its counts are the label transitions of the train split's new
+    TextGrids (counted here by hand), none of the test split's."""
+    import functools
+
+    import pipeline.alignment as alignment
+    from pipeline.hmm import load_hmm
+    from pipeline.phone_recognition import BIGRAM_FILE, bigram_beside
+    from pipeline.workflow import align_study
+
+    study = tmp_path / "study"
+    corpus_dir = make_corpus(study / "corpus", n_utts=6, n_speakers=1, seed=9)
+    monkeypatch.setattr(alignment, "align_corpus",     # a short training schedule: fast
+                        functools.partial(alignment.align_corpus, schedule=((1, 2),)))
+    align_study(study, corpus_dir)
+    model_dir = study / "results" / "model"
+    bigram = load_bigram(model_dir / BIGRAM_FILE)
+    np.testing.assert_array_equal(bigram_beside(model_dir / "codebook").counts, bigram.counts)
+    hmm = load_hmm(model_dir / "aligner")
+    assert bigram.feature_settings == {k: v for k, v in hmm.features.items()
+                                       if k not in ("kind", "cmn")}
+    assert bigram.feature_mean.shape == (39,) and np.all(np.isfinite(bigram.feature_mean))
+    corpus = read_corpus(corpus_dir)
+    index = {lab: i for i, lab in enumerate(bigram.labels)}
+    expected = np.zeros((len(index), len(index)))
+    for uid in corpus.train_ids:
+        labels = [iv.label for iv in read_textgrid(corpus.utterance_paths("spk01", uid).textgrid)
+                  .phones]
+        merged = [lab for k, lab in enumerate(labels) if k == 0 or lab != labels[k - 1]]
+        for a, b in zip(merged, merged[1:]):
+            expected[index[a], index[b]] += 1
+    assert bigram.utterances == len(corpus.train_ids) < len(corpus.test_ids) + len(corpus.train_ids)
+    np.testing.assert_array_equal(bigram.counts, expected)

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import pipeline.tracking as tracking
+import pipeline.tracking_streams as tracking_streams
 from pipeline.errors import FacelabError
 from pipeline.formats.markers import read_markers
 from pipeline.tracking import TrackingParams, track_recording
@@ -119,7 +120,7 @@ def test_inexact_seek_falls_back_to_reading_from_the_start(tmp_path, monkeypatch
     layout = _disc_layout()
     reference = track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[k], centres[k],
                                 layout, start_frame=k, parallel=False)
-    original = tracking._read_range
+    original = tracking_streams._read_range
     seeks = []
 
     def off_by_one(capture, path, begin, end, fingerprints, seek):
@@ -132,11 +133,11 @@ def test_inexact_seek_falls_back_to_reading_from_the_start(tmp_path, monkeypatch
     def _read_after_bad_seek(capture, begin, end, fingerprints):
         for k_frame in range(begin, end + 1):
             ok, frame = capture.read()
-            if not ok or tracking._fingerprint(frame) != fingerprints[k_frame]:
+            if not ok or tracking_streams._fingerprint(frame) != fingerprints[k_frame]:
                 return None
         raise AssertionError("the wrong frames passed the fingerprint check")
 
-    monkeypatch.setattr(tracking, "_read_range", off_by_one)
+    monkeypatch.setattr(tracking_streams, "_read_range", off_by_one)
     monkeypatch.setattr(tracking, "BACKWARD_CHUNK_FRAMES", 8)
     result = track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[k], centres[k],
                              layout, start_frame=k, parallel=False)

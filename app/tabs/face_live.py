@@ -92,9 +92,11 @@ def phone_text(label: str) -> str:
     return letters.get(label, label)
 
 
-def default_synthesizer(model, hmm):
+def default_synthesizer(model, hmm, *, bigram=None):
+    """The live synthesizer of a codebook model and its aligner, with the phone bigram
+    (:class:`pipeline.phone_recognition.PhoneBigram`, or None for a flat phone loop)."""
     from pipeline.live import LiveSynthesizer
-    return LiveSynthesizer(model, hmm, rate_hz=RATE_HZ)
+    return LiveSynthesizer(model, hmm, rate_hz=RATE_HZ, bigram=bigram)
 
 
 # --- the worker ----------------------------------------------------------------------------
@@ -202,7 +204,7 @@ class LiveMode(QObject):
         from widgets.level_meter import LevelMeter
 
         self.tab = tab
-        self.synthesizer_factory = synthesizer_factory or default_synthesizer
+        self.synthesizer_factory = synthesizer_factory or self._default_synthesizer
         self.runner: LiveRunner | None = None
         self.source = None
         self.session_runner: LiveRunner | None = None      # the last finished one, to save
@@ -259,6 +261,15 @@ class LiveMode(QObject):
             from pipeline.hmm import load_hmm
             self.hmm = (aligner, load_hmm(aligner))
         return model, self.hmm[1]
+
+    def _default_synthesizer(self, model, hmm):
+        """:func:`default_synthesizer` with the study's ``results/model/phone_bigram.json``
+        when there is one (FacelabError when that file is unreadable)."""
+        from pipeline.phone_recognition import bigram_beside
+        path = self.tab.context.model.path
+        bigram = None if path is None else bigram_beside(
+            Path(path) / "results" / "model" / "codebook")
+        return default_synthesizer(model, hmm, bigram=bigram)
 
     def _say(self, text: str, *, note: str | None = None) -> None:
         self.tab.status.setText(text)
