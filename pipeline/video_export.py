@@ -2,8 +2,8 @@
 
 Consumes a measured take (``uNNN.c3d`` + ``neutral.c3d`` + ``uNNN.wav`` of a corpus), a
 synthesized result (``.c3d`` in a model's layout, or a ``.fap`` file), an audio file with a
-trained model, or Turkish text (spoken by the built-in voice, :mod:`pipeline.demo.voice`), and
-produces a :class:`FaceAnimation`: one or two FAP tracks (measured / synthesized) with the
+trained model (Turkish text goes through :mod:`pipeline.tts`, which uses
+:func:`speech_alignment` and :func:`synthesized_faps` here), and produces a :class:`FaceAnimation`: one or two FAP tracks (measured / synthesized) with the
 audio. :func:`face_vertices` decodes a track on a face (:class:`pipeline.fap_decoder.FapDecoder`)
 with an exaggeration factor; :func:`frames_between` interpolates decoded frames at a
 playback clock's time; :func:`render_frame` rasterises the face with numpy and OpenCV
@@ -164,22 +164,6 @@ def speech_alignment(speech):
     phones = tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones)
     words = tuple(Interval(w.start_s, w.end_s, w.text) for w in speech.words)
     return Alignment(phones=phones, words=words, duration_s=speech.duration_s)
-
-
-def animation_from_text(text: str, model, *, voice=None, fps: float = 25.0) -> FaceAnimation:
-    """Turkish ``text`` spoken by the built-in voice, then synthesized by ``model``."""
-    from pipeline.audio import ANALYSIS_RATE_HZ, Audio, resample
-    from pipeline.demo.voice import VoiceSpec, synthesize
-    words = [w.strip(".,;:!?\"'()") for w in str(text).split()]
-    words = [w for w in words if w]
-    if not words:
-        raise FacelabError(f"text {text!r} has no words to speak", field="text")
-    speech = synthesize(words, voice or VoiceSpec(name="built-in", variant="m1"))
-    samples = np.asarray(speech.audio, dtype=float)
-    audio = Audio(resample(samples, from_hz=speech.sample_rate, to_hz=ANALYSIS_RATE_HZ),
-                  ANALYSIS_RATE_HZ)
-    seq = synthesized_faps(model, audio, speech_alignment(speech), fps=fps)
-    return FaceAnimation({"synthesized": seq}, samples, int(speech.sample_rate), " ".join(words))
 
 
 # --- decoding ------------------------------------------------------------------------------
