@@ -4,7 +4,8 @@ Synthesizes the default demo corpus's speech without its video (the demo's voice
 audio-visual speaker and 4 audio-only voices, 40 sentences each with the demo's prosody draws,
 about 12 minutes of audio; ``--quick``: 10 sentences × 3 voices), trains the models on all of it
 (flat start, Baum–Welch, 1 → 2 → 4 → 6 mixtures), then aligns every utterance given its true phone
-sequence and from its transcript through grapheme-to-phoneme conversion. Truth: the speech
+sequence and from its transcript through grapheme-to-phoneme conversion (Viterbi on 10 ms frames,
+then the 5 ms boundary refinement). Truth: the speech
 engine's tr29 phone timings (a stop's closure counted in the stop: pipeline/demo/voice.py).
 Targets (issue 5): alignment ≥ 50× real time; training on the default demo corpus < 5 minutes; ≥ 85 % of boundaries within 20 ms given the true phones
 (stretch 91 %), ≥ 80 % from the transcripts.
@@ -40,8 +41,8 @@ def _speech(n_sentences: int, n_voices: int):
     return out
 
 
-def _evaluate(items, hmm, phones_of) -> tuple[float, float]:
-    """(fraction within 20 ms, seconds of alignment incl. features) over all utterances."""
+def _evaluate(items, hmm, phones_of):
+    """(AlignEval, seconds of alignment incl. features and refinement) over all utterances."""
     from pipeline.alignment import align_utterance, boundary_errors, summarize_errors
     from pipeline.formats.textgrid import Alignment, Interval
 
@@ -54,7 +55,7 @@ def _evaluate(items, hmm, phones_of) -> tuple[float, float]:
         truth = Alignment(tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones),
                           None, speech.duration_s)
         errors.append(boundary_errors(truth, got)[0])
-    return summarize_errors(np.concatenate(errors)).within_20ms, wall
+    return summarize_errors(np.concatenate(errors)), wall
 
 
 def run(quick: bool) -> list[Row]:
@@ -80,8 +81,9 @@ def run(quick: bool) -> list[Row]:
         utts.append(TrainingUtterance(f.values, transcript_phones(text)[1], f.times_s))
     hmm = train_hmm(utts, features=FEATURES)
     train_s = time.perf_counter() - started
-    acc_true, wall = _evaluate(items, hmm, true_phones)
-    acc_g2p, _ = _evaluate(items, hmm, lambda text, speech: transcript_phones(text))
+    ev_true, wall = _evaluate(items, hmm, true_phones)
+    ev_g2p, _ = _evaluate(items, hmm, lambda text, speech: transcript_phones(text))
+    acc_true, acc_g2p = ev_true.within_20ms, ev_g2p.within_20ms
     size = f"{len(items)} utt., {audio_s / 60:.1f} min"
     return [
         Row(f"align: training ({size})", train_s, "s", "< 300 s (40 × 5 voices)",
@@ -91,4 +93,7 @@ def run(quick: bool) -> list[Row]:
             None if quick else acc_true >= 0.85),
         Row("align: within 20 ms, from transcripts", 100 * acc_g2p, "%", "≥ 80 %",
             None if quick else acc_g2p >= 0.80),
+        Row("align: within 10 ms, true phones", 100 * ev_true.within_10ms, "%"),
+        Row("align: within 40 ms, true phones", 100 * ev_true.within_40ms, "%"),
+        Row("align: median |error|, true phones", ev_true.median_abs_ms, "ms"),
     ]

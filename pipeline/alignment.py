@@ -9,6 +9,12 @@ without gaps (``sil`` at the ends, ``sp`` where a pause was found between words)
 none is given. :func:`evaluate_alignments` compares two folders of TextGrids by their phone
 boundaries.
 
+Steps for one utterance: Viterbi through the utterance's network on 10 ms MFCC frames; a
+boundary-refinement pass that moves each boundary (±20 ms) to where the static cepstra on 5 ms
+frames change best from the left phone's last state to the right phone's first state
+(:func:`refine_boundaries`); a vowel and the ğ that lengthens it share their span evenly
+(:func:`split_lengthening`, FORMATS.md §7).
+
 Time: frame k (centre ``times_s[k]``) owns the span between the midpoints to its neighbours;
 a phone starts at the midpoint between its first frame and the frame before it.
 """
@@ -25,15 +31,22 @@ from typing import Sequence
 import numpy as np
 
 from pipeline.errors import FacelabError, check_cancel
-from pipeline.formats.phoneset import PAUSES, SHORT_PAUSE
+from pipeline.formats.phoneset import PAUSES, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
-from pipeline.hmm import (HMMSet, Network, TrainingUtterance, build_network, load_hmm,
+from pipeline.hmm import (N_STATES, HMMSet, Network, TrainingUtterance, build_network, load_hmm,
                           network_matrix, save_hmm, state_log_likelihoods, train_hmm)
 
 RATE_HZ = 16000
+#: The front vowels e i ö ü; ğ between two of them is the glide [j] (:func:`split_lengthening`).
+FRONT_VOWELS = frozenset({"e", "i", "O1", "U1"})
+#: Boundary refinement (:func:`refine_boundaries`): frame hop (s), how far a boundary may move
+#: (s), and the shortest phone it leaves (s).
+REFINE_HOP_S = 0.005
+REFINE_RADIUS_S = 0.02
+MIN_REFINED_PHONE_S = 0.01
 #: The MFCC settings models are trained and used with (``mfcc_features`` keywords).
 FEATURES = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13, "frame_s": 0.025,
-            "hop_s": 0.010, "deltas": True, "cmn": True}
+            "hop_s": 0.010, "deltas": True, "cmn": True, "dither": 1.0 / 32768}
 
 
 # --- one utterance -------------------------------------------------------------------------
@@ -90,8 +103,17 @@ def _features(audio, hmm: HMMSet):
 
 def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
                    phones_per_word: Sequence[Sequence[str]], *, words: Sequence[str] | None = None,
-                   duration_s: float, optional_sp: bool = True) -> Alignment:
+                   duration_s: float, optional_sp: bool = True, fine=None,
+                   refine_radius_s: float = REFINE_RADIUS_S) -> Alignment:
     """Viterbi-align feature frames ``x`` (T, D) at ``times_s`` (T,) to a phone sequence.
+
+    Parameters
+    ----------
+    fine
+        Optional ``Features`` of the same audio at a finer hop (:func:`fine_features`); when
+        given, every boundary is then refined on them (:func:`refine_boundaries`).
+    refine_radius_s
+        How far (s) the refinement may move a boundary.
 
     Raises
     ------
@@ -108,12 +130,22 @@ def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
     path, log_p = viterbi(log_b, network_matrix(network, hmm))
     if not np.isfinite(log_p):
         raise FacelabError("no alignment fits the audio", field="audio")
-    return _path_to_alignment(path, network, times_s, duration_s,
-                              words or [f"w{k + 1}" for k in range(len(phones_per_word))])
+    phones, word_of = _path_to_phones(path, network, times_s, duration_s)
+    if fine is not None and refine_radius_s > 0:
+        phones = refine_boundaries(phones, fine.times_s, fine.values, hmm, radius_s=refine_radius_s)
+    phones = split_lengthening(phones)
+    names = words or [f"w{k + 1}" for k in range(len(phones_per_word))]
+    spans: dict[int, list[float]] = {}
+    for iv, w in zip(phones, word_of):
+        if w >= 0:
+            spans.setdefault(w, [iv.start_s, iv.end_s])[1] = iv.end_s
+    word_tier = tuple(Interval(float(a), float(b), names[w]) for w, (a, b) in sorted(spans.items()))
+    return Alignment(phones=tuple(phones), words=word_tier, duration_s=float(duration_s))
 
 
-def _path_to_alignment(path: np.ndarray, network: Network, times_s: np.ndarray,
-                       duration_s: float, words: Sequence[str]) -> Alignment:
+def _path_to_phones(path: np.ndarray, network: Network, times_s: np.ndarray,
+                    duration_s: float) -> tuple[list[Interval], list[int]]:
+    """The phone intervals of a Viterbi path, and the word index of each (-1: sil, sp)."""
     edges = np.concatenate([[0.0], (times_s[1:] + times_s[:-1]) / 2.0, [duration_s]])
     owner = np.empty(network.n_positions, dtype=np.int64)
     for k, (_, _, first, size) in enumerate(network.instances):
@@ -121,14 +153,116 @@ def _path_to_alignment(path: np.ndarray, network: Network, times_s: np.ndarray,
     inst = owner[path]
     change = np.flatnonzero(np.diff(inst)) + 1
     starts, ends = np.concatenate([[0], change]), np.concatenate([change, [path.size]])
-    phones, spans = [], {}
+    phones, word_of = [], []
     for s, e in zip(starts, ends):
         label, w, _, _ = network.instances[inst[s]]
         phones.append(Interval(float(edges[s]), float(edges[e]), label))
-        if w >= 0:
-            spans.setdefault(w, [edges[s], edges[e]])[1] = edges[e]
-    word_tier = tuple(Interval(float(a), float(b), words[w]) for w, (a, b) in sorted(spans.items()))
-    return Alignment(phones=tuple(phones), words=word_tier, duration_s=float(duration_s))
+        word_of.append(w)
+    return phones, word_of
+
+
+def fine_features(audio, settings: dict | None = None, *, hop_s: float = REFINE_HOP_S):
+    """The static cepstra of a model's feature settings at a finer hop, for the refinement.
+
+    Parameters
+    ----------
+    audio
+        ``Audio`` at 16 kHz (or an (n,) array of 16 kHz samples).
+    settings
+        The model's feature settings (``hmm.features``); None: :data:`FEATURES`.
+    hop_s
+        Frame hop, seconds.
+
+    Returns
+    -------
+    Features
+        ``values`` (F, n_ceps): the static columns of the model's features (mean-normalised
+        like them when the model's are).
+    """
+    from pipeline.mfcc import mfcc_features
+    settings = {k: v for k, v in (settings or FEATURES).items() if k != "kind"}
+    settings.update(hop_s=hop_s, deltas=False)
+    return mfcc_features(audio, **settings)
+
+
+def refine_boundaries(phones: Sequence[Interval], times_s: np.ndarray, x: np.ndarray,
+                      hmm: HMMSet, *, radius_s: float = REFINE_RADIUS_S,
+                      min_phone_s: float = MIN_REFINED_PHONE_S) -> list[Interval]:
+    """Move each boundary to where the static cepstra change best from one phone to the next.
+
+    A boundary-refinement pass after Viterbi (whose frames are 10 ms apart and whose deltas
+    look ±40 ms around each frame): on the finer frames ``x`` (F, d) at ``times_s`` (F,),
+    holding the first d (static) feature columns, the boundary between phones L and R moves,
+    within ±``radius_s`` of where Viterbi put it, to the frame edge that maximises
+    Σ log p(x_f | last state of L) before it + Σ log p(x_f | first state of R) after it (the
+    states' mixtures marginalised to the static columns). Boundaries are taken in time order;
+    every phone keeps at least ``min_phone_s``. The first and last edges (0, duration) stay.
+    """
+    phones = list(phones)
+    if len(phones) < 2 or x.shape[0] < 2:
+        return phones
+    bounds = np.array([iv.end_s for iv in phones[:-1]])
+    hop = float(np.median(np.diff(times_s)))
+    width = int(np.ceil(4 * radius_s / hop)) + 2
+    first = np.searchsorted(times_s, bounds - 2 * radius_s)
+    frames = np.minimum(first[:, None] + np.arange(width)[None], x.shape[0] - 1)   # (K, W)
+    left = np.array([hmm.state(iv.label, N_STATES - 1) for iv in phones[:-1]])
+    right = np.array([hmm.state(iv.label, 0) for iv in phones[1:]])
+    ll_left, ll_right = (_static_log_likelihoods(hmm, x[frames], rows) for rows in (left, right))
+    # candidate j of boundary k: frames[k, :j] to the left phone, frames[k, j:] to the right one
+    zero = np.zeros((len(bounds), 1))
+    score = np.hstack([zero, np.cumsum(ll_left, 1)]) + \
+        (ll_right.sum(1, keepdims=True) - np.hstack([zero, np.cumsum(ll_right, 1)]))
+    mids = np.concatenate([[-np.inf], (times_s[1:] + times_s[:-1]) / 2.0, [np.inf]])
+    at = mids[np.hstack([frames, frames[:, -1:] + 1])]
+    at[:, 1:-1][np.diff(frames, axis=1) == 0] = np.nan          # clipped at the last frame
+    for k in range(len(bounds)):
+        lo = max(bounds[k] - radius_s, phones[k].start_s + min_phone_s) - 1e-9
+        hi = min(bounds[k] + radius_s, phones[k + 1].end_s - min_phone_s) + 1e-9
+        ok = np.flatnonzero((at[k] >= lo) & (at[k] <= hi))
+        if ok.size:
+            best = float(at[k, ok[np.argmax(score[k, ok])]])
+            phones[k] = Interval(phones[k].start_s, best, phones[k].label)
+            phones[k + 1] = Interval(best, phones[k + 1].end_s, phones[k + 1].label)
+    return phones
+
+
+def _static_log_likelihoods(hmm: HMMSet, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(K, W) log p(x[k, w] | state rows[k]) of frames x (K, W, d), mixtures on the first d dims."""
+    d = x.shape[2]
+    mu, var, w = hmm.means[rows, :, :d], hmm.variances[rows, :, :d], hmm.weights[rows]
+    with np.errstate(divide="ignore"):
+        const = np.log(w) - 0.5 * (d * np.log(2 * np.pi) + np.log(var).sum(2))     # (K, M)
+    quad = (((x[:, :, None, :] - mu[:, None]) ** 2) / var[:, None]).sum(3)         # (K, W, M)
+    comp = const[:, None] - 0.5 * quad
+    peak = comp.max(2, keepdims=True)
+    return (peak + np.log(np.exp(comp - peak).sum(2, keepdims=True)))[..., 0]
+
+
+def split_lengthening(phones: Sequence[Interval]) -> list[Interval]:
+    """Share a lengthened vowel evenly between the vowel and its ğ (FORMATS.md §7).
+
+    After a vowel, ``G1`` (ğ) is no sound of its own but the vowel's lengthening ("dağ",
+    "soğuk"), except between two front vowels (e i ö ü: "değil", "eğer"), where it is the
+    glide [j]. A lengthened vowel has no acoustic boundary inside it, so the vowel and its
+    ``G1`` — with the next phone too when that is the same vowel ("ağabey") — get equal parts
+    of the span the aligner found for them together. Other phones are returned as they are.
+    """
+    out = list(phones)
+    k = 1
+    while k < len(out):
+        prev, this = out[k - 1], out[k]
+        after = out[k + 1].label if k + 1 < len(out) else ""
+        if this.label != "G1" or prev.label not in VOWELS or \
+                (prev.label in FRONT_VOWELS and after in FRONT_VOWELS):
+            k += 1
+            continue
+        last = k + 1 if after == prev.label else k
+        edges = np.linspace(prev.start_s, out[last].end_s, last - k + 3)
+        for j, (a, b) in enumerate(zip(edges, edges[1:])):
+            out[k - 1 + j] = Interval(float(a), float(b), out[k - 1 + j].label)
+        k = last + 1
+    return out
 
 
 def transcript_phones(text: str, *, path: str | PathLike | None = None):
@@ -165,7 +299,8 @@ def words_of_alignment(alignment: Alignment):
 
 def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
                     phones_per_word: Sequence[Sequence[str]] | None = None,
-                    words: Sequence[str] | None = None, optional_sp: bool = True) -> Alignment:
+                    words: Sequence[str] | None = None, optional_sp: bool = True,
+                    refine: bool = True) -> Alignment:
     """Force-align one utterance.
 
     Parameters
@@ -179,6 +314,8 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
         ``phones_per_word`` (and the ``words`` they spell) instead.
     optional_sp
         Allow a short pause (``sp``, possibly of zero length) between words.
+    refine
+        Refine the Viterbi boundaries on finer frames (:func:`refine_boundaries`).
 
     Returns
     -------
@@ -193,7 +330,8 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
     samples = getattr(audio, "samples", audio)
     return align_features(feats.times_s, feats.values, hmm, phones_per_word, words=words,
                           duration_s=len(samples) / getattr(audio, "rate_hz", RATE_HZ),
-                          optional_sp=optional_sp)
+                          optional_sp=optional_sp,
+                          fine=fine_features(audio, hmm.features) if refine else None)
 
 
 # --- evaluation ----------------------------------------------------------------------------
@@ -347,9 +485,11 @@ class _Prepared:
     words: tuple[str, ...]
     phones_per_word: tuple[tuple[str, ...], ...]
     duration_s: float
+    fine: object = None
 
 
-def _prepare(corpus, speaker: str, uid: str, phones_dir: Path | None, notes: list) -> _Prepared:
+def _prepare(corpus, speaker: str, uid: str, phones_dir: Path | None, notes: list,
+             hmm: HMMSet | None, refine: bool) -> _Prepared:
     from pipeline.audio import load_audio
     from pipeline.mfcc import mfcc_features
 
@@ -362,9 +502,10 @@ def _prepare(corpus, speaker: str, uid: str, phones_dir: Path | None, notes: lis
         warnings.simplefilter("always")
         audio = load_audio(paths.wav, rate_hz=RATE_HZ)
     notes.extend(f"{paths.wav}: {w.message}" for w in caught)
-    settings = {k: v for k, v in FEATURES.items() if k != "kind"}
-    feats = mfcc_features(audio, **settings)
-    return _Prepared(speaker, uid, feats.times_s, feats.values, words, phones, audio.duration_s)
+    model_features = hmm.features if hmm is not None and hmm.features else FEATURES
+    feats = mfcc_features(audio, **{k: v for k, v in model_features.items() if k != "kind"})
+    fine = fine_features(audio, model_features) if refine else None
+    return _Prepared(speaker, uid, feats.times_s, feats.values, words, phones, audio.duration_s, fine)
 
 
 def _resolve_model(model, train: bool) -> HMMSet | None:
@@ -379,7 +520,8 @@ def _resolve_model(model, train: bool) -> HMMSet | None:
 def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
                  model: HMMSet | str | PathLike | None = None, train: bool = False,
                  save_model: str | PathLike | None = None, phones_dir: str | PathLike | None = None,
-                 optional_sp: bool = True, schedule=None, progress=None, cancel=None) -> AlignSummary:
+                 optional_sp: bool = True, schedule=None, refine: bool = True, progress=None,
+                 cancel=None) -> AlignSummary:
     """Align every utterance of every speaker of a corpus and write its TextGrid.
 
     Parameters
@@ -400,6 +542,8 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
         Allow a short pause between words.
     schedule
         Training schedule (see :func:`pipeline.hmm.train_hmm`).
+    refine
+        Refine the Viterbi boundaries on finer frames (:func:`refine_boundaries`).
 
     Returns
     -------
@@ -421,7 +565,7 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
     for k, (speaker, uid) in enumerate(items):
         check_cancel(cancel)
         try:
-            prepared.append(_prepare(corpus, speaker, uid, phones_dir, notes))
+            prepared.append(_prepare(corpus, speaker, uid, phones_dir, notes, hmm, refine))
         except FacelabError as exc:
             skipped.append(SkippedUtterance(speaker, uid, str(exc)))
         report(prep_end * (k + 1) / max(len(items), 1), f"features {speaker}/{uid}")
@@ -442,7 +586,8 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
         check_cancel(cancel)
         try:
             alignment = align_features(p.times_s, p.values, hmm, p.phones_per_word, words=p.words,
-                                       duration_s=p.duration_s, optional_sp=optional_sp)
+                                       duration_s=p.duration_s, optional_sp=optional_sp,
+                                       fine=p.fine)
         except FacelabError as exc:
             skipped.append(SkippedUtterance(p.speaker, p.uid, str(exc)))
         else:

@@ -5,6 +5,7 @@ array at ``rate_hz``); produces :class:`Features` with one row per frame: 13 cep
 log energy first, then c1..c12), and with ``deltas`` their first and second time derivatives
 (39 values). The computation is the usual HTK-style chain:
 
+optional dither (seeded Gaussian noise, so that digital silence has a noise floor) →
 pre-emphasis 1 − 0.97 z⁻¹ → 25 ms Hamming frames every 10 ms → power spectrum (FFT of the
 next power of two) → triangular mel filterbank (26 filters, 0 Hz to Nyquist, mel(f) =
 2595 log10(1 + f/700)) → natural log (floored at 1e-10) → orthonormal DCT-II → sinusoidal
@@ -28,6 +29,8 @@ PREEMPHASIS = 0.97
 LIFTER = 22
 DELTA_WINDOW = 2
 LOG_FLOOR = 1e-10
+#: Seed of the dither noise (a fixed seed: the same audio always gives the same features).
+DITHER_SEED = 0
 
 
 def mel_from_hz(f_hz):
@@ -100,7 +103,7 @@ def frame_signal(samples: np.ndarray, *, frame_len: int, hop: int) -> np.ndarray
 
 def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int = 13,
                   frame_s: float = 0.025, hop_s: float = 0.010, deltas: bool = True,
-                  cmn: bool = True, energy: bool = False) -> Features:
+                  cmn: bool = True, energy: bool = False, dither: float = 0.0) -> Features:
     """Mel-frequency cepstral coefficients with deltas, one row per frame.
 
     Parameters
@@ -119,6 +122,10 @@ def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int 
         Subtract the per-utterance mean of every column.
     energy
         Put the log frame energy (of the pre-emphasised, unwindowed frame) in place of c0.
+    dither
+        Standard deviation (full-scale units) of Gaussian noise added to the samples first, from
+        a generator with a fixed seed (so the result is deterministic). It gives digital
+        silence a noise floor, as in HTK's ADDDITHER and Kaldi's ``dither``; 0 adds nothing.
 
     Returns
     -------
@@ -132,6 +139,10 @@ def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int 
         raise FacelabError(f"hop {hop_s} s and frame {frame_s} s: expected 0 < hop <= frame",
                            field="hop_s")
     samples = _samples(audio, rate_hz)
+    if not (np.isfinite(dither) and dither >= 0):
+        raise FacelabError(f"must be a finite value >= 0, got {dither}", field="dither")
+    if dither > 0:
+        samples = samples + dither * np.random.default_rng(DITHER_SEED).standard_normal(samples.shape)
     frame_len, hop = int(round(frame_s * rate_hz)), int(round(hop_s * rate_hz))
     emphasised = np.concatenate([samples[:1], samples[1:] - PREEMPHASIS * samples[:-1]])
     frames = frame_signal(emphasised, frame_len=frame_len, hop=hop)

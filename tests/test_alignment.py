@@ -232,3 +232,66 @@ def test_truth_gives_a_stop_its_closure():
                 assert level_db(x[start - 5 * ms:start]) > -50            # the vowel sounds up to it
                 checked += 1
     assert checked >= 6
+
+
+def test_a_vowel_and_its_lengthening_share_the_span_evenly():
+    from pipeline.alignment import split_lengthening
+
+    def tier(spans):
+        edges = np.cumsum([0.0] + [d for _, d in spans])
+        return [Interval(float(a), float(b), lab) for (lab, _), a, b in zip(spans, edges, edges[1:])]
+    # "dağ": a + ğ found as 0.15 s + 0.03 s: halves of 0.18 s
+    got = split_lengthening(tier([("sil", 0.2), ("d", 0.05), ("a", 0.15), ("G1", 0.03), ("sil", 0.1)]))
+    assert [iv.label for iv in got] == ["sil", "d", "a", "G1", "sil"]
+    np.testing.assert_allclose([got[2].end_s - got[2].start_s, got[3].end_s - got[3].start_s], 0.09)
+    assert got[2].start_s == pytest.approx(0.25) and got[3].end_s == pytest.approx(0.43)
+    # "ağa": a, ğ and the same vowel again: thirds
+    got = split_lengthening(tier([("sil", 0.1), ("a", 0.05), ("G1", 0.05), ("a", 0.2), ("b", 0.1)]))
+    np.testing.assert_allclose([iv.end_s - iv.start_s for iv in got[1:4]], 0.1)
+    # "değil": ğ between front vowels is the glide [j], left as found; so is every other phone
+    spans = [("sil", 0.1), ("d", 0.05), ("e", 0.1), ("G1", 0.04), ("i", 0.08), ("l", 0.06)]
+    assert split_lengthening(tier(spans)) == tier(spans)
+
+
+def test_refinement_moves_a_boundary_to_where_the_frames_change(rng):
+    from pipeline.alignment import refine_boundaries
+    from pipeline.hmm import MODELS, initial_transitions
+    from pipeline.hmm import HMMSet as Models
+
+    d, n_states = 3, 3 * len(MODELS)
+    means = rng.normal(0, 3, (n_states, 1, d))
+    trans, sp = initial_transitions(len(MODELS), sil_index=MODELS.index("sil"))
+    hmm = Models(models=MODELS, means=means, variances=np.ones((n_states, 1, d)),
+                 weights=np.ones((n_states, 1)), transitions=trans, sp_transitions=sp,
+                 variance_floor=np.full(d, 0.01))
+    # frames every 5 ms: "a" (its last state's mean) until 0.3025 s, then "m" (its first state's)
+    times = 0.0125 + 0.005 * np.arange(120)
+    true_edge = (times[58] + times[59]) / 2
+    x = np.where((times < true_edge)[:, None], means[hmm.state("a", 2), 0], means[hmm.state("m", 0), 0])
+    x = x + rng.normal(0, 0.3, x.shape)
+    phones = [Interval(0.0, 0.1, "sil"), Interval(0.1, true_edge - 0.015, "a"),
+              Interval(true_edge - 0.015, 0.5, "m"), Interval(0.5, 0.6, "sil")]
+    got = refine_boundaries(phones, times, x, hmm, radius_s=0.02)
+    assert got[1].end_s == pytest.approx(true_edge) and got[2].start_s == pytest.approx(true_edge)
+    assert got[0].start_s == 0.0 and got[-1].end_s == 0.6
+    assert all(a.end_s == b.start_s for a, b in zip(got, got[1:]))
+    # out of reach (radius 5 ms): it moves only as far as it may, towards the change
+    near = refine_boundaries(phones, times, x, hmm, radius_s=0.005)
+    assert near[1].end_s == pytest.approx(true_edge - 0.010)
+
+
+def test_refinement_brings_boundaries_closer_to_the_speech_engine_timings(speech_set):
+    from pipeline.alignment import fine_features
+    items, utts, hmm = speech_set
+    plain, refined = [], []
+    for (speech, audio, f), u in zip(items, utts):
+        truth = _truth_alignment(speech)
+        kw = dict(duration_s=speech.duration_s, words=[w.text for w in speech.words])
+        fine = fine_features(audio, {"dither": 0.0})       # the fixture's features: no dither
+        assert fine.values.shape[1] == 13 and np.allclose(np.diff(fine.times_s), 0.005)
+        for out, extra in ((plain, {}), (refined, {"fine": fine})):
+            got = align_features(f.times_s, f.values, hmm, u.phones_per_word, **kw, **extra)
+            out.append(boundary_errors(truth, got)[0])
+    before, after = summarize_errors(np.concatenate(plain)), summarize_errors(np.concatenate(refined))
+    assert after.within_10ms > before.within_10ms + 0.02
+    assert after.within_20ms >= before.within_20ms - 0.01

@@ -104,3 +104,23 @@ def test_audio_objects_short_audio_and_bad_input():
         mfcc_features(np.zeros((100, 2)))
     with pytest.raises(FacelabError, match="n_ceps"):
         mfcc_features(np.zeros(1000), n_ceps=40)
+
+
+def test_dither_is_deterministic_and_gives_silence_a_noise_floor():
+    silence = np.zeros(8000)
+    plain = mfcc_features(silence, cmn=False, deltas=False).values
+    assert np.ptp(plain, axis=0).max() == 0.0                 # digital silence: constant frames
+    a = mfcc_features(silence, cmn=False, deltas=False, dither=1 / 32768).values
+    b = mfcc_features(silence, cmn=False, deltas=False, dither=1 / 32768).values
+    np.testing.assert_array_equal(a, b)
+    # the noise floor: white noise of variance s², pre-emphasised (power gain |1 - 0.97 e^-jw|²)
+    # and windowed, puts s² Σ window² Σ_k filter_k gain_k in each mel filter; c0 = Σ log / √26
+    fb = mel_filterbank(n_mels=26, n_fft=512)
+    w = np.pi * np.arange(257) / 256
+    gain = 1 + 0.97 ** 2 - 2 * 0.97 * np.cos(w)
+    expected = (1 / 32768) ** 2 * (np.hamming(400) ** 2).sum() * (fb @ gain)
+    expected_c0 = np.log(expected).sum() / np.sqrt(26)
+    assert a[:, 0].mean() == pytest.approx(expected_c0, abs=0.1 * abs(expected_c0))
+    assert a[:, 1:].std() > 0
+    with pytest.raises(FacelabError, match="dither"):
+        mfcc_features(silence, dither=-1.0)
