@@ -15,7 +15,6 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from pipeline.atomic import atomic_path
@@ -24,6 +23,7 @@ from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import Quality, Trajectories, write_c3d, write_quality_csv
+from pipeline.video_frames import VideoFrames
 
 
 @dataclass(frozen=True)
@@ -46,18 +46,19 @@ class TakeTracking:
 
 
 def _frames_at(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
-    """The left and right images of frame ``frame`` (decoded from the start: always exact)."""
+    """The left and right images (H, W, 3) BGR uint8 of frame ``frame``, exactly.
+
+    :class:`pipeline.video_frames.VideoFrames` seeks to the frame (PyAV; OpenCV where PyAV is
+    missing) rather than decoding every frame before it, so labeling late in a long take is
+    fast; its images are the same pixels as reading the video from the start.
+    """
     frames = []
     for path in (recording.left_path, recording.right_path):
-        cap = cv2.VideoCapture(str(path))
+        video = VideoFrames(path)
         try:
-            ok = all(cap.grab() for _ in range(frame))
-            ok, image = cap.read() if ok else (False, None)
+            frames.append(video.read(frame))
         finally:
-            cap.release()
-        if not ok:
-            raise FacelabError(f"could not read frame {frame}", path=path)
-        frames.append(image)
+            video.close()
     return frames[0], frames[1]
 
 

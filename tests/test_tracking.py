@@ -15,8 +15,8 @@ import pytest
 
 from pipeline.errors import CancelledError, FacelabError
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout, read_markers
-from pipeline.tracking import TrackingParams, TrackResult, _class_images_all, _membership_luts, \
-    track_recording
+from pipeline.camera_tracker import _class_images_all, _membership_luts
+from pipeline.tracking import TrackingParams, TrackResult, track_recording
 from resources import resource_path
 
 BUILD_SEED = 913

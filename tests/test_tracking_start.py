@@ -6,7 +6,10 @@
 - the parallel (worker process) and serial paths give the same result;
 - the vectorised blob and coverage centroids against straightforward per-marker reference
   implementations (OpenCV moments; the per-sticker loop they replaced);
-- ``take_tracking.label_frame`` and ``track_take(start_frame=k)`` on the demo study.
+- ``take_tracking.label_frame`` and ``track_take(start_frame=k)`` on the demo study; frame k
+  read by seeking (PyAV and the OpenCV fallback) against decoding from the start;
+- the tracker's names stay importable from ``pipeline.tracking`` after its move to
+  ``pipeline.camera_tracker``.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import cv2
 import numpy as np
 import pytest
 
+import pipeline.camera_tracker as camera_tracker
 import pipeline.tracking as tracking
 import pipeline.tracking_streams as tracking_streams
 from pipeline.errors import FacelabError
@@ -215,7 +219,7 @@ def test_blobs_match_opencv_moments():
     pad = 13
     stack = np.zeros((2, 60 + 2 * pad, 80 + 2 * pad), np.float32)
     stack[:, pad:-pad, pad:-pad] = member
-    x, y, area = tracking._blobs(stack, pad, cls, cx, cy, 6, 0.3)
+    x, y, area = camera_tracker._blobs(stack, pad, cls, cx, cy, 6, 0.3)
     for i in range(k):
         ref = _blob_reference(member[cls[i]], int(cx[i]), int(cy[i]), 6, 0.3)
         np.testing.assert_allclose([x[i], y[i], area[i]], ref, rtol=1e-9, atol=1e-9)
@@ -275,7 +279,7 @@ def test_coverage_centroids_match_the_per_sticker_reference():
     x = np.concatenate([centres[0, :20, 0], centres[0, 20:, 0]]) + rng.normal(0, 0.3, 40)
     y = np.concatenate([centres[0, :20, 1], centres[0, 20:, 1]]) + rng.normal(0, 0.3, 40)
     area = rng.uniform(25, 60, 40)
-    bx, by = tracking._coverage_centroids(image, x, y, area)
+    bx, by = camera_tracker._coverage_centroids(image, x, y, area)
     ref = np.array([_coverage_reference(image, x[i], y[i], area[i]) for i in range(40)])
     np.testing.assert_array_equal(np.isfinite(bx), np.isfinite(ref[:, 0]))
     assert np.isfinite(bx).sum() >= 8
@@ -286,6 +290,18 @@ def test_coverage_centroids_match_the_per_sticker_reference():
 def test_tracking_params_still_checked():
     with pytest.raises(FacelabError, match="area_memory"):
         TrackingParams(area_memory=0).check()
+
+
+def test_moved_names_stay_importable_from_tracking():
+    """pipeline.corrections and older code import the tracker from pipeline.tracking; the
+    right-camera worker unpickles tracking._track_camera by reference."""
+    import pickle
+
+    for name in ("_CameraTracker", "_membership_luts", "_class_images_all", "_blobs",
+                 "_coverage_centroids"):
+        assert getattr(tracking, name) is getattr(camera_tracker, name)
+    assert pickle.loads(pickle.dumps(tracking._track_camera)) is tracking._track_camera
+    assert tracking._track_camera.__module__ == "pipeline.tracking"
 
 
 # ------------------------------------------------------------------------------ take_tracking
@@ -316,3 +332,49 @@ def test_label_frame_and_track_take_from_frame_k(demo_study, take, tmp_path):
     both = np.isfinite(pa).all(axis=2) & np.isfinite(pb).all(axis=2)
     assert both.mean() > 0.9
     assert np.nanmax(np.linalg.norm(pa - pb, axis=2)[both]) < 0.5
+
+
+def _decoded_from_start(path, frames):
+    """Frames ``frames`` of a video read one after the other from frame 0 (the reference)."""
+    capture, out = cv2.VideoCapture(str(path)), {}
+    try:
+        for k in range(max(frames) + 1):
+            ok, image = capture.read()
+            assert ok, f"{path} has no frame {k}"
+            if k in frames:
+                out[k] = image
+    finally:
+        capture.release()
+    return out
+
+
+@pytest.mark.parametrize("pyav", [True, False], ids=["pyav", "opencv"])
+def test_label_frame_reads_frame_k_exactly(demo_study, take, monkeypatch, pyav):
+    import pipeline.video_frames as video_frames
+    from pipeline.detection import detect_candidates
+    from pipeline.formats.calibration import read_calibration
+    from pipeline.formats.recording import read_recording
+    from pipeline.labeling import label_markers
+    from pipeline.take_tracking import _frames_at, label_frame
+
+    if not pyav:
+        monkeypatch.setattr(video_frames, "pyav_available", lambda: False)
+    folder, layout, *_ = take
+    rec = read_recording(folder)
+    n = rec.n_frames
+    wanted = sorted({0, 1, START, n // 2 + 3, n - 1})
+    refs = [_decoded_from_start(path, wanted) for path in (rec.left_path, rec.right_path)]
+    for k in wanted:
+        left, right = _frames_at(rec, k)
+        np.testing.assert_array_equal(left, refs[0][k], err_msg=f"left frame {k}")
+        np.testing.assert_array_equal(right, refs[1][k], err_msg=f"right frame {k}")
+    calibration = read_calibration(rec.calibration_path)
+    k = n - 1 if pyav else START
+    expected = label_markers(detect_candidates(refs[0][k], layout),
+                             detect_candidates(refs[1][k], layout), calibration, layout)
+    got = label_frame(rec, calibration, layout, frame=k)
+    np.testing.assert_array_equal(got.left_px, expected.left_px)
+    np.testing.assert_array_equal(got.right_px, expected.right_px)
+    np.testing.assert_array_equal(got.confidence, expected.confidence)
+    with pytest.raises(FacelabError, match="frame"):
+        _frames_at(rec, n)
