@@ -216,22 +216,24 @@ def test_evaluation_counts_matched_boundaries_only():
 
 
 def test_truth_gives_a_stop_its_closure():
-    # libespeak-ng writes a stop's closure (its prepause: silence in the audio) before the stop's
-    # phoneme event; the demo truth must count the closure as part of the stop, not of the vowel
-    # before it. Reference: the audio itself (the silence starts where the stop starts).
+    # libespeak-ng writes a stop's closure (its prepause: silence in the audio, or breath noise in
+    # the breathy f2 variant) before the stop's phoneme event; the demo truth must count the
+    # closure as part of the stop, not of the vowel before it. Reference: the audio itself (the
+    # closure, at least 20 dB below the vowel, starts where the stop starts).
     def level_db(x):
         return 10 * np.log10(np.mean(x.astype(float) ** 2) + 1e-12)
     checked = 0
-    for voice in VOICES[1:]:
-        speech = synthesize(["kitap", "atacak"], voice)
+    for voice in VOICES:
+        speech = synthesize(["kitap", "atacak", "bakkal", "sepet"], voice)
         x, ms = speech.audio, speech.sample_rate // 1000
         for before, stop in zip(speech.phones[:-1], speech.phones[1:]):
-            if stop.label in {"p", "t", "k"} and before.label in {"a", "i"}:
+            if stop.label in {"p", "t", "k"} and before.label in {"a", "i", "e"}:
                 start = int(round(stop.start_s * speech.sample_rate))
-                assert level_db(x[start + ms:start + 15 * ms]) < -60      # closure inside the stop
-                assert level_db(x[start - 5 * ms:start]) > -50            # the vowel sounds up to it
+                vowel = level_db(x[start - 25 * ms:start - 5 * ms])
+                assert level_db(x[start + ms:start + 15 * ms]) < vowel - 15, voice.variant
+                assert level_db(x[start - 5 * ms:start]) > -50, voice.variant  # it sounds up to it
                 checked += 1
-    assert checked >= 6
+    assert checked >= 15
 
 
 def test_a_vowel_and_its_lengthening_share_the_span_evenly():

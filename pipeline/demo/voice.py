@@ -44,7 +44,8 @@ Timing convention: a phone starts at its phoneme event, except that a consonant 
 where its *prepause* starts. libespeak-ng writes the prepause (a stop's closure, 40-60 ms;
 the silence before some fricatives) before it sends the consonant's event, so taken
 literally the events would give a stop's closure to the vowel before it; the silence before
-a consonant's event (below ``PREPAUSE_LEVEL``) is therefore moved into the consonant.
+a consonant's event (below ``PREPAUSE_LEVEL``, or ``PREPAUSE_BELOW_DB`` under the phone
+before it, for breathy voices) is therefore moved into the consonant.
 Not corrected (no event marks it): after a liquid or nasal espeak sends a vowel's event only
 after the vowel's start (its first formant frames), so those vowels start 10-20 ms late.
 """
@@ -78,6 +79,9 @@ MIN_PHONE_S = 0.015
 MIN_PREPAUSE_S = 0.002
 #: The level (RMS, of full scale; -50 dBFS) below which audio counts as a pause's silence.
 PREPAUSE_LEVEL = 10 ** (-50 / 20)
+#: A stop's closure is also a pause when it is this far (dB) below the loudest 10 ms of the
+#: phone before it (the breathy variants' closures hold breath noise above -50 dBFS).
+PREPAUSE_BELOW_DB = 20.0
 
 ESPEAK_TO_TR29: dict[str, str] = {
     "a": "a", "e": "e", "E": "e", "&": "e", "i": "i", "I": "i", "@": "I1",
@@ -321,15 +325,23 @@ def _fewer_emphases(emphasis: Sequence[float]):
 def _prepause_start(samples: np.ndarray, start: int, floor: int) -> int:
     """Where the (near-)silence that ends at sample ``start`` begins, not before ``floor``.
 
-    Walks back from ``start`` in 1 ms blocks while a block's RMS stays below
-    ``PREPAUSE_LEVEL`` (a pause is exact zeros, or a faint breath noise in the breathy
-    variants); returns ``start`` itself when the silence is shorter than ``MIN_PREPAUSE_S``.
+    Walks back from ``start`` in 1 ms blocks while a block's RMS stays below the pause level:
+    ``PREPAUSE_LEVEL``, or ``PREPAUSE_BELOW_DB`` under the loudest 10 ms of the phone before,
+    whichever is higher — a pause is exact zeros, but the breathy variants fill a stop's
+    closure with breath noise at -40 to -55 dBFS, which only a level relative to the vowel
+    tells from the vowel itself. Returns ``start`` itself when the silence is shorter than
+    ``MIN_PREPAUSE_S``.
     """
     block = SAMPLE_RATE // 1000
+    before = samples[max(floor, 0):start].astype(float)
+    level = PREPAUSE_LEVEL * 32768.0
+    if before.shape[0] >= 10 * block:
+        power = np.convolve(before * before, np.ones(10 * block) / (10 * block), mode="valid")
+        level = max(level, float(np.sqrt(power.max())) * 10 ** (-PREPAUSE_BELOW_DB / 20))
     first = start
     while first - block >= floor and first <= samples.shape[0]:
         chunk = samples[first - block:first].astype(float)
-        if np.sqrt(np.mean(chunk * chunk)) >= PREPAUSE_LEVEL * 32768.0:
+        if np.sqrt(np.mean(chunk * chunk)) >= level:
             break
         first -= block
     return first if start - first >= MIN_PREPAUSE_S * SAMPLE_RATE else start
