@@ -8,13 +8,15 @@ How (MPEG4.md §7):
 
 * Translational FAPs move their feature point by ``value × FAPU`` along the FAP's direction and
   the skin around it through a raised-cosine area of influence, ``(1 + cos(π d / r)) / 2`` of
-  the distance ``d`` along the mesh's edges (so the parted lips and the eyelids do not drag each
-  other, and the eyeballs, separate pieces, never move with the skin). The weights of the FAPs
+  the distance ``d`` along the mesh's edges, each edge counted once (so the parted lips and
+  the eyelids do not drag each other, and the eyeballs, separate pieces, never move with the
+  skin). The weights of the FAPs
   acting along one axis are made interpolating (``W = K · K_cc⁻¹``), so every feature point
   moves by exactly its own FAP even when neighbouring FAPs act at the same time; the chin 2.1
   is held there, as the jaw moves it.
 * Inner-lip FAPs 4–13 move only the inner lip contour (region ``inner_lip``) and the other FAPs
-  never move it. A missing inner-lip FAP takes its outer twin's value and vice versa (as
+  never move it, except push_b_lip / push_t_lip (16, 17), which MPEG-4 attaches to the inner
+  lip points 2.3 / 2.2: they spread over the whole mesh and push the whole lip. A missing inner-lip FAP takes its outer twin's value and vice versa (as
   Xface's ``adjustFAPs``); where top and bottom would cross (``lower_t + raise_b > 0``, the
   closure rule of MPEG4.md §1) both meet half way: the lips close, they never pass.
 * open_jaw (3) is a rotation about a horizontal jaw axis, the angle chosen so that 2.1 drops by
@@ -124,6 +126,9 @@ class FapDecoder:
         f = np.asarray(self.face.triangles)
         edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
         edges = edges[keep[edges[:, 0]] & keep[edges[:, 1]]]
+        # an edge shared by two triangles once: the sparse matrix sums repeated entries, which
+        # doubled every interior edge's length (and halved the areas of influence there)
+        edges = np.unique(np.sort(edges, axis=1), axis=0)
         length = np.linalg.norm(self.neutral_mm[edges[:, 0]] - self.neutral_mm[edges[:, 1]], axis=1)
         n = self.face.n_vertices
         return coo_matrix((np.r_[length, length], (np.r_[edges[:, 0], edges[:, 1]],
@@ -136,7 +141,8 @@ class FapDecoder:
         inner = np.zeros(n, bool)
         if "inner_lip" in self.face.regions:
             inner[np.asarray(self.face.regions["inner_lip"])] = True
-        graphs = {True: self._graph(inner), False: self._graph(~inner)}
+        graphs = {"inner": self._graph(inner), "outer": self._graph(~inner),
+                  "all": self._graph(np.ones(n, bool))}
         fp = self.face.feature_points
         self._axes = []
         for axis in range(3):
@@ -151,8 +157,8 @@ class FapDecoder:
             controls.append((0, fp["2.1"], AOI_RADIUS_MM["2"]))
             weights = np.zeros((n, len(controls)))
             for k, (number, vertex, radius) in enumerate(controls):
-                is_inner = 4 <= number <= 13 and inner.any()
-                d = dijkstra(graphs[is_inner], indices=vertex, limit=radius * self._size)
+                d = dijkstra(graphs[self._graph_of(number, vertex, inner)], indices=vertex,
+                             limit=radius * self._size)
                 weights[:, k] = np.where(np.isfinite(d), (1 + np.cos(np.pi * np.minimum(
                     d / (radius * self._size), 1.0))) / 2, 0.0)
             at_controls = weights[[v for _, v, _ in controls]]
@@ -160,6 +166,21 @@ class FapDecoder:
             numbers = np.array([c[0] for c in controls])
             sign = np.array([FAPS[m - 1].direction[axis] if m else 0.0 for m in numbers])
             self._axes.append((numbers, sign, weights))
+
+    @staticmethod
+    def _graph_of(number: int, vertex: int, inner: np.ndarray) -> str:
+        """Which edges a control's area of influence spreads along.
+
+        Inner-lip FAPs 4-13: the inner contour only. Other FAPs whose feature point is on the
+        inner lip (push_b_lip 16 at 2.3, push_t_lip 17 at 2.2): the whole mesh, so they push the
+        whole lip, inner rim and outer contour together (spreading over the outer skin only
+        would move the one rim vertex alone: a spike). The rest: the skin without the inner lip.
+        """
+        if not inner.any():
+            return "all"
+        if 4 <= number <= 13:
+            return "inner"
+        return "all" if inner[vertex] else "outer"
 
     def _supported_mask(self) -> np.ndarray:
         mask = np.zeros(N_FAPS, bool)

@@ -71,6 +71,24 @@ def test_resource_matches_the_build_script(mike):
     np.testing.assert_allclose(built["vertices_mm"], mike.vertices_mm, atol=1e-4)
     np.testing.assert_array_equal(built["triangles"], mike.triangles)
     assert built["feature_points"] == mike.feature_points
+    assert {k: sorted(r) for k, r in built["regions"].items()} == \
+        {k: sorted(map(int, r)) for k, r in mike.regions.items()}
+
+
+def test_every_triangle_on_the_inner_lip_rim_is_lip_coloured(mike):
+    # The corners 2.4/2.5 (and 8.3/8.4) belong to both lips, so the triangles that join a lip's
+    # inner rim to its outer contour at the corners are lip, not skin patches (issue #8).
+    from pipeline.face_model import REGION_RGB, triangle_colors_rgb
+
+    f = mike.triangles
+    colors = triangle_colors_rgb(mike)
+    for lip in ("upper_lip", "lower_lip"):
+        rim = np.intersect1d(mike.regions[lip], mike.regions["inner_lip"])
+        touching = np.isin(f, rim).any(axis=1)
+        assert touching.sum() >= 2 * (len(rim) - 1)           # both sides of each rim edge
+        assert (colors[touching] == REGION_RGB[lip]).all(), lip
+    corners = {mike.feature_points[p] for p in ("2.4", "2.5", "8.3", "8.4")}
+    assert corners <= set(mike.regions["upper_lip"]) & set(mike.regions["lower_lip"])
 
 
 def _quad_mesh(rng):

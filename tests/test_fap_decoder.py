@@ -143,3 +143,54 @@ def test_bad_values_and_faces(decoder, mike):
     keep = {k: v for k, v in mike.feature_points.items() if k not in ("5.3", "9.2")}
     with pytest.raises(FacelabError, match="5.3, 9.2"):
         FapDecoder(FaceModel(mike.vertices_mm, mike.triangles, keep, mike.regions))
+
+
+def _chain(mike, region, *, within=(), without=()):
+    """Vertices of a lip region (in others, not in others), right to left by neutral x."""
+    sets = {name: set(map(int, mike.regions[name])) for name in (region, *within, *without)}
+    idx = sets[region].intersection(*(sets[w] for w in within))
+    idx = idx.difference(*(sets[w] for w in without))
+    return sorted(idx, key=lambda i: mike.vertices_mm[i, 0])
+
+
+def _bump_mm(moved: np.ndarray) -> np.ndarray:
+    """Per axis, the largest gap between a vertex's motion and its two neighbours' mean (mm)."""
+    return np.abs(moved[1:-1] - (moved[:-2] + moved[2:]) / 2).max(axis=0)
+
+
+def test_areas_of_influence_count_each_edge_once(decoder, mike):
+    # An edge shared by two triangles must have its own length, not twice it (issue #8).
+    graph = decoder._graph(np.ones(mike.n_vertices, bool)).tocoo()
+    lengths = np.linalg.norm(mike.vertices_mm[graph.row] - mike.vertices_mm[graph.col], axis=1)
+    np.testing.assert_allclose(graph.data, lengths, rtol=1e-12)
+
+
+def test_a_uniform_lower_lip_drop_moves_the_lower_lip_evenly(decoder, mike):
+    amount = 400 * decoder.fapu.unit_mm("MNS")
+    out = decoder.deform(_values(f52=-400, f57=-400, f58=-400))   # inner twins copied
+    between = [i for i in _chain(mike, "lower_lip") if abs(mike.vertices_mm[i, 0]) <= 13.0 + 1e-6]
+    ratio = (mike.vertices_mm[between, 1] - out[between, 1]) / amount
+    assert ratio.min() > 0.9 and ratio.max() < 1.2, ratio.round(2)
+
+
+def test_open_mouth_lower_lip_has_no_spikes(decoder, mike):
+    # The jaw-open pose of docs/mike.md with the lower lip pushed back (u046 of the demo).
+    pose = _values(f3=500, f52=-480, f57=-430, f58=-430, f59=-60, f60=-60, f51=-40, f16=-392)
+    out = decoder.deform(pose) - mike.vertices_mm
+    outer = _chain(mike, "lower_lip", without=("inner_lip",))
+    rim = _chain(mike, "lower_lip", within=("inner_lip",), without=("upper_lip",))
+    assert _bump_mm(out[outer])[1] < 1.5                 # was 4.2 mm at 8.2, 8.7, 8.8
+    assert (_bump_mm(out[rim])[1:] < 1.5).all()          # was 7.3 mm back at 2.3 alone
+
+
+@pytest.mark.parametrize("number, point, lip, other", [(16, "2.3", "8.2", "upper_lip"),
+                                                       (17, "2.2", "8.1", "lower_lip")])
+def test_push_lip_pushes_the_whole_lip_and_not_the_other(decoder, mike, number, point, lip,
+                                                         other):
+    fp = mike.feature_points
+    out = decoder.deform(_values(**{f"f{number}": -300})) - mike.vertices_mm
+    np.testing.assert_allclose(out[fp[point], 2], -300 * decoder.fapu.unit_mm("MNS"), atol=1e-9)
+    assert out[fp[lip], 2] < 0.5 * out[fp[point], 2]      # the outer lip goes back with it
+    corners = set(mike.regions["upper_lip"]) & set(mike.regions["lower_lip"])
+    still = sorted(set(mike.regions[other]) - corners)
+    np.testing.assert_allclose(out[still], 0.0, atol=1e-12)

@@ -85,8 +85,10 @@ def _lips(points: _Points) -> None:
     for j, uj in enumerate(u):
         x = INNER_HALF_WIDTH * uj
         opening = OPEN_PARAM * np.sqrt(max(0.0, 1 - uj ** 2))
+        corner = j in (0, n)      # the corners belong to both lips: their triangles are lip
         points.add(x, MOUTH_Y, param_y=MOUTH_Y + opening, label=inner_names.get(j),
-                   tag=("upper_lip", "inner_lip"), z_offset=-1.5)
+                   tag=("upper_lip", "lower_lip", "inner_lip") if corner else
+                   ("upper_lip", "inner_lip"), z_offset=-1.5)
         if 0 < j < n:
             points.add(x, MOUTH_Y, param_y=MOUTH_Y - opening, label=lower_names.get(j),
                        tag=("lower_lip", "inner_lip"), z_offset=-1.5)
@@ -97,7 +99,8 @@ def _lips(points: _Points) -> None:
         top = MOUTH_Y + 6.0 * (1 - uj ** 2)
         bottom = MOUTH_Y - 7.0 * (1 - uj ** 2)
         points.add(x, top, param_y=top + _mouth_shift(np.array(x), np.array(top + 1e-9)).item(),
-                   label=outer_upper.get(j), tag="upper_lip")
+                   label=outer_upper.get(j),
+                   tag=("upper_lip", "lower_lip") if j in (0, n) else "upper_lip")
         if 0 < j < n:
             points.add(x, bottom, param_y=bottom + _mouth_shift(np.array(x), np.array(bottom)).item(),
                        label=outer_lower.get(j), tag="lower_lip")
