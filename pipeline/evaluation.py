@@ -229,6 +229,39 @@ class SplitScores:
         return float(np.sqrt(self.squared_error_mm2 / self.samples)) if self.samples else float("nan")
 
 
+@dataclass
+class MotionStats:
+    """How much a measured face-point coordinate moves during speech, against its jitter.
+
+    ``std_mm``: the coordinate's standard deviation over speech frames, each utterance about its
+    own mean (mean over the point's coordinates); ``jitter_mm``: an upper bound on white
+    measurement noise, ``sqrt(mean(d²) / 1.5)`` of the second difference
+    ``d_t = x_t − (x_{t−1} + x_{t+1}) / 2`` (for white noise of std σ, E d² = 1.5 σ²; real
+    motion's curvature only adds to it).
+    """
+    sum_sq: float = 0.0
+    frames: int = 0
+    jitter_sq: float = 0.0
+    jitter_frames: int = 0
+
+    def add(self, values: np.ndarray, mask: np.ndarray) -> None:
+        """Add one utterance's coordinates (T, C), speech mask (T,)."""
+        v = np.where(np.asarray(mask, bool)[:, None], np.asarray(values, float), np.nan)
+        ok = np.isfinite(v)
+        if ok.sum() < 2:
+            return
+        self.sum_sq += float(np.nansum((v - np.nanmean(v, axis=0)) ** 2))
+        self.frames += int(ok.sum())
+        d = v[1:-1] - 0.5 * (v[:-2] + v[2:])
+        self.jitter_sq += float(np.nansum(d ** 2))
+        self.jitter_frames += int(np.isfinite(d).sum())
+
+    def report(self) -> dict:
+        std = np.sqrt(self.sum_sq / self.frames) if self.frames else np.nan
+        jitter = np.sqrt(self.jitter_sq / self.jitter_frames / 1.5) if self.jitter_frames else np.nan
+        return {"std_mm": json_number(std), "jitter_mm": json_number(jitter)}
+
+
 def json_number(value: float) -> float | None:
     """A float for JSON: NaN (undefined) becomes ``None`` (null)."""
     value = float(value)
@@ -329,7 +362,8 @@ def _split_label(split: str, kind: str) -> str:
 
 
 def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3, top_n: int = 6,
-                    n_pcs: int = 20, speakers: str = "all", progress=None, cancel=None) -> dict:
+                    n_pcs: int = 20, speakers: str = "all", knot_factor_m: int | None = None,
+                    progress=None, cancel=None) -> dict:
     """Evaluate codebook synthesis on a corpus (paper section 5; FORMATS.md §9).
 
     Parameters
@@ -346,6 +380,9 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
         PCs kept when training here (a given model keeps its own).
     speakers
         ``"all"`` (multi-speaker codebook) or ``"av"`` (single speaker), when training here.
+    knot_factor_m
+        Knot spacing m (frames) of the smoothing spline, for the synthesis and the smoothed
+        baselines; None: the model's (the paper's 3).
     progress, cancel
         ``progress(fraction, message)``; ``cancel() -> bool``.
 
@@ -353,13 +390,18 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
     -------
     dict
         The report of FORMATS.md §9 (``pm`` eq. 10, ``cc_pc``, ``face_points``, ``rmse_mm``,
-        ``speakers``, ``baselines``), plus ``smoothing_knots`` (test and train PM of the raw
-        synthesis re-smoothed with a knot every m frames) and ``frames`` (speech frames used).
+        ``speakers``, ``baselines``), plus keys beyond §9: ``knot_factor_m``; ``cc_pc.test_raw``;
+        ``smoothing_knots`` (test and train PM of the raw synthesis re-smoothed with a knot
+        every m frames, and ``measured_test``: PM of the *measured* test PCs smoothed the same
+        way against themselves, the motion a knot spacing removes from the truth itself);
+        ``face_point_motion`` (per Table 2 point: :class:`MotionStats` of the measured test
+        coordinates and the phone-mean baseline's test correlation, which tell a coordinate
+        that barely moves with speech from a synthesis failure); ``frames`` (speech frames).
     """
     from pipeline.baselines import KINDS, fit_phone_means, predict
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.markers import read_markers
-    from pipeline.synthesis import synthesize_utterance
+    from pipeline.synthesis import positions_from_pcs, synthesize_utterance
 
     corpus = read_corpus(corpus_dir)
     trained_here = model is None
@@ -368,6 +410,7 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
                           speakers=speakers, cancel=cancel,
                           progress=lambda f, m="": report_progress(0.4 * f, m) if trained_here else None)
     start = 0.4 if trained_here else 0.0
+    m_used = int(model.params.get("knot_factor_m", 3) if knot_factor_m is None else knot_factor_m)
     layout = read_markers(corpus.markers_path)
     face_columns = face_point_columns(model.layout_names, {m.name: m.fdp for m in layout.markers})
     speech_idx = np.asarray(model.speech_indices, dtype=int)
@@ -383,14 +426,18 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
         raise FacelabError(f"has {len(corpus.train_ids)} train and {len(corpus.test_ids)} test "
                            "utterances; evaluation needs both", path=corpus.path)
     scores = {label: SplitScores() for label in SPLITS}
-    knots = {(split, m): CorrelationPool() for split in ("train", "test") for m in KNOT_FACTORS}
+    knots = {(split, m): CorrelationPool() for split in ("train", "test", "measured")
+             for m in KNOT_FACTORS}
+    raw_pcs_test = CorrelationPool()
+    motion = {point: MotionStats() for point in FACE_POINTS}
     speaker_pools = {s: CorrelationPool() for s in others}
     measured_train, measured_test = [], []
     for done, (split, speaker, uid) in enumerate(jobs):
         check_cancel(cancel)
         measured = load_measured(corpus, speaker, uid, model)
         synth = synthesize_utterance(model, measured.audio_path, measured.alignment, top_n=top_n,
-                                     context=context, n_frames=measured.times_s.shape[0])
+                                     context=context, knot_factor_m=m_used,
+                                     n_frames=measured.times_s.shape[0])
         if split in ("train", "test"):
             (measured_train if split == "train" else measured_test).append(measured)
             for kind, pcs, pos in (("raw", synth.pcs_raw, synth.positions_raw_mm),
@@ -401,22 +448,65 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
             for m in KNOT_FACTORS:
                 smoothed = _smooth_m(model, synth.pcs_raw, synth.speech, m)
                 knots[(split, m)].add(smoothed, measured.pcs, mask=measured.speech)
+            if split == "test":
+                raw_pcs_test.add(synth.pcs_raw, measured.pcs, mask=measured.speech)
+                filled = _fill_gaps(measured.pcs)
+                for m in KNOT_FACTORS:
+                    knots[("measured", m)].add(_smooth_m(model, filled, measured.speech, m),
+                                               measured.pcs, mask=measured.speech)
+                for point, cols in face_columns.items():
+                    if cols:
+                        idx = np.array(cols)
+                        motion[point].add(measured.positions_mm[:, idx[:, 0], idx[:, 1]],
+                                          measured.speech)
         else:
             speaker_pools[speaker].add(synth.pcs_smoothed, measured.pcs, mask=measured.speech)
         report_progress(start + (1 - start) * 0.95 * (done + 1) / len(jobs), f"{speaker}/{uid}")
     means = fit_phone_means((m.alignment.phones, m.times_s, m.pcs) for m in measured_train)
     baselines = {}
+    baseline_face = {point: CorrelationPool() for point in FACE_POINTS}
     for kind in KINDS:
         raw, smooth = CorrelationPool(), CorrelationPool()
         for m in measured_test:
             predicted = predict(means, m.alignment.phones, m.times_s, kind=kind)
             raw.add(predicted, m.pcs, mask=m.speech)
-            smooth.add(smooth_like_model(model, predicted, m.speech), m.pcs, mask=m.speech)
+            smoothed = _smooth_m(model, predicted, m.speech, m_used)
+            smooth.add(smoothed, m.pcs, mask=m.speech)
+            if kind == "phone_mean":
+                _add_face_points(baseline_face, positions_from_pcs(model, smoothed), m, face_columns)
         baselines[kind] = {"test_raw": json_number(performance_measure(raw.mean(), eigenvalues)),
                            "test_smoothed": json_number(performance_measure(smooth.mean(), eigenvalues))}
     report_progress(1.0, "evaluated")
-    return _report(corpus, model, context=context, top_n=top_n, scores=scores, knots=knots,
-                   speaker_pools=speaker_pools, baselines=baselines, eigenvalues=eigenvalues)
+    out = _report(corpus, model, context=context, top_n=top_n, scores=scores, knots=knots,
+                  speaker_pools=speaker_pools, baselines=baselines, eigenvalues=eigenvalues)
+    out["knot_factor_m"] = m_used
+    out["cc_pc"]["test_raw"] = [json_number(c) for c in raw_pcs_test.mean()]
+    out["face_point_motion"] = {point: motion[point].report() | {
+        "phone_mean_test_smoothed": json_number(_mean_cc(baseline_face[point]))} for point in FACE_POINTS}
+    return out
+
+
+def _mean_cc(pool: CorrelationPool) -> float:
+    """Mean over a pool's columns of their correlations; NaN when none is defined."""
+    cc = pool.mean()
+    return float(np.nanmean(cc)) if cc.size and np.any(np.isfinite(cc)) else float("nan")
+
+
+def _add_face_points(pools: dict, positions_mm: np.ndarray, measured, face_columns) -> None:
+    for point, cols in face_columns.items():
+        if cols:
+            idx = np.array(cols)
+            pools[point].add(positions_mm[:, idx[:, 0], idx[:, 1]],
+                             measured.positions_mm[:, idx[:, 0], idx[:, 1]], mask=measured.speech)
+
+
+def _fill_gaps(pcs: np.ndarray) -> np.ndarray:
+    """(T, K) with NaN rows filled by linear interpolation (held at the ends); all-NaN: zeros."""
+    good = np.all(np.isfinite(pcs), axis=1)
+    if good.all() or not good.any():
+        return np.nan_to_num(pcs)
+    t = np.arange(pcs.shape[0])
+    return np.stack([np.interp(t, t[good], pcs[good, k]) for k in range(pcs.shape[1])], axis=1)
 
 
 def _smooth_m(model, pcs: np.ndarray, speech: np.ndarray, m: int) -> np.ndarray:
@@ -450,7 +540,9 @@ def _report(corpus, model, *, context, top_n, scores, knots, speaker_pools, base
             "test_smoothed": [json_number(performance_measure(knots[("test", m)].mean(), eigenvalues))
                               for m in KNOT_FACTORS],
             "train_smoothed": [json_number(performance_measure(knots[("train", m)].mean(), eigenvalues))
-                               for m in KNOT_FACTORS]},
+                               for m in KNOT_FACTORS],
+            "measured_test": [json_number(performance_measure(knots[("measured", m)].mean(),
+                                                              eigenvalues)) for m in KNOT_FACTORS]},
         "frames": {"train": int(np.nansum(scores["train_raw"].pcs.weights[:1])) if
                    scores["train_raw"].pcs.weights is not None else 0,
                    "test": int(np.nansum(scores["test_raw"].pcs.weights[:1])) if

@@ -136,7 +136,8 @@ def _lsf_at(audio):
 
 
 def train_model(corpus_dir: str | PathLike, *, context: int = 3, top_n: int = 6, n_pcs: int = 20,
-                speakers="all", utterance_ids=None, progress=None, cancel=None) -> TrainedModel:
+                speakers="all", utterance_ids=None, knot_factor_m: int = KNOT_FACTOR_M,
+                progress=None, cancel=None) -> TrainedModel:
     """Train the PCA, the codebook and the similarity matrix on a corpus.
 
     Parameters
@@ -153,6 +154,8 @@ def train_model(corpus_dir: str | PathLike, *, context: int = 3, top_n: int = 6,
         ``"av"``: only the audio-visual speaker; or a list of speaker names.
     utterance_ids
         The training utterances; None: the corpus's train split.
+    knot_factor_m
+        The smoothing's knot spacing m (frames) stored as the synthesis default (the paper's 3).
     progress, cancel
         ``progress(fraction, message)``; ``cancel() -> bool``.
 
@@ -170,6 +173,7 @@ def train_model(corpus_dir: str | PathLike, *, context: int = 3, top_n: int = 6,
     report = progress or (lambda fraction, message="": None)
     context, top_n = check_context(context), _check_int(top_n, "top_n", 1)
     n_pcs = _check_int(n_pcs, "n_pcs", 1)
+    knot_factor_m = _check_int(knot_factor_m, "knot_factor_m", 1)
     corpus = read_corpus(corpus_dir)
     layout = read_markers(corpus.markers_path)
     names, speech = layout.names, layout.speech_indices
@@ -223,7 +227,7 @@ def train_model(corpus_dir: str | PathLike, *, context: int = 3, top_n: int = 6,
     report(1.0, "done")
     params = {"context": context, "top_n": top_n, "n_pcs": pca.n_components, "w": W_DEFAULT,
               "v": V_DEFAULT, "gamma_range": [float(GAMMAS[0]), float(GAMMAS[-1])],
-              "gamma_step": 0.1, "locations": N_LOCATIONS, "knot_factor_m": KNOT_FACTOR_M,
+              "gamma_step": 0.1, "locations": N_LOCATIONS, "knot_factor_m": knot_factor_m,
               "transition_s": TRANSITION_S, "speakers": list(used_speakers),
               "speaker_mode": speakers if isinstance(speakers, str) else "list",
               "similarity_scale": similarity.scale,

@@ -42,7 +42,7 @@ def _check_levels(values, name: str, low: int, high: int | None) -> tuple[int, .
 
 
 def synthesize_tops(model, audio, alignment, *, context: int, tops, n_frames: int,
-                    lsf: np.ndarray | None = None) -> dict:
+                    lsf: np.ndarray | None = None, knot_factor_m: int | None = None) -> dict:
     """Synthesized PCs of one utterance for several N at one context level (eq. 3–8, 3.6).
 
     The same computation as :func:`pipeline.synthesis.synthesize_utterance` (and equal to it),
@@ -58,6 +58,7 @@ def synthesize_tops(model, audio, alignment, *, context: int, tops, n_frames: in
     n_frames : output frames k / fps
     lsf : (n_frames, P), optional
         The utterance's LSFs at the frames, if already computed.
+    knot_factor_m : smoothing knot spacing m, frames; None: the model's.
 
     Returns
     -------
@@ -95,7 +96,7 @@ def synthesize_tops(model, audio, alignment, *, context: int, tops, n_frames: in
             weights = _gamma_weights(lsf[frames], cb.audio_lsf[rows[:a]], d_all[:, :a], h, GAMMAS)
             pcs[n][frames] = weights @ visual[:a]
     speech = phones[owner] != SILENCE_INDEX
-    m = params["knot_factor_m"]
+    m = params["knot_factor_m"] if knot_factor_m is None else knot_factor_m
     transition = float(params.get("transition_s", 0.2))
     return {n: (pcs[n], smooth_pcs(pcs[n], speech, fps=fps, knot_factor_m=m, transition_s=transition))
             for n in tops}
@@ -111,7 +112,8 @@ def _gamma_weights(lsf, candidates, d, h, gammas) -> np.ndarray:
 
 
 def sweep(corpus_dir: str | PathLike, *, contexts=(0, 1, 2, 3, 4), tops=range(1, 13), model=None,
-          speakers: str = "all", n_pcs: int = 20, progress=None, cancel=None) -> dict:
+          speakers: str = "all", n_pcs: int = 20, knot_factor_m: int | None = None,
+          train_ids=None, test_ids=None, progress=None, cancel=None) -> dict:
     """PM against N for each context level C, train and test, raw and smoothed (Figure 9).
 
     Parameters
@@ -123,6 +125,11 @@ def sweep(corpus_dir: str | PathLike, *, contexts=(0, 1, 2, 3, 4), tops=range(1,
     model
         A ``TrainedModel`` or model path; None trains one on the train split (``speakers``,
         ``n_pcs``).
+    knot_factor_m
+        Knot spacing m (frames) of the smoothing; None: the model's (the paper's 3).
+    train_ids, test_ids
+        The utterances scored as "train" and "test"; None: the corpus's splits (see
+        :func:`choose_on_validation`, which scores part of the train split as "test").
     progress, cancel
         ``progress(fraction, message)``; ``cancel() -> bool``.
 
@@ -147,7 +154,9 @@ def sweep(corpus_dir: str | PathLike, *, contexts=(0, 1, 2, 3, 4), tops=range(1,
                           progress=lambda f, m="": report(0.2 * f, m) if trained_here else None)
     start = 0.2 if trained_here else 0.0
     eigenvalues = np.asarray(model.pca.eigenvalues, dtype=float)
-    jobs = [("train", u) for u in corpus.train_ids] + [("test", u) for u in corpus.test_ids]
+    train_ids = tuple(corpus.train_ids if train_ids is None else train_ids)
+    test_ids = tuple(corpus.test_ids if test_ids is None else test_ids)
+    jobs = [("train", u) for u in train_ids] + [("test", u) for u in test_ids]
     pools = {(label, c, n): CorrelationPool() for label in SPLITS for c in contexts for n in tops}
     for done, (split, uid) in enumerate(jobs):
         check_cancel(cancel)
@@ -157,17 +166,55 @@ def sweep(corpus_dir: str | PathLike, *, contexts=(0, 1, 2, 3, 4), tops=range(1,
         for c in contexts:
             check_cancel(cancel)
             results = synthesize_tops(model, audio, measured.alignment, context=c, tops=tops,
-                                      n_frames=measured.times_s.shape[0], lsf=lsf)
+                                      n_frames=measured.times_s.shape[0], lsf=lsf,
+                                      knot_factor_m=knot_factor_m)
             for n in tops:
                 raw, smoothed = results[n]
                 pools[(f"{split}_raw", c, n)].add(raw, measured.pcs, mask=measured.speech)
                 pools[(f"{split}_smoothed", c, n)].add(smoothed, measured.pcs, mask=measured.speech)
         report(start + (1 - start) * (done + 1) / len(jobs), f"{corpus.av_speaker}/{uid}")
     pm = {label: [[json_number(performance_measure(pools[(label, c, n)].mean(), eigenvalues))
+                   if pools[(label, c, n)].utterances else None
                    for n in tops] for c in contexts] for label in SPLITS}
     return {"format": FORMAT, "corpus": str(corpus.path), "contexts": list(contexts),
             "tops": list(tops), "n_pcs": int(eigenvalues.shape[0]),
-            "utterances": {"train": len(corpus.train_ids), "test": len(corpus.test_ids)}, "pm": pm}
+            "knot_factor_m": int(model.params["knot_factor_m"] if knot_factor_m is None
+                                 else knot_factor_m),
+            "utterances": {"train": len(train_ids), "test": len(test_ids)}, "pm": pm}
+
+
+def choose_on_validation(corpus_dir: str | PathLike, *, contexts=(3,), tops=(6, 12, 24, 48),
+                         validation_fraction: float = 0.25, speakers: str = "all",
+                         n_pcs: int = 20, progress=None, cancel=None) -> dict:
+    """Choose C and N without the test split: train on the first part of the train split and
+    score the last ``validation_fraction`` of it (sorted ids) with the sweep's machinery.
+
+    Returns
+    -------
+    dict
+        ``{"context": C, "top_n": N, "pm_validation": PM, "sweep": the validation sweep report
+        ("test" there is the validation part), "fit_ids": [...], "validation_ids": [...]}``;
+        the best (C, N) by smoothed validation PM, ties to the smaller N and C.
+    """
+    from pipeline.formats.corpus import read_corpus
+    from pipeline.model import train_model
+
+    ids = sorted(read_corpus(corpus_dir).train_ids)
+    n_val = int(round(len(ids) * validation_fraction))
+    if not 0 < n_val < len(ids):
+        raise FacelabError(f"a validation fraction of {validation_fraction} of {len(ids)} train "
+                           "utterances leaves nothing to fit or to validate", field="validation_fraction")
+    fit, val = ids[:-n_val], ids[-n_val:]
+    report = progress or (lambda fraction, message="": None)
+    model = train_model(corpus_dir, utterance_ids=fit, speakers=speakers, n_pcs=n_pcs, cancel=cancel,
+                        progress=lambda f, m="": report(0.3 * f, m))
+    result = sweep(corpus_dir, contexts=contexts, tops=tops, model=model, train_ids=(), test_ids=val,
+                   cancel=cancel, progress=lambda f, m="": report(0.3 + 0.7 * f, m))
+    table = np.array([[-np.inf if v is None else v for v in row] for row in result["pm"]["test_smoothed"]])
+    i, j = np.unravel_index(int(np.argmax(table)), table.shape)
+    return {"context": int(result["contexts"][i]), "top_n": int(result["tops"][j]),
+            "pm_validation": float(table[i, j]), "sweep": result, "fit_ids": fit,
+            "validation_ids": val}
 
 
 def validate_sweep(obj: object, path=None) -> None:

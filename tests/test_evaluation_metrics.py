@@ -138,3 +138,24 @@ def test_rmse_of_a_known_offset(rng):
     mask[:10] = True
     se, n = rmse_accumulate(shifted, truth, mask)
     assert n == 40 * 5 - 1 and np.sqrt(se / n) == pytest.approx(5.0)
+
+
+def test_motion_stats_measure_spread_and_white_jitter(rng):
+    """A slow sinusoid plus white noise: std is numpy's over the speech frames, about each
+    utterance's own mean; the jitter bound recovers the noise's std (a 0.3 Hz sine at 30 fps has
+    negligible curvature)."""
+    from pipeline.evaluation import MotionStats
+
+    stats = MotionStats()
+    pieces = []
+    for offset in (0.0, 5.0):                               # a different mean per utterance
+        t = np.arange(3000) / 30.0
+        clean = offset + 2.0 * np.sin(2 * np.pi * 0.3 * t)
+        noisy = clean + rng.normal(0.0, 0.1, t.size)
+        mask = np.ones(t.size, dtype=bool)
+        mask[:100] = False                                  # silence frames are left out
+        stats.add(noisy[:, None], mask)
+        pieces.append(noisy[mask] - noisy[mask].mean())
+    out = stats.report()
+    assert out["std_mm"] == pytest.approx(np.std(np.concatenate(pieces)), rel=1e-5)
+    assert out["jitter_mm"] == pytest.approx(0.1, rel=0.05)

@@ -190,6 +190,30 @@ def test_bad_parameters_are_refused(corpus):
         train_model(corpus, speakers="some")
     with pytest.raises(FacelabError, match="u999"):
         train_model(corpus, utterance_ids=["u999"])
+    with pytest.raises(FacelabError, match="knot_factor_m"):
+        train_model(corpus, knot_factor_m=0)
+
+
+def test_knot_spacing_is_stored_and_used_by_synthesis(corpus):
+    """The model's m is the synthesis default: its smoothed PCs are scipy's least-squares
+    cubic spline with a knot every m frames over each speech run (silence zero, transitions
+    aside), here checked on a speech run far from silence."""
+    from scipy.interpolate import make_lsq_spline
+
+    from pipeline.formats.corpus import read_corpus
+    from pipeline.formats.textgrid import read_textgrid
+    from pipeline.smoothing import speech_regions
+    from pipeline.synthesis import synthesize_utterance
+
+    model = train_model(corpus, speakers="av", utterance_ids=["u001", "u002"], knot_factor_m=4)
+    assert model.params["knot_factor_m"] == 4
+    paths = read_corpus(corpus).utterance_paths("spk01", "u008")
+    result = synthesize_utterance(model, paths.wav, read_textgrid(paths.textgrid))
+    a, b = max(speech_regions(result.speech), key=lambda r: r[1] - r[0])
+    x = np.arange(b - a, dtype=float)
+    knots = np.concatenate([np.zeros(4), np.arange(4, b - a - 1, 4.0), np.full(4, b - a - 1.0)])
+    expected = make_lsq_spline(x, result.pcs_raw[a:b], knots, k=3)(x)
+    np.testing.assert_allclose(result.pcs_smoothed[a:b], expected, atol=1e-9)
 
 
 def test_train_command(corpus, tmp_path, capsys):

@@ -163,3 +163,101 @@ def test_cli_evaluate_and_sweep(tiny_corpus, model, tmp_path, capsys):
     data = json.loads(sweep_json.read_text(encoding="utf-8"))
     assert data["format"] == "facelab-sweep/1" and data["tops"] == [1, 2, 3]
     assert "PM test smoothed" in capsys.readouterr().out
+
+
+def test_knot_spacing_is_a_parameter_of_evaluate_and_sweep(tiny_corpus, model):
+    """m reaches the synthesis and the report; the re-smoothing table agrees with a run at that
+    m; smoothing the measured PCs themselves keeps them (nearly) intact at fine knots and removes
+    more of them as the knots get sparser."""
+    from pipeline.audio import load_audio
+    from pipeline.evaluation import KNOT_FACTORS, evaluate_corpus, load_measured
+    from pipeline.formats.corpus import read_corpus
+    from pipeline.smoothing import smooth_pcs
+    from pipeline.sweep import synthesize_tops
+    from pipeline.synthesis import synthesize_utterance
+
+    report = evaluate_corpus(tiny_corpus, model=model, knot_factor_m=6)
+    validate_evaluation(report)
+    assert report["knot_factor_m"] == 6
+    knots = report["smoothing_knots"]
+    assert report["pm"]["test_smoothed"] == pytest.approx(
+        knots["test_smoothed"][KNOT_FACTORS.index(6)], abs=1e-6)
+    measured = knots["measured_test"]
+    assert measured[0] > 0.97 and all(v <= 1.0 for v in measured)
+    assert measured[-1] < measured[0]
+    assert len(report["cc_pc"]["test_raw"]) == report["n_pcs"]
+    assert set(report["face_point_motion"]) == set(report["face_points"])
+    assert all(v["std_mm"] > v["jitter_mm"] > 0 for v in report["face_point_motion"].values())
+
+    corpus = read_corpus(tiny_corpus)
+    m = load_measured(corpus, "spk01", corpus.test_ids[0], model)
+    audio = load_audio(m.audio_path)
+    one = synthesize_utterance(model, audio, m.alignment, knot_factor_m=5, n_frames=m.times_s.size)
+    np.testing.assert_allclose(one.pcs_smoothed, smooth_pcs(one.pcs_raw, one.speech, knot_factor_m=5),
+                               atol=1e-12)
+    many = synthesize_tops(model, audio, m.alignment, context=3, tops=(6,), n_frames=m.times_s.size,
+                           knot_factor_m=5)
+    np.testing.assert_allclose(many[6][1], one.pcs_smoothed, atol=1e-10)
+
+
+def test_speaker_study_with_one_voice_compares_equal_codebooks(tiny_corpus):
+    """With a single audio-only voice, holding it out leaves the audio-visual speaker alone: the
+    multi- and the single-speaker codebooks are the same, and so are their PMs."""
+    from tools.speaker_study import corpus_study, format_table, summarize
+
+    study = corpus_study(tiny_corpus)
+    row = study["held_out"]["spk02"]
+    assert row["multi_speakers"] == ["spk01"]
+    assert row["multi"]["utterances"] == 3
+    assert row["multi"]["pm_test_smoothed"] == pytest.approx(row["single"]["pm_test_smoothed"], abs=1e-12)
+    summary = summarize([study])
+    assert summary["mean_gain"] == pytest.approx(0.0, abs=1e-12) and not summary["passed"]
+    assert "spk02" in format_table({"data": "test", "studies": [study], "summary": summary})
+
+
+def test_truth_corpus_is_reproducible_and_consistent(tmp_path):
+    """Two builds of the speaker study's truth corpus (each in a fresh process, as the tool
+    does) are identical, and every utterance's files agree: trajectory frames cover the audio at
+    30 fps, the phone timing spans the audio, the splits follow FORMATS.md §6's default rule."""
+    from pipeline.formats.corpus import default_split, read_corpus
+    from pipeline.formats.textgrid import read_textgrid
+    from pipeline.formats.trajectories import read_c3d
+    from tools.speaker_study import build_in_fresh_process
+
+    a = build_in_fresh_process(tmp_path / "a", utterances=3, voices=1, seed=11)
+    b = build_in_fresh_process(tmp_path / "b", utterances=3, voices=1, seed=11)
+    corpus = read_corpus(a)
+    assert corpus.av_speaker == "spk01" and set(corpus.speakers) == {"spk01", "spk02"}
+    assert (corpus.train_ids, corpus.test_ids) == default_split(["u001", "u002", "u003"])
+    for speaker in ("spk01", "spk02"):
+        for uid in ("u001", "u002", "u003"):
+            ours = read_c3d(a / speaker / f"{uid}.c3d")
+            np.testing.assert_array_equal(ours.positions_mm, read_c3d(b / speaker / f"{uid}.c3d").positions_mm)
+            audio, rate = soundfile.read(a / speaker / f"{uid}.wav")
+            np.testing.assert_array_equal(audio, soundfile.read(b / speaker / f"{uid}.wav")[0])
+            duration = audio.shape[0] / rate
+            assert ours.positions_mm.shape[0] == int(np.ceil(duration * FPS - 1e-9))
+            assert np.isfinite(ours.positions_mm).all()
+            alignment = read_textgrid(a / speaker / f"{uid}.TextGrid")
+            assert alignment.phones[0].start_s == 0.0
+            assert alignment.phones[-1].end_s == pytest.approx(duration, abs=1e-6)
+
+
+def test_choice_on_validation_never_reads_the_test_split(tiny_corpus, monkeypatch):
+    """C and N are chosen on the last quarter of the train split, with a model fitted on the
+    rest; the test utterances are never loaded."""
+    import pipeline.sweep as sweep_module
+    from pipeline.formats.corpus import read_corpus
+
+    corpus = read_corpus(tiny_corpus)
+    loaded = []
+    real = sweep_module.load_measured
+    monkeypatch.setattr(sweep_module, "load_measured",
+                        lambda c, s, u, m: loaded.append(u) or real(c, s, u, m))
+    choice = sweep_module.choose_on_validation(tiny_corpus, contexts=(1, 3), tops=(1, 4))
+    assert choice["validation_ids"] == sorted(corpus.train_ids)[-2:]
+    assert set(loaded) == set(choice["validation_ids"]) and not set(loaded) & set(corpus.test_ids)
+    assert choice["sweep"]["pm"]["train_smoothed"] == [[None, None], [None, None]]
+    best = max(v for row in choice["sweep"]["pm"]["test_smoothed"] for v in row)
+    assert choice["pm_validation"] == pytest.approx(best)
+    assert (choice["context"], choice["top_n"]) in {(1, 1), (1, 4), (3, 1), (3, 4)}
