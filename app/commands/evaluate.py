@@ -46,6 +46,15 @@ def format_report(report: dict) -> str:
                   "  m      " + " ".join(f"{m:>7}" for m in knots["knot_factor_m"]),
                   "  test   " + " ".join(f"{_cell(v):>7}" for v in knots["test_smoothed"]),
                   "  train  " + " ".join(f"{_cell(v):>7}" for v in knots["train_smoothed"])]
+        if "measured_test" in knots:
+            lines.append("  measured test PCs smoothed alike (what smoothing keeps of real motion): "
+                         + " ".join(f"{_cell(v):>7}" for v in knots["measured_test"]))
+    motion = report.get("face_point_motion")
+    if motion:
+        lines += ["", "Face point motion (measured test): std, tracking jitter bound, phone-mean CC",
+                  f"  {'point':<16} {'std mm':>7} {'jitter mm':>10} {'phone-mean CC':>14}"]
+        lines += [f"  {name:<16} {_cell(m.get('std_mm')):>7} {_cell(m.get('jitter_mm')):>10} "
+                  f"{_cell(m.get('phone_mean_test_smoothed')):>14}" for name, m in motion.items()]
     return "\n".join(lines)
 
 
@@ -55,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
 
     with progress_bar("evaluating") as progress:
         report = evaluate_corpus(args.corpus, model=args.model, context=args.context, top_n=args.top,
-                                 n_pcs=args.pcs, speakers=args.speakers, progress=progress)
+                                 n_pcs=args.pcs, speakers=args.speakers,
+                                 knot_factor_m=args.knots, progress=progress)
     write_evaluation(report, args.json)
     print(format_report(report))
     print(f"written to {Path(args.json).resolve()}")
@@ -75,6 +85,8 @@ def register(sub) -> None:
     p.add_argument("--context", type=int, default=3, help="context level C (default 3)")
     p.add_argument("--top", type=int, default=6, help="top N most similar context-phones (default 6)")
     p.add_argument("--pcs", type=int, default=20, help="PCs kept when training here (default 20)")
+    p.add_argument("--knots", type=int, default=None, metavar="M",
+                   help="B-spline knot every M frames when smoothing (default: the model's, 3)")
     p.add_argument("--speakers", choices=("all", "av"), default="all",
                    help="codebook speakers when training here (default all)")
     p.add_argument("--json", type=Path, required=True, metavar="REPORT.json", help="report to write")

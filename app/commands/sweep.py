@@ -41,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
 
     with progress_bar("sweep") as progress:
         report = sweep(args.corpus, contexts=args.context, tops=args.top, model=args.model,
-                       speakers=args.speakers, progress=progress)
+                       speakers=args.speakers, knot_factor_m=args.knots,
+                       progress=progress)
     write_sweep(report, args.json)
     print(format_sweep(report))
     for c, n, pm in best_top(report):
@@ -61,6 +62,8 @@ def register(sub) -> None:
     p.add_argument("--top", type=parse_levels, default=tuple(range(1, 13)),
                    help="numbers of top context-phones, e.g. 1..12 (default) or 1,2,6")
     p.add_argument("--model", type=Path, default=None, metavar="MODEL", help="a trained model file")
+    p.add_argument("--knots", type=int, default=None, metavar="M",
+                   help="B-spline knot every M frames when smoothing (default: the model's, 3)")
     p.add_argument("--speakers", choices=("all", "av"), default="all",
                    help="codebook speakers when training here (default all)")
     p.add_argument("--json", type=Path, required=True, metavar="SWEEP.json", help="report to write")

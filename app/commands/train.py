@@ -10,11 +10,13 @@ from app.commands import progress_bar
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.model import save_model, train_model
+    from pipeline.smoothing import KNOT_FACTOR_M
 
     started = time.perf_counter()
     with progress_bar("training") as progress:
         model = train_model(args.corpus, context=args.context, top_n=args.top, n_pcs=args.pcs,
-                            speakers=args.speakers, progress=progress)
+                            speakers=args.speakers, knot_factor_m=args.knots or KNOT_FACTOR_M,
+                            progress=progress)
     took = time.perf_counter() - started
     path = save_model(model, args.out)
     pca, cb = model.pca, model.codebook
@@ -43,6 +45,8 @@ def register(sub) -> None:
     p.add_argument("--context", type=int, default=3, help="context level C, 0–4 (default 3)")
     p.add_argument("--top", type=int, default=6, help="top N context-phones (default 6)")
     p.add_argument("--pcs", type=int, default=20, help="principal components kept (default 20)")
+    p.add_argument("--knots", type=int, default=None, metavar="M",
+                   help="B-spline knot every M frames when smoothing (default: the model's, 3)")
     p.add_argument("--speakers", choices=("all", "av"), default="all",
                    help="all: multi-speaker codebook (default); av: the audio-visual speaker only")
     p.set_defaults(func=run)
