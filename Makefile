@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.facelab-installed
 STUDY  ?= demo-study
 DEMO_ARGS ?=
 
-.PHONY: setup sysdeps demo test bench clean
+.PHONY: setup sysdeps demo test bench bench-studies clean
 
 setup: sysdeps $(STAMP)
 
@@ -33,6 +33,12 @@ test: setup
 
 bench: setup
 	$(BIN)/python -m benchmarks $(BENCH_ARGS)
+
+# The demo studies the codebook, evaluation, live and GUI-latency benchmarks measure on
+# (about 15 and 35 minutes on a 2-core machine); without them those benchmarks use small ones.
+bench-studies: setup
+	test -f .bench/demo60/study.toml || $(BIN)/facelab demo --out .bench/demo60 --utterances 60 --voices 3 --seed 8
+	test -f .bench/paper200/study.toml || $(BIN)/facelab demo --out .bench/paper200 --utterances 200 --voices 3 --seed 8
 
 clean:
 	rm -rf $(VENV) *.egg-info .pytest_cache

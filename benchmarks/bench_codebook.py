@@ -3,7 +3,7 @@ paper-sized corpus under 60 s, alignment excluded; synthesis ≥ 100× real time
 search; the whole Figure 9 sweep, contexts 0–4 × N 1–12, under 10 minutes).
 
 Corpus, first found: ``$FACELAB_BENCH_CORPUS`` (a corpus folder), the corpus of the study at
-``$FACELAB_BENCH_STUDY`` (default /tmp/paper200, made by ``facelab demo --out /tmp/paper200
+``$FACELAB_BENCH_PAPER`` (default .bench/paper200, made by ``facelab demo --out .bench/paper200
 --utterances 200 --voices 3 --seed 8``), or a synthetic corpus (tests/test_model.make_corpus).
 Training is timed on the corpus as it is (best of ``repeats``); when the corpus has fewer than
 150 training utterances it is also extrapolated to 150 in proportion to the speaker-utterances
@@ -17,12 +17,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks import common
 from benchmarks.common import Row
 
 
 def _corpus(quick: bool) -> Path:
     candidates = [os.environ.get("FACELAB_BENCH_CORPUS")]
-    candidates.append(str(Path(os.environ.get("FACELAB_BENCH_STUDY", "/tmp/paper200")) / "corpus"))
+    candidates.append(str(common.paper_study() / "corpus"))
     for candidate in filter(None, candidates):
         corpus = Path(candidate)
         if (corpus / "corpus.toml").is_file() and any(corpus.glob("*/u001.TextGrid")):

@@ -1,7 +1,7 @@
 """Benchmark ``facelab evaluate`` and the Figure 9 sweep (pipeline/evaluation.py, pipeline/sweep.py).
 
 Runs on an existing demo corpus (a built and aligned demo study's ``corpus/``): the folder in
-``FACELAB_EVAL_CORPUS``, else ``/tmp/cb1/corpus`` where it exists; without one it reports
+``FACELAB_EVAL_CORPUS``, else the 60-sentence bench study's corpus (``.bench/demo60/corpus``) where it exists; without one it reports
 nothing. Measures the evaluation (training included) and the full sweep (C 0–4 × N 1–12; with
 ``--quick`` C 3 × N 1, 6, 12), and extrapolates the sweep linearly in utterances to the
 paper-sized 200-utterance corpus (target: under 10 minutes). Also reports the test PM
@@ -13,13 +13,14 @@ import os
 import time
 from pathlib import Path
 
+from benchmarks import common
 from benchmarks.common import Row
 
 PAPER_UTTERANCES = 200
 
 
 def _corpus() -> Path | None:
-    for candidate in (os.environ.get("FACELAB_EVAL_CORPUS"), "/tmp/cb1/corpus"):
+    for candidate in (os.environ.get("FACELAB_EVAL_CORPUS"), str(common.bench_study() / "corpus")):
         if candidate and (Path(candidate) / "corpus.toml").is_file():
             return Path(candidate)
     return None

@@ -5,15 +5,13 @@ Runs the Training tab's job (alignment excluded: the corpus has its TextGrids) o
 thread with a real :class:`app.jobs.JobRunner`, while a 10 ms ``QTimer`` on the GUI thread
 records when it fires; latency is each gap minus the 10 ms period. The corpus is a synthetic one
 (``tests.test_model.make_corpus``, 12 utterances × 3 voices) with ``--quick``; otherwise the aligned
-corpus of the demo study at ``$FACELAB_BENCH_STUDY`` (default /tmp/cb1: 60 sentences, 4 voices)
+corpus of the demo study at ``$FACELAB_BENCH_STUDY`` (default .bench/demo60: 60 sentences, 4 voices)
 when there is one, else a synthetic 40 × 4. Trained in a fresh Python on the ``offscreen`` Qt
 platform; the model goes to a temporary study.
 """
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 
 from benchmarks import common
 from benchmarks.common import Row
@@ -79,7 +77,7 @@ print(json.dumps({"max_ms": float(gaps.max()), "p99_ms": float(np.percentile(gap
 
 
 def _demo_corpus() -> str:
-    corpus = Path(os.environ.get("FACELAB_BENCH_STUDY", "/tmp/cb1")) / "corpus"
+    corpus = common.bench_study() / "corpus"
     if (corpus / "corpus.toml").is_file() and any(corpus.glob("*/u001.TextGrid")):
         return str(corpus)
     return ""

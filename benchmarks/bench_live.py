@@ -1,7 +1,7 @@
 """Live pipeline (issue 9): PM with recognised phones vs aligned phones, streaming speed, and
 the loopback latency from a bilabial release to the lip opening on the face.
 
-Uses the demo study at ``$FACELAB_BENCH_STUDY`` (default /tmp/final60, made by
+Uses the demo study at ``$FACELAB_BENCH_STUDY`` (default .bench/demo60, made by
 ``facelab demo --utterances 60 --voices 3 --seed 8``) when it holds a trained model
 (``results/model/codebook``) and an aligner (``results/model/aligner``); otherwise it builds a
 small demo study (6 sentences) and trains both on it (minutes).
@@ -29,12 +29,12 @@ What is measured:
 """
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks import common
 from benchmarks.common import Row
 
 BILABIALS = frozenset({"p", "b", "m"})
@@ -43,7 +43,7 @@ LOOKAHEADS_S = (0.01, 0.05)
 
 
 def _study(quick: bool) -> Path:
-    study = Path(os.environ.get("FACELAB_BENCH_STUDY", "/tmp/final60"))
+    study = common.bench_study()
     if (study / "results" / "model" / "codebook.json").is_file() and \
             (study / "results" / "model" / "aligner.json").is_file():
         return study
