@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -24,6 +23,7 @@ pytest.importorskip("pytestqt")
 from app.tabs import face_live  # noqa: E402
 from app.tabs.face import FaceTab  # noqa: E402
 from pipeline.errors import FacelabError  # noqa: E402
+from pipeline.live import LiveFrame  # noqa: E402
 from pipeline.live_input import InputStatus  # noqa: E402
 from pipeline.model import save_model, train_model  # noqa: E402
 from pipeline.study import create_study  # noqa: E402
@@ -34,16 +34,7 @@ RATE = 16000
 BLOCK = 160
 
 
-@dataclass(frozen=True)
-class FakeFrame:
-    time_s: float
-    phone: str
-    pcs: np.ndarray
-    pcs_smoothed: np.ndarray
-    positions_mm: np.ndarray
-    faps: np.ndarray
-    latency_s: float
-    level_db: float
+FakeFrame = LiveFrame     # the fake synthesizer emits the real frame type
 
 
 class FakeSynthesizer:

@@ -13,7 +13,6 @@
 """
 from __future__ import annotations
 
-import csv
 
 import cv2
 import numpy as np
@@ -25,24 +24,15 @@ import pipeline.tracking_streams as tracking_streams
 from pipeline.errors import FacelabError
 from pipeline.formats.markers import read_markers
 from pipeline.tracking import TrackingParams, track_recording
-from tests.test_tracking import _disc_frames, _disc_layout, _write_video
+from tests.test_tracking import _disc_frames, _disc_layout, _read_truth, _write_video
+
 
 START = 40
 SEED = 5150
 
 
 def _truth(study, take, names):
-    with open(study / "truth" / "takes" / take / "points2d.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    n = max(int(r["frame"]) for r in rows) + 1
-    index = {name: i for i, name in enumerate(names)}
-    points = np.full((2, n, len(names), 2), np.nan)
-    visible = np.zeros((2, n, len(names)), bool)
-    for r in rows:
-        c, k, m = (0 if r["camera"] == "left" else 1), int(r["frame"]), index[r["marker"]]
-        points[c, k, m] = float(r["x_px"]), float(r["y_px"])
-        visible[c, k, m] = r["visible"] == "1"
-    return points, visible
+    return _read_truth(study / "truth" / "takes" / take / "points2d.csv", names)
 
 
 @pytest.fixture(scope="module")
