@@ -1,6 +1,7 @@
 """Tests of pipeline.demo.voice: libespeak-ng Turkish speech with tr29 phone timings."""
 from __future__ import annotations
 
+import hashlib
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -202,13 +203,62 @@ def test_numbers_and_unusual_words_do_not_crash():
     assert starts == sorted(starts)
 
 
-def assert_same_up_to_flutter(a: Speech, b: Speech) -> None:
-    """espeak keeps its pitch-flutter phase between calls: equal up to ~1 ms."""
-    assert [p.label for p in a.phones] == [p.label for p in b.phones]
-    assert [p.word_index for p in a.phones] == [p.word_index for p in b.phones]
-    ends_a, ends_b = (np.array([p.end_s for p in s.phones[:-1]]) for s in (a, b))
-    np.testing.assert_allclose(ends_a, ends_b, atol=2e-3)
-    assert abs(a.audio.shape[0] - b.audio.shape[0]) < 0.005 * SAMPLE_RATE
+def assert_identical(a: Speech, b: Speech) -> None:
+    """Same samples, phone and word timings and espeak events, exactly."""
+    assert a.sample_rate == b.sample_rate
+    np.testing.assert_array_equal(a.audio, b.audio)
+    assert a.phones == b.phones
+    assert a.words == b.words
+    assert a.espeak_phones == b.espeak_phones
+
+
+def fingerprint(speech: Speech) -> str:
+    """sha1 of the samples and the repr of the phone timings (as a subprocess prints it)."""
+    return hashlib.sha1(speech.audio.tobytes()).hexdigest() + repr(speech.phones)
+
+
+A_WORDS, A_VOICE = ["merhaba", "dünya"], VoiceSpec("a", "m1")
+#: Everything else that espeak could carry over: another variant (a breathy one), rate,
+#: pitch, range, a longer sentence with <prosody> emphasis, a Klatt voice, a faster rate.
+OTHERS = [
+    (words_of("Bugün hava çok güzel, biraz yürüyelim mi?"),
+     VoiceSpec("b", "f2", rate_wpm=220, pitch=80, pitch_range=20),
+     dict(emphasis=[1.0, 1.4, 1.0, 0.8, 1.2, 1.0, 1.0])),
+    (["bir", "iki", "üç"], VoiceSpec("c", "klatt", pitch=30), dict(rate_factor=1.3)),
+    (["ağabey", "geldi"], VoiceSpec("d", "m7", rate_wpm=120, pitch=10, pitch_range=90), {}),
+]
+
+
+def test_the_same_input_gives_identical_speech_with_other_syntheses_between():
+    first = synthesize(A_WORDS, A_VOICE)
+    again = [synthesize(A_WORDS, A_VOICE)]
+    for words, voice, kwargs in OTHERS:
+        synthesize(words, voice, **kwargs)
+        again.append(synthesize(A_WORDS, A_VOICE))
+    for speech in again:
+        assert_identical(first, speech)
+    emphasised = [synthesize(*OTHERS[0][:2], **OTHERS[0][2]) for _ in range(2)]
+    assert_identical(*emphasised)
+
+
+def test_a_b_a_in_one_process_equals_a_in_a_fresh_process():
+    script = ("import hashlib; from pipeline.demo.voice import VoiceSpec, synthesize\n"
+              f"s = synthesize({A_WORDS!r}, {A_VOICE!r})\n"
+              "print(hashlib.sha1(s.audio.tobytes()).hexdigest() + repr(s.phones))\n")
+    fresh = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                           check=True, cwd=ROOT).stdout.strip()
+    in_process = [fingerprint(synthesize(A_WORDS, A_VOICE))]
+    for words, voice, kwargs in OTHERS:
+        synthesize(words, voice, **kwargs)
+        in_process.append(fingerprint(synthesize(A_WORDS, A_VOICE)))
+    assert in_process == [fresh] * len(in_process)
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux /proc")
+def test_the_library_is_unloaded_between_syntheses():
+    """What keeps calls independent: no copy of libespeak-ng (and its statics) stays mapped."""
+    synthesize(["baba"], PLAIN)
+    assert "libespeak-ng" not in Path("/proc/self/maps").read_text()
 
 
 def test_threads_give_the_same_speech_as_serial_calls():
@@ -218,19 +268,16 @@ def test_threads_give_the_same_speech_as_serial_calls():
     with ThreadPoolExecutor(3) as pool:
         parallel = list(pool.map(lambda job: synthesize(*job), jobs))
     for a, b in zip(serial, parallel):
-        assert_same_up_to_flutter(a, b)
-        assert median_f0_hz(a.audio, SAMPLE_RATE) == pytest.approx(
-            median_f0_hz(b.audio, SAMPLE_RATE), rel=0.03)
+        assert_identical(a, b)
 
 
 def test_voice_settings_do_not_leak_between_calls():
     words = ["bir", "iki", "üç"]
     first = synthesize(words, PLAIN)
-    synthesize(words, VoiceSpec("x", "f4", rate_wpm=300, pitch=90, pitch_range=10))
+    other = synthesize(words, VoiceSpec("x", "f4", rate_wpm=300, pitch=90, pitch_range=10))
     again = synthesize(words, PLAIN)
-    assert_same_up_to_flutter(first, again)
-    assert median_f0_hz(again.audio, SAMPLE_RATE) == pytest.approx(
-        median_f0_hz(first.audio, SAMPLE_RATE), rel=0.03)
+    assert_identical(first, again)
+    assert median_f0_hz(other.audio, SAMPLE_RATE) > 1.3 * median_f0_hz(again.audio, SAMPLE_RATE)
 
 
 def test_a_fresh_process_repeats_the_same_calls_exactly():
@@ -241,6 +288,8 @@ def test_a_fresh_process_repeats_the_same_calls_exactly():
     runs = [subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                            check=True, cwd=ROOT).stdout for _ in range(2)]
     assert runs[0] == runs[1] and len(runs[0].splitlines()) == 3
+    lines = runs[0].splitlines()
+    assert lines[0] == lines[2] != lines[1]       # m1, f2, m1: the second m1 is the first
 
 
 def test_available_variants_include_the_speaker_voices():

@@ -9,12 +9,12 @@ an error or a cancel never leaves a half-built study.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_folder, write_text_atomic
+from pipeline.atomic import atomic_folder
 from pipeline.errors import FacelabError, check_cancel
 from pipeline.demo import takes as take_sim
 from pipeline.demo.sentences import load_sentences, words_of
@@ -157,15 +157,16 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, worke
 
     # Audio-only voices read the same sentences; their visual truth is the same face driven by
     # their own timing and prosody.
+    # Each utterance draws its prosody and its motion from streams of its own, so how many numbers
+    # one utterance's motion takes (it depends on its speech) never shifts the next utterance.
     for v, voice in enumerate(voices):
-        vrng = np.random.default_rng([seed, 5, v])
-        for spec in av_specs:
+        for k, spec in enumerate(av_specs):
             check_cancel(cancel)
-            mine = replace(draw_prosody(spec.uid, spec.text, vrng))
+            mine = draw_prosody(spec.uid, spec.text, np.random.default_rng([seed, 5, v, k, 0]))
             speech = synthesize(mine.words, voice, emphasis=mine.emphasis,
                                 rate_factor=mine.rate_factor)
             motion = take_sim.simulate_utterance(speech, mine, layout=layout, style=style,
-                                                 rng=vrng)
+                                                 rng=np.random.default_rng([seed, 5, v, k, 1]))
             truth.write_audio_only(study, voice.name, mine, speech, motion, layout=layout)
         progress(0.87 + 0.12 * (v + 1) / max(len(voices), 1), f"voice {voice.name}")
 

@@ -193,12 +193,32 @@ _RATE, _VOLUME, _PITCH, _RANGE, _PUNCTUATION, _CAPITALS, _WORDGAP = 1, 2, 3, 4, 
 
 
 class _Engine:
-    """The process's one libespeak-ng instance; ``synth`` holds a lock while it runs."""
+    """libespeak-ng, loaded afresh for each utterance; ``synth`` holds a lock while it runs.
+
+    libespeak-ng keeps wave-generator state in function-local statics that no API call
+    resets, not even ``espeak_Terminate`` + ``espeak_Initialize`` (measured, 1.52):
+    ``Flutter_ix`` (the pitch-flutter phase, ``AdvanceParameters``) and ``cycle_count``
+    (the pitch-cycle counter of the roughness modulation, ``Wavegen``). As a frame ends
+    only at a pitch-cycle boundary, a different flutter phase moves phone boundaries by
+    up to ~15 ms, not just the samples. So each utterance gets a fresh copy of the
+    library's data: load, initialise, speak, terminate and unload (``dlclose``; about
+    1.5 ms more per utterance, 5.5 -> 7 ms for a sentence). Each synthesis then equals the
+    first one of a fresh process.
+    """
 
     def __init__(self) -> None:
         import espeakng_loader
 
-        self.lib = lib = ctypes.CDLL(espeakng_loader.get_library_path())
+        self.path = espeakng_loader.get_library_path()
+        self.data = espeakng_loader.get_data_path().encode()
+        self._chunks: list[np.ndarray] = []
+        self._events: list[tuple[int, int, int, str]] = []
+        self._callback = _CALLBACK(self._on_synth)  # referenced for the process's life
+        self.lock = threading.Lock()
+
+    def _load(self):
+        """A freshly loaded and initialised libespeak-ng (the caller holds the lock)."""
+        lib = ctypes.CDLL(self.path)
         lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p,
                                           ctypes.c_int]
         lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
@@ -207,17 +227,14 @@ class _Engine:
         lib.espeak_Synth.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint,
                                      ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
                                      ctypes.c_void_p, ctypes.c_void_p]
-        data = espeakng_loader.get_data_path().encode()
-        rate = lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, data,
+        rate = lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, self.data,
                                      _INIT_PHONEME_EVENTS | _INIT_DONT_EXIT)
         if rate != SAMPLE_RATE:
+            _unload(lib, initialised=rate > 0)
             raise FacelabError(f"libespeak-ng did not start (espeak_Initialize gave {rate})",
-                               path=data.decode())
-        self._chunks: list[np.ndarray] = []
-        self._events: list[tuple[int, int, int, str]] = []
-        self._callback = _CALLBACK(self._on_synth)  # referenced for the process's life
+                               path=self.data.decode())
         lib.espeak_SetSynthCallback(self._callback)
-        self.lock = threading.Lock()
+        return lib
 
     def _on_synth(self, wav, n, events) -> int:
         if n > 0:
@@ -235,24 +252,39 @@ class _Engine:
         """Speak ``ssml``; return (int16 samples, [(type, text_position, sample, name)])."""
         name = "tr" + (f"+{voice.variant}" if voice.variant else "")
         with self.lock:
-            if self.lib.espeak_SetVoiceByName(name.encode()) != 0:
-                raise FacelabError(f"espeak has no voice '{name}' (variants are m1..m8, "
-                                   "f1..f5)", field=f"voice '{voice.name}'")
-            for parameter, value in ((_RATE, rate_wpm), (_PITCH, voice.pitch),
-                                     (_RANGE, voice.pitch_range), (_VOLUME, 100),
-                                     (_PUNCTUATION, 0), (_CAPITALS, 0), (_WORDGAP, 0)):
-                self.lib.espeak_SetParameter(parameter, value, 0)
-            self.lib.espeak_ng_SetRandSeed(_RAND_SEED)   # breathy variants use noise
-            self._chunks, self._events = [], []
-            data = ssml.encode("utf-8")
-            status = self.lib.espeak_Synth(data, len(data) + 1, 0, 1, 0, _CHARS_UTF8 | _SSML,
-                                           None, None)
-            self.lib.espeak_Synchronize()
-            chunks, events = self._chunks, self._events
+            lib = self._load()
+            try:
+                if lib.espeak_SetVoiceByName(name.encode()) != 0:
+                    raise FacelabError(f"espeak has no voice '{name}' (variants are m1..m8, "
+                                       "f1..f5)", field=f"voice '{voice.name}'")
+                for parameter, value in ((_RATE, rate_wpm), (_PITCH, voice.pitch),
+                                         (_RANGE, voice.pitch_range), (_VOLUME, 100),
+                                         (_PUNCTUATION, 0), (_CAPITALS, 0), (_WORDGAP, 0)):
+                    lib.espeak_SetParameter(parameter, value, 0)
+                lib.espeak_ng_SetRandSeed(_RAND_SEED)   # breathy variants use noise
+                self._chunks, self._events = [], []
+                data = ssml.encode("utf-8")
+                status = lib.espeak_Synth(data, len(data) + 1, 0, 1, 0, _CHARS_UTF8 | _SSML,
+                                          None, None)
+                lib.espeak_Synchronize()
+                chunks, events = self._chunks, self._events
+                self._chunks, self._events = [], []
+            finally:
+                _unload(lib)
         if status != 0:
             raise FacelabError(f"espeak_Synth failed with status {status}", field=ssml[:60])
         audio = np.concatenate(chunks) if chunks else np.zeros(0, np.int16)
         return audio, events
+
+
+def _unload(lib, *, initialised: bool = True) -> None:
+    """Terminate ``lib`` (joining its threads) and unload it, so that its statics go too."""
+    import _ctypes
+
+    if initialised:
+        lib.espeak_Terminate()
+    close = getattr(_ctypes, "dlclose", None) or getattr(_ctypes, "FreeLibrary")
+    close(lib._handle)
 
 
 _engine: _Engine | None = None
@@ -625,10 +657,10 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
 
     Notes
     -----
-    libespeak-ng keeps wave-generator state (the pitch flutter phase) from one utterance
-    to the next, so calling this twice with the same input gives audio that differs in
-    detail and timings that differ by about 0.1 ms. The same sequence of calls in a fresh
-    process gives identical results. Calls are serialised by a lock (the library is global).
+    The result depends only on the arguments: libespeak-ng keeps wave-generator state
+    from one utterance to the next (the pitch-flutter phase), so each call loads the
+    library afresh (about 1.5 ms) and gives what the first call of a fresh process
+    gives. Calls are serialised by a lock (the library is global).
     """
     emphasis = _check(words, voice, emphasis, rate_factor)
     for pattern in _fewer_emphases(emphasis):
