@@ -229,6 +229,15 @@ def _render_one(args, report=None, cancel=None):
         finally:
             left.release()
             right.release()
+        for path in (lpath, rpath):       # OpenCV's writer drops frames silently (a full disk)
+            written = cv2.VideoCapture(str(path))
+            count = int(written.get(cv2.CAP_PROP_FRAME_COUNT)) if written.isOpened() else 0
+            written.release()
+            if count != n:
+                from pipeline.errors import FacelabError
+
+                raise FacelabError(f"holds {count} of the {n} frames rendered (is the disk full?)",
+                                   path=Path(folder) / ("left.mkv" if path == lpath else "right.mkv"))
     return index, points, visible
 
 
