@@ -1,8 +1,10 @@
 """Benchmark ``facelab evaluate`` and the Figure 9 sweep (pipeline/evaluation.py, pipeline/sweep.py).
 
 Runs on an existing demo corpus (a built and aligned demo study's ``corpus/``): the folder in
-``FACELAB_EVAL_CORPUS``, else the 60-sentence bench study's corpus (``.bench/demo60/corpus``) where it exists; without one it reports
-nothing. Measures the evaluation (training included) and the full sweep (C 0–4 × N 1–12; with
+``FACELAB_EVAL_CORPUS``, else the paper-sized bench study's corpus (``.bench/paper200/corpus``),
+else the 60-sentence one's (``.bench/demo60/corpus``), where they exist; without one it reports
+nothing. The accuracy targets are the paper-sized study's: on a smaller corpus the rows are
+reported without them. Measures the evaluation (training included) and the full sweep (C 0–4 × N 1–12; with
 ``--quick`` C 3 × N 1, 6, 12), and extrapolates the sweep linearly in utterances to the
 paper-sized 200-utterance corpus (target: under 10 minutes). Also reports the test PM
 (smoothed) and its margin over the per-phone baseline (targets ≥ 0.80 and ≥ 0.05).
@@ -20,7 +22,8 @@ PAPER_UTTERANCES = 200
 
 
 def _corpus() -> Path | None:
-    for candidate in (os.environ.get("FACELAB_EVAL_CORPUS"), str(common.bench_study() / "corpus")):
+    for candidate in (os.environ.get("FACELAB_EVAL_CORPUS"), str(common.paper_study() / "corpus"),
+                      str(common.bench_study() / "corpus")):
         if candidate and (Path(candidate) / "corpus.toml").is_file():
             return Path(candidate)
     return None
@@ -46,10 +49,13 @@ def run(quick: bool) -> list[Row]:
     full = sweep_s * (5 * 12) / (len(contexts) * len(tops)) * PAPER_UTTERANCES / n_utt
     pm = report["pm"]["test_smoothed"]
     margin = pm - report["baselines"]["phone_mean"]["test_smoothed"]
+    paper = n_utt >= PAPER_UTTERANCES
     return [
         Row(f"evaluate incl. training ({n_utt} utterances)", evaluate_s, "s"),
         Row(f"sweep {len(contexts)}x{len(tops)} ({n_utt} utterances)", sweep_s, "s"),
         Row("full sweep extrapolated to 200 utterances", full, "s", "< 600", full < 600),
-        Row("test PM smoothed (C3, N6)", pm, "", ">= 0.80", pm >= 0.80),
-        Row("test PM margin over phone mean (smoothed)", margin, "", ">= 0.05", margin >= 0.05),
+        Row(f"test PM smoothed (C3, N6; {n_utt} utterances)", pm, "", ">= 0.80" if paper else "",
+            pm >= 0.80 if paper else None),
+        Row(f"test PM margin over phone mean (smoothed; {n_utt} utterances)", margin, "",
+            ">= 0.05" if paper else "", margin >= 0.05 if paper else None),
     ]
