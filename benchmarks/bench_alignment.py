@@ -95,5 +95,5 @@ def run(quick: bool) -> list[Row]:
             None if quick else acc_g2p >= 0.80),
         Row("align: within 10 ms, true phones", 100 * ev_true.within_10ms, "%"),
         Row("align: within 40 ms, true phones", 100 * ev_true.within_40ms, "%"),
-        Row("align: median |error|, true phones", ev_true.median_abs_ms, "ms"),
+        Row("align: median absolute error, true phones", ev_true.median_abs_ms, "ms"),
     ]
