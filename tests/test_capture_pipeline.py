@@ -78,7 +78,8 @@ def test_outputs_follow_the_formats(demo_study, staged):
     from pipeline.phone_recognition import load_bigram
 
     bigram = load_bigram(demo_study / "results" / "model" / "phone_bigram.json")
-    assert bigram.utterances == len(read_corpus(staged.corpus).train_ids)
+    corpus = read_corpus(staged.corpus)        # the train split of every speaker, no test sentence
+    assert bigram.utterances == len(corpus.train_ids) * len(corpus.speakers)
 
 
 def test_corpus_matches_the_truth(demo_study, staged):
