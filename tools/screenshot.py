@@ -1,6 +1,9 @@
 """Save screenshots of the facelab window on a study (run under Xvfb): docs/screenshots/*.png.
 
-    xvfb-run -a -s "-screen 0 1280x800x24" .venv/bin/python tools/screenshot.py STUDY [OUT_DIR]
+    xvfb-run -a -s "-screen 0 1280x800x24" .venv/bin/python tools/screenshot.py STUDY [OUT_DIR] [--tabs]
+
+Writes OUT_DIR/overview.png; with ``--tabs`` also one image per tab, named after it
+(``review.png``, ``labeling.png``, ...), each as the tab shows the study when first opened.
 """
 from __future__ import annotations
 
@@ -18,8 +21,10 @@ def main() -> int:
 
     from app.main_window import MainWindow
 
-    study = Path(sys.argv[1])
-    out = Path(sys.argv[2] if len(sys.argv) > 2 else "docs/screenshots")
+    every_tab = "--tabs" in sys.argv
+    args = [a for a in sys.argv[1:] if a != "--tabs"]
+    study = Path(args[0])
+    out = Path(args[1] if len(args) > 1 else "docs/screenshots")
     out.mkdir(parents=True, exist_ok=True)
     from widgets.gl_setup import share_gl_contexts
 
@@ -35,6 +40,13 @@ def main() -> int:
             QTimer.singleShot(300, shoot)
             return
         window.grab().save(str(out / "overview.png"))
+        if every_tab:
+            for index in range(window.tabs.count()):
+                window.tabs.setCurrentIndex(index)
+                for _ in range(20):
+                    app.processEvents()
+                name = window.tabs.tabText(index).lower().replace(" ", "_").replace("&", "")
+                window.grab().save(str(out / f"{name}.png"))
         app.quit()
 
     QTimer.singleShot(1500, shoot)
