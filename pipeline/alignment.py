@@ -7,7 +7,8 @@ without gaps (``sil`` at the ends, ``sp`` where a pause was found between words)
 ``words`` tier. :func:`align_corpus` does that for every utterance of a corpus folder
 (FORMATS.md §6), writing ``OUT/spkNN/uNNN.TextGrid``, training a model on the corpus first when
 none is given. :func:`evaluate_alignments` compares two folders of TextGrids by their phone
-boundaries.
+boundaries (it and the other evaluation names live in :mod:`pipeline.alignment_eval` and are
+re-exported here).
 
 Steps for one utterance: Viterbi through the utterance's network on 10 ms MFCC frames; a
 boundary-refinement pass that moves each boundary (±20 ms) to where the static cepstra on 5 ms
@@ -20,7 +21,6 @@ a phone starts at the midpoint between its first frame and the frame before it.
 """
 from __future__ import annotations
 
-import difflib
 import time
 import warnings
 from dataclasses import dataclass
@@ -30,6 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
+from pipeline.alignment_eval import (AlignEval, boundary_errors, evaluate_alignments,
+                                     summarize_errors)
 from pipeline.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import PAUSES, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
@@ -47,6 +49,13 @@ MIN_REFINED_PHONE_S = 0.01
 #: The MFCC settings models are trained and used with (``mfcc_features`` keywords).
 FEATURES = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13, "frame_s": 0.025,
             "hop_s": 0.010, "deltas": True, "cmn": True, "dither": 1.0 / 32768}
+
+__all__ = ["RATE_HZ", "FRONT_VOWELS", "REFINE_HOP_S", "REFINE_RADIUS_S", "MIN_REFINED_PHONE_S",
+           "FEATURES", "viterbi", "align_features", "fine_features", "refine_boundaries",
+           "split_lengthening", "transcript_phones", "words_of_alignment", "align_utterance",
+           "SkippedUtterance", "AlignSummary", "align_corpus",
+           # evaluation, from pipeline.alignment_eval
+           "AlignEval", "boundary_errors", "evaluate_alignments", "summarize_errors"]
 
 
 # --- one utterance -------------------------------------------------------------------------
@@ -332,113 +341,6 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
                           duration_s=len(samples) / getattr(audio, "rate_hz", RATE_HZ),
                           optional_sp=optional_sp,
                           fine=fine_features(audio, hmm.features) if refine else None)
-
-
-# --- evaluation ----------------------------------------------------------------------------
-
-def boundary_errors(truth: Alignment, hypothesis: Alignment) -> tuple[np.ndarray, int]:
-    """Signed boundary errors (hypothesis − truth, seconds) between matched phones.
-
-    The two label sequences are matched (difflib, longest matching blocks); a boundary counts
-    when the phones on both sides of it are matched, consecutively, in both sequences.
-
-    Returns
-    -------
-    errors_s : (K,) one per counted boundary.
-    n_truth : the number of boundaries in ``truth`` (``len(truth.phones) - 1``).
-    """
-    a = [iv.label for iv in truth.phones]
-    b = [iv.label for iv in hypothesis.phones]
-    matcher = difflib.SequenceMatcher(a=a, b=b, autojunk=False)
-    errors = []
-    for block in matcher.get_matching_blocks():
-        for k in range(block.size - 1):
-            errors.append(hypothesis.phones[block.b + k].end_s - truth.phones[block.a + k].end_s)
-    return np.asarray(errors, dtype=float), max(len(a) - 1, 0)
-
-
-@dataclass(frozen=True)
-class AlignEval:
-    """Boundary accuracy of a folder of alignments against the truth.
-
-    Attributes
-    ----------
-    n_files : utterances compared; missing : truth files without an output (relative paths).
-    n_boundaries : boundaries counted (between matched phones); n_truth_boundaries : all of them.
-    within_10ms, within_20ms, within_40ms : fraction of counted boundaries with |error| ≤ the bound.
-    median_abs_ms, mean_abs_ms : of |error|; mean_signed_ms : hypothesis later than truth > 0.
-    """
-    n_files: int
-    missing: tuple[str, ...]
-    n_boundaries: int
-    n_truth_boundaries: int
-    within_10ms: float
-    within_20ms: float
-    within_40ms: float
-    median_abs_ms: float
-    mean_abs_ms: float
-    mean_signed_ms: float
-
-    def table(self) -> str:
-        """A small printable table."""
-        rows = [("utterances", f"{self.n_files}"),
-                ("boundaries counted", f"{self.n_boundaries} of {self.n_truth_boundaries}"),
-                ("within 10 ms", f"{100 * self.within_10ms:.1f} %"),
-                ("within 20 ms", f"{100 * self.within_20ms:.1f} %"),
-                ("within 40 ms", f"{100 * self.within_40ms:.1f} %"),
-                ("median |error|", f"{self.median_abs_ms:.1f} ms"),
-                ("mean |error|", f"{self.mean_abs_ms:.1f} ms"),
-                ("mean error (late > 0)", f"{self.mean_signed_ms:+.1f} ms")]
-        if self.missing:
-            rows.append(("missing outputs", f"{len(self.missing)}: {', '.join(self.missing[:5])}"))
-        width = max(len(r[0]) for r in rows)
-        return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
-
-
-def summarize_errors(errors_s: np.ndarray, *, n_files: int = 1, n_truth: int | None = None,
-                     missing: Sequence[str] = ()) -> AlignEval:
-    """An :class:`AlignEval` from signed boundary errors in seconds."""
-    e = np.abs(np.asarray(errors_s, dtype=float))
-    frac = (lambda bound: float(np.mean(e <= bound + 1e-9))) if e.size else (lambda bound: float("nan"))
-    stat = (lambda f: float(1000 * f(e))) if e.size else (lambda f: float("nan"))
-    return AlignEval(n_files=n_files, missing=tuple(missing), n_boundaries=int(e.size),
-                     n_truth_boundaries=int(e.size if n_truth is None else n_truth),
-                     within_10ms=frac(0.010), within_20ms=frac(0.020), within_40ms=frac(0.040),
-                     median_abs_ms=stat(np.median), mean_abs_ms=stat(np.mean),
-                     mean_signed_ms=float(1000 * np.mean(errors_s)) if e.size else float("nan"))
-
-
-def evaluate_alignments(truth_dir: str | PathLike, out_dir: str | PathLike) -> AlignEval:
-    """Compare every ``*.TextGrid`` under ``truth_dir`` with the same relative path in ``out_dir``.
-
-    Raises
-    ------
-    FacelabError
-        A folder that does not exist, no truth TextGrid, or no output for any of them.
-    """
-    truth_dir, out_dir = Path(truth_dir), Path(out_dir)
-    for folder in (truth_dir, out_dir):
-        if not folder.is_dir():
-            raise FacelabError("is not a folder", path=folder)
-    truths = sorted(truth_dir.rglob("*.TextGrid"))
-    if not truths:
-        raise FacelabError("holds no .TextGrid files", path=truth_dir)
-    errors, n_truth, n_files, missing = [], 0, 0, []
-    for path in truths:
-        rel = path.relative_to(truth_dir)
-        hyp = out_dir / rel
-        if not hyp.is_file():
-            missing.append(str(rel))
-            continue
-        e, n = boundary_errors(read_textgrid(path), read_textgrid(hyp))
-        errors.append(e)
-        n_truth += n
-        n_files += 1
-    if not n_files:
-        raise FacelabError(f"has none of the {len(truths)} TextGrids of {truth_dir} "
-                           f"(expected the same relative paths, e.g. {truths[0].relative_to(truth_dir)})",
-                           path=out_dir)
-    return summarize_errors(np.concatenate(errors), n_files=n_files, n_truth=n_truth, missing=missing)
 
 
 # --- a corpus ------------------------------------------------------------------------------

@@ -15,6 +15,10 @@ Conventions (FORMATS.md §9):
   neutral face (``neutral.c3d``), the synthesized PCs are the model's raw and smoothed ones;
 - PM (eq. 10) is the eigenvalue-weighted mean of the per-PC correlations;
 - face points (Table 2) are head-frame coordinates found through the layout's ``fdp`` ids.
+
+The report's diagnostics beyond §9 (``face_point_motion``, ``smoothing_knots``,
+:class:`MotionStats`, :data:`KNOT_FACTORS`) are computed in :mod:`pipeline.evaluation_diagnostics`
+and re-exported here.
 """
 from __future__ import annotations
 
@@ -25,6 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import FacelabError, check_cancel
+from pipeline.evaluation_diagnostics import (KNOT_FACTORS, MotionStats, _add_face_points,
+                                             _fill_gaps, face_point_motion_report,
+                                             smoothing_knots_report)
 from pipeline.formats.phoneset import SILENCE
 
 #: Labels that are not speech: as in synthesis, only ``sil`` (a short pause ``sp`` between words
@@ -229,39 +236,6 @@ class SplitScores:
         return float(np.sqrt(self.squared_error_mm2 / self.samples)) if self.samples else float("nan")
 
 
-@dataclass
-class MotionStats:
-    """How much a measured face-point coordinate moves during speech, against its jitter.
-
-    ``std_mm``: the coordinate's standard deviation over speech frames, each utterance about its
-    own mean (mean over the point's coordinates); ``jitter_mm``: an upper bound on white
-    measurement noise, ``sqrt(mean(d²) / 1.5)`` of the second difference
-    ``d_t = x_t − (x_{t−1} + x_{t+1}) / 2`` (for white noise of std σ, E d² = 1.5 σ²; real
-    motion's curvature only adds to it).
-    """
-    sum_sq: float = 0.0
-    frames: int = 0
-    jitter_sq: float = 0.0
-    jitter_frames: int = 0
-
-    def add(self, values: np.ndarray, mask: np.ndarray) -> None:
-        """Add one utterance's coordinates (T, C), speech mask (T,)."""
-        v = np.where(np.asarray(mask, bool)[:, None], np.asarray(values, float), np.nan)
-        ok = np.isfinite(v)
-        if ok.sum() < 2:
-            return
-        self.sum_sq += float(np.nansum((v - np.nanmean(v, axis=0)) ** 2))
-        self.frames += int(ok.sum())
-        d = v[1:-1] - 0.5 * (v[:-2] + v[2:])
-        self.jitter_sq += float(np.nansum(d ** 2))
-        self.jitter_frames += int(np.isfinite(d).sum())
-
-    def report(self) -> dict:
-        std = np.sqrt(self.sum_sq / self.frames) if self.frames else np.nan
-        jitter = np.sqrt(self.jitter_sq / self.jitter_frames / 1.5) if self.jitter_frames else np.nan
-        return {"std_mm": json_number(std), "jitter_mm": json_number(jitter)}
-
-
 def json_number(value: float) -> float | None:
     """A float for JSON: NaN (undefined) becomes ``None`` (null)."""
     value = float(value)
@@ -339,11 +313,6 @@ def smooth_like_model(model, pcs: np.ndarray, speech: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- the report
-#: Knot spacings (frames) at which the report also re-smooths the raw synthesis, to show what
-#: the paper's m = 3 removes (extra key ``smoothing_knots``, beyond FORMATS.md §9).
-KNOT_FACTORS = (2, 3, 4, 6, 8)
-
-
 def resolve_model(corpus_dir, model, *, context: int, top_n: int, n_pcs: int, speakers: str,
                   progress=None, cancel=None):
     """A ``TrainedModel``: the one given, one loaded from a path, or one trained on the split."""
@@ -481,32 +450,8 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
                   speaker_pools=speaker_pools, baselines=baselines, eigenvalues=eigenvalues)
     out["knot_factor_m"] = m_used
     out["cc_pc"]["test_raw"] = [json_number(c) for c in raw_pcs_test.mean()]
-    out["face_point_motion"] = {point: motion[point].report() | {
-        "phone_mean_test_smoothed": json_number(_mean_cc(baseline_face[point]))} for point in FACE_POINTS}
+    out["face_point_motion"] = face_point_motion_report(motion, baseline_face)
     return out
-
-
-def _mean_cc(pool: CorrelationPool) -> float:
-    """Mean over a pool's columns of their correlations; NaN when none is defined."""
-    cc = pool.mean()
-    return float(np.nanmean(cc)) if cc.size and np.any(np.isfinite(cc)) else float("nan")
-
-
-def _add_face_points(pools: dict, positions_mm: np.ndarray, measured, face_columns) -> None:
-    for point, cols in face_columns.items():
-        if cols:
-            idx = np.array(cols)
-            pools[point].add(positions_mm[:, idx[:, 0], idx[:, 1]],
-                             measured.positions_mm[:, idx[:, 0], idx[:, 1]], mask=measured.speech)
-
-
-def _fill_gaps(pcs: np.ndarray) -> np.ndarray:
-    """(T, K) with NaN rows filled by linear interpolation (held at the ends); all-NaN: zeros."""
-    good = np.all(np.isfinite(pcs), axis=1)
-    if good.all() or not good.any():
-        return np.nan_to_num(pcs)
-    t = np.arange(pcs.shape[0])
-    return np.stack([np.interp(t, t[good], pcs[good, k]) for k in range(pcs.shape[1])], axis=1)
 
 
 def _smooth_m(model, pcs: np.ndarray, speech: np.ndarray, m: int) -> np.ndarray:
@@ -535,14 +480,7 @@ def _report(corpus, model, *, context, top_n, scores, knots, speaker_pools, base
         "speakers": {s: {"pm_test_smoothed": json_number(performance_measure(p.mean(), eigenvalues))}
                      for s, p in speaker_pools.items()},
         "baselines": baselines,
-        "smoothing_knots": {
-            "knot_factor_m": list(KNOT_FACTORS),
-            "test_smoothed": [json_number(performance_measure(knots[("test", m)].mean(), eigenvalues))
-                              for m in KNOT_FACTORS],
-            "train_smoothed": [json_number(performance_measure(knots[("train", m)].mean(), eigenvalues))
-                               for m in KNOT_FACTORS],
-            "measured_test": [json_number(performance_measure(knots[("measured", m)].mean(),
-                                                              eigenvalues)) for m in KNOT_FACTORS]},
+        "smoothing_knots": smoothing_knots_report(knots, eigenvalues),
         "frames": {"train": int(np.nansum(scores["train_raw"].pcs.weights[:1])) if
                    scores["train_raw"].pcs.weights is not None else 0,
                    "test": int(np.nansum(scores["test_raw"].pcs.weights[:1])) if
