@@ -32,6 +32,13 @@ COMMAND_MODULES = (
 )
 
 
+def add_knots_option(parser) -> None:
+    """``--knots M``: the smoothing B-spline's knot spacing (paper section 3.6; None = the default)."""
+    parser.add_argument("--knots", type=int, default=None, metavar="M",
+                        help="B-spline knot every M frames when smoothing (default: the model's "
+                             "setting; a new model gets the paper's m = 3)")
+
+
 @contextlib.contextmanager
 def progress_bar(description: str) -> Iterator[Callable[[float, str], None]]:
     """A tqdm bar on stderr driven by a pipeline ``progress(fraction, message)`` callback."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from app.commands import progress_bar
+from app.commands import add_knots_option, progress_bar
 
 _ROWS = (("Training data (raw)", "train_raw"), ("Training data (smoothed)", "train_smoothed"),
          ("Test data (raw)", "test_raw"), ("Test data (smoothed)", "test_smoothed"))
@@ -85,8 +85,7 @@ def register(sub) -> None:
     p.add_argument("--context", type=int, default=3, help="context level C (default 3)")
     p.add_argument("--top", type=int, default=6, help="top N most similar context-phones (default 6)")
     p.add_argument("--pcs", type=int, default=20, help="PCs kept when training here (default 20)")
-    p.add_argument("--knots", type=int, default=None, metavar="M",
-                   help="B-spline knot every M frames when smoothing (default: the model's, 3)")
+    add_knots_option(p)
     p.add_argument("--speakers", choices=("all", "av"), default="all",
                    help="codebook speakers when training here (default all)")
     p.add_argument("--json", type=Path, required=True, metavar="REPORT.json", help="report to write")

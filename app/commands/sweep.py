@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from app.commands import progress_bar
+from app.commands import add_knots_option, progress_bar
 
 
 def parse_levels(text: str) -> tuple[int, ...]:
@@ -62,8 +62,7 @@ def register(sub) -> None:
     p.add_argument("--top", type=parse_levels, default=tuple(range(1, 13)),
                    help="numbers of top context-phones, e.g. 1..12 (default) or 1,2,6")
     p.add_argument("--model", type=Path, default=None, metavar="MODEL", help="a trained model file")
-    p.add_argument("--knots", type=int, default=None, metavar="M",
-                   help="B-spline knot every M frames when smoothing (default: the model's, 3)")
+    add_knots_option(p)
     p.add_argument("--speakers", choices=("all", "av"), default="all",
                    help="codebook speakers when training here (default all)")
     p.add_argument("--json", type=Path, required=True, metavar="SWEEP.json", help="report to write")

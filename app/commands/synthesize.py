@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from app.commands import add_knots_option
+
 
 def _alignment(args: argparse.Namespace, audio):
     """The utterance's phone alignment: --textgrid, or align --text (or the .txt beside it)."""
@@ -124,7 +126,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="OUT", help="output stem")
     p.add_argument("--top", type=int, default=None, help="top N (default: the model's)")
     p.add_argument("--context", type=int, default=None, help="context level (default: the model's)")
-    p.add_argument("--knots", type=int, default=None, help="spline knot spacing m, frames (default 3)")
+    add_knots_option(p)
     p.add_argument("--fap", type=Path, default=None, metavar="X.fap",
                    help="also write the MPEG-4 FAPs of the result")
     p.add_argument("--fap-fps", type=int, default=25, help="frame rate of --fap, Hz (default 25)")

@@ -5,7 +5,7 @@ import argparse
 import time
 from pathlib import Path
 
-from app.commands import progress_bar
+from app.commands import add_knots_option, progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,8 +45,7 @@ def register(sub) -> None:
     p.add_argument("--context", type=int, default=3, help="context level C, 0–4 (default 3)")
     p.add_argument("--top", type=int, default=6, help="top N context-phones (default 6)")
     p.add_argument("--pcs", type=int, default=20, help="principal components kept (default 20)")
-    p.add_argument("--knots", type=int, default=None, metavar="M",
-                   help="B-spline knot every M frames when smoothing (default: the model's, 3)")
+    add_knots_option(p)
     p.add_argument("--speakers", choices=("all", "av"), default="all",
                    help="all: multi-speaker codebook (default); av: the audio-visual speaker only")
     p.set_defaults(func=run)
