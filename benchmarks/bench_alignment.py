@@ -7,6 +7,9 @@ about 12 minutes of audio; ``--quick``: 10 sentences × 3 voices), trains the mo
 sequence and from its transcript through grapheme-to-phoneme conversion (Viterbi on 10 ms frames,
 then the 5 ms boundary refinement). Truth: the speech
 engine's tr29 phone timings (a stop's closure counted in the stop: pipeline/demo/voice.py).
+Then the boundary calibration (pipeline/boundary_calibration.py): the truth of the first
+``CALIBRATION_SENTENCES`` sentences of every voice (a lab's hand-labelled utterances) calibrates
+the boundaries, and the *other* sentences are scored, with and without the calibration.
 Targets (issue 5): alignment ≥ 50× real time; training on the default demo corpus < 5 minutes; ≥ 85 % of boundaries within 20 ms given the true phones
 (stretch 91 %), ≥ 80 % from the transcripts.
 """
@@ -19,6 +22,8 @@ import numpy as np
 from benchmarks.common import Row
 
 SEED = 0
+#: Sentences of every voice whose truth calibrates the boundaries (the rest are scored).
+CALIBRATION_SENTENCES = 10
 
 
 def _speech(n_sentences: int, n_voices: int):
@@ -41,21 +46,32 @@ def _speech(n_sentences: int, n_voices: int):
     return out
 
 
-def _evaluate(items, hmm, phones_of):
-    """(AlignEval, seconds of alignment incl. features and refinement) over all utterances."""
-    from pipeline.alignment import align_utterance, boundary_errors, summarize_errors
+def _truth(speech):
     from pipeline.formats.textgrid import Alignment, Interval
+    return Alignment(tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones), None,
+                     speech.duration_s)
 
-    errors, wall = [], 0.0
+
+def _align(items, hmm, phones_of, *, calibrate: bool = True):
+    """(alignments, seconds of alignment incl. features and refinement) of all utterances."""
+    from pipeline.alignment import align_utterance
+
+    out, wall = [], 0.0
     for text, speech, audio in items:
         words, phones = phones_of(text, speech)
         started = time.perf_counter()
-        got = align_utterance(audio, hmm, phones_per_word=phones, words=words)
+        out.append(align_utterance(audio, hmm, phones_per_word=phones, words=words,
+                                   calibrate=calibrate))
         wall += time.perf_counter() - started
-        truth = Alignment(tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones),
-                          None, speech.duration_s)
-        errors.append(boundary_errors(truth, got)[0])
-    return summarize_errors(np.concatenate(errors)), wall
+    return out, wall
+
+
+def _score(items, alignments, keep=None):
+    from pipeline.alignment import boundary_errors, summarize_errors
+    errors = [boundary_errors(_truth(speech), got)[0]
+              for k, ((_, speech, _), got) in enumerate(zip(items, alignments))
+              if keep is None or keep(k)]
+    return summarize_errors(np.concatenate(errors))
 
 
 def run(quick: bool) -> list[Row]:
@@ -64,7 +80,9 @@ def run(quick: bool) -> list[Row]:
     from pipeline.hmm import TrainingUtterance, train_hmm
     from pipeline.mfcc import mfcc_features
 
-    items = _speech(10, 3) if quick else _speech(40, 5)
+    n_voices = 3 if quick else 5
+    n_cal = 3 if quick else CALIBRATION_SENTENCES
+    items = _speech(10, n_voices) if quick else _speech(40, n_voices)
     audio_s = sum(s.duration_s for _, s, _ in items)
     settings = {k: v for k, v in FEATURES.items() if k != "kind"}
 
@@ -81,19 +99,40 @@ def run(quick: bool) -> list[Row]:
         utts.append(TrainingUtterance(f.values, transcript_phones(text)[1], f.times_s))
     hmm = train_hmm(utts, features=FEATURES)
     train_s = time.perf_counter() - started
-    ev_true, wall = _evaluate(items, hmm, true_phones)
-    ev_g2p, _ = _evaluate(items, hmm, lambda text, speech: transcript_phones(text))
+    got_true, wall = _align(items, hmm, true_phones)
+    got_g2p, _ = _align(items, hmm, lambda text, speech: transcript_phones(text))
+    ev_true, ev_g2p = _score(items, got_true), _score(items, got_g2p)
     acc_true, acc_g2p = ev_true.within_20ms, ev_g2p.within_20ms
+
+    # calibration on the first sentences of every voice; the others are scored
+    from dataclasses import replace
+
+    from pipeline.boundary_calibration import learn_calibration
+    n_sent = len(items) // n_voices
+    labelled = [k for k in range(len(items)) if k % n_sent < n_cal]
+    calibration = learn_calibration([(f"{k}", _truth(items[k][1]), got_true[k]) for k in labelled])
+    calibrated = replace(hmm, calibration=calibration.to_json())
+    held_out = lambda k: k % n_sent >= n_cal            # noqa: E731
+    cal_true, _ = _align(items, calibrated, true_phones)
+    cal_g2p, _ = _align(items, calibrated, lambda text, speech: transcript_phones(text))
+    base_held = _score(items, got_true, held_out)
+    cal_held, cal_held_g2p = _score(items, cal_true, held_out), _score(items, cal_g2p, held_out)
     size = f"{len(items)} utt., {audio_s / 60:.1f} min"
+    held = f"{n_voices * (n_sent - n_cal)} held-out utt."
     return [
         Row(f"align: training ({size})", train_s, "s", "< 300 s (40 × 5 voices)",
             None if quick else train_s < 300),
         Row(f"align: alignment speed ({size})", audio_s / wall, "× real time", "≥ 50×", audio_s / wall >= 50),
-        Row("align: within 20 ms, true phones", 100 * acc_true, "%", "≥ 85 % (stretch 91 %)",
-            None if quick else acc_true >= 0.85),
-        Row("align: within 20 ms, from transcripts", 100 * acc_g2p, "%", "≥ 80 %",
-            None if quick else acc_g2p >= 0.80),
-        Row("align: within 10 ms, true phones", 100 * ev_true.within_10ms, "%"),
-        Row("align: within 40 ms, true phones", 100 * ev_true.within_40ms, "%"),
-        Row("align: median absolute error, true phones", ev_true.median_abs_ms, "ms"),
+        Row("align: within 20 ms, true phones, no calibration", 100 * acc_true, "%"),
+        Row("align: within 20 ms, from transcripts, no calibration", 100 * acc_g2p, "%"),
+        Row(f"align: within 20 ms, true phones, no calibration ({held})", 100 * base_held.within_20ms, "%"),
+        Row(f"align: within 20 ms, true phones, calibrated on {n_cal} utt./voice ({held})",
+            100 * cal_held.within_20ms, "%", "≥ 85 % (stretch 91 %)",
+            None if quick else cal_held.within_20ms >= 0.85),
+        Row(f"align: within 20 ms, from transcripts, calibrated ({held})",
+            100 * cal_held_g2p.within_20ms, "%", "≥ 80 %",
+            None if quick else cal_held_g2p.within_20ms >= 0.80),
+        Row("align: within 10 ms, true phones, calibrated", 100 * cal_held.within_10ms, "%"),
+        Row("align: within 40 ms, true phones, calibrated", 100 * cal_held.within_40ms, "%"),
+        Row("align: median absolute error, true phones, calibrated", cal_held.median_abs_ms, "ms"),
     ]

@@ -26,7 +26,7 @@ import warnings
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Sequence
+from typing import Collection, Sequence
 
 import numpy as np
 
@@ -113,7 +113,7 @@ def _features(audio, hmm: HMMSet):
 def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
                    phones_per_word: Sequence[Sequence[str]], *, words: Sequence[str] | None = None,
                    duration_s: float, optional_sp: bool = True, fine=None,
-                   refine_radius_s: float = REFINE_RADIUS_S) -> Alignment:
+                   refine_radius_s: float = REFINE_RADIUS_S, calibrate: bool = True) -> Alignment:
     """Viterbi-align feature frames ``x`` (T, D) at ``times_s`` (T,) to a phone sequence.
 
     Parameters
@@ -123,6 +123,9 @@ def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
         given, every boundary is then refined on them (:func:`refine_boundaries`).
     refine_radius_s
         How far (s) the refinement may move a boundary.
+    calibrate
+        Apply the model's boundary calibration (:mod:`pipeline.boundary_calibration`), when it
+        has one.
 
     Raises
     ------
@@ -143,6 +146,9 @@ def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
     if fine is not None and refine_radius_s > 0:
         phones = refine_boundaries(phones, fine.times_s, fine.values, hmm, radius_s=refine_radius_s)
     phones = split_lengthening(phones)
+    if calibrate and hmm.calibration:
+        from pipeline.boundary_calibration import BoundaryCalibration, apply_calibration
+        phones = apply_calibration(phones, BoundaryCalibration.from_json(hmm.calibration))
     names = words or [f"w{k + 1}" for k in range(len(phones_per_word))]
     spans: dict[int, list[float]] = {}
     for iv, w in zip(phones, word_of):
@@ -309,7 +315,7 @@ def words_of_alignment(alignment: Alignment):
 def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
                     phones_per_word: Sequence[Sequence[str]] | None = None,
                     words: Sequence[str] | None = None, optional_sp: bool = True,
-                    refine: bool = True) -> Alignment:
+                    refine: bool = True, calibrate: bool = True) -> Alignment:
     """Force-align one utterance.
 
     Parameters
@@ -325,6 +331,8 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
         Allow a short pause (``sp``, possibly of zero length) between words.
     refine
         Refine the Viterbi boundaries on finer frames (:func:`refine_boundaries`).
+    calibrate
+        Apply the model's boundary calibration when it has one.
 
     Returns
     -------
@@ -339,7 +347,7 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
     samples = getattr(audio, "samples", audio)
     return align_features(feats.times_s, feats.values, hmm, phones_per_word, words=words,
                           duration_s=len(samples) / getattr(audio, "rate_hz", RATE_HZ),
-                          optional_sp=optional_sp,
+                          optional_sp=optional_sp, calibrate=calibrate,
                           fine=fine_features(audio, hmm.features) if refine else None)
 
 
@@ -365,6 +373,8 @@ class AlignSummary:
     audio_s : seconds of audio aligned; train_s, align_s : wall-clock seconds spent.
     trained : whether a model was trained on the corpus; model_path : where it was saved.
     notes : warnings met on the way (clipped audio).
+    calibration : the boundary calibration learned from labelled utterances (``calibrate_from``),
+        or None; its ``utterances`` are the ones it was learned from.
     """
     out_dir: Path
     n_utterances: int
@@ -376,6 +386,7 @@ class AlignSummary:
     trained: bool
     model_path: Path | None
     notes: tuple[str, ...]
+    calibration: object = None
 
 
 @dataclass(frozen=True)
@@ -422,7 +433,9 @@ def _resolve_model(model, train: bool) -> HMMSet | None:
 def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
                  model: HMMSet | str | PathLike | None = None, train: bool = False,
                  save_model: str | PathLike | None = None, phones_dir: str | PathLike | None = None,
-                 optional_sp: bool = True, schedule=None, refine: bool = True, progress=None,
+                 optional_sp: bool = True, schedule=None, refine: bool = True,
+                 calibrate_from: str | PathLike | None = None,
+                 calibrate_utterances: Collection[str] | None = None, progress=None,
                  cancel=None) -> AlignSummary:
     """Align every utterance of every speaker of a corpus and write its TextGrid.
 
@@ -446,6 +459,15 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
         Training schedule (see :func:`pipeline.hmm.train_hmm`).
     refine
         Refine the Viterbi boundaries on finer frames (:func:`refine_boundaries`).
+    calibrate_from
+        A folder of labelled TextGrids (``SPEAKER/UID.TextGrid``, e.g. hand-corrected in Praat)
+        for some utterances of the corpus: the models align those utterances, the boundary
+        offsets to their labels are learned (:func:`pipeline.boundary_calibration.learn_calibration`)
+        and stored in the models (and in ``save_model``), and every utterance is then aligned with
+        them. A model that already has a calibration keeps it when this is None.
+    calibrate_utterances
+        Learn only from these labelled utterances (``SPEAKER/UID``); None: every one that has a
+        TextGrid in ``calibrate_from``.
 
     Returns
     -------
@@ -481,6 +503,10 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
         hmm = train_hmm(utts, schedule=schedule or DEFAULT_SCHEDULE, optional_sp=optional_sp,
                         features=FEATURES, cancel=cancel,
                         progress=lambda f, m: report(prep_end + (train_end - prep_end) * f, m))
+    calibration = None
+    if calibrate_from is not None:
+        hmm, calibration = _calibrate(hmm, prepared, Path(calibrate_from), calibrate_utterances,
+                                      optional_sp, notes, cancel)
     train_s = time.perf_counter() - started
     model_path = save_hmm(hmm, save_model) if save_model is not None else None
     started, audio_s, n_aligned = time.perf_counter(), 0.0, 0
@@ -503,4 +529,38 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
     return AlignSummary(out_dir=out_dir, n_utterances=len(items), n_aligned=n_aligned,
                         skipped=tuple(skipped), audio_s=audio_s, train_s=train_s,
                         align_s=time.perf_counter() - started, trained=trained,
-                        model_path=model_path, notes=tuple(notes))
+                        model_path=model_path, notes=tuple(notes), calibration=calibration)
+
+
+def _calibrate(hmm: HMMSet, prepared: Sequence[_Prepared], folder: Path,
+               only: Collection[str] | None, optional_sp: bool, notes: list, cancel):
+    """(models with the calibration learned from the labelled utterances, the calibration)."""
+    from dataclasses import replace
+
+    from pipeline.boundary_calibration import learn_calibration
+
+    if not folder.is_dir():
+        raise FacelabError("is not a folder (expected labelled SPEAKER/UID.TextGrid files)",
+                           path=folder)
+    wanted = None if only is None else set(only)
+    pairs = []
+    for p in prepared:
+        name = f"{p.speaker}/{p.uid}"
+        path = folder / p.speaker / f"{p.uid}.TextGrid"
+        if (wanted is not None and name not in wanted) or not path.is_file():
+            continue
+        check_cancel(cancel)
+        try:
+            labelled = read_textgrid(path)
+            automatic = align_features(p.times_s, p.values, hmm, p.phones_per_word, words=p.words,
+                                       duration_s=p.duration_s, optional_sp=optional_sp,
+                                       fine=p.fine, calibrate=False)
+        except FacelabError as exc:
+            notes.append(f"{path}: not used for the calibration: {exc}")
+            continue
+        pairs.append((name, labelled, automatic))
+    if not pairs:
+        raise FacelabError("holds no labelled TextGrid of an utterance of the corpus "
+                           "(expected SPEAKER/UID.TextGrid)", path=folder)
+    calibration = learn_calibration(pairs)
+    return replace(hmm, calibration=calibration.to_json()), calibration

@@ -13,7 +13,7 @@ import difflib
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Sequence
+from typing import Collection, Sequence
 
 import numpy as np
 
@@ -94,8 +94,12 @@ def summarize_errors(errors_s: np.ndarray, *, n_files: int = 1, n_truth: int | N
                      mean_signed_ms=float(1000 * np.mean(errors_s)) if e.size else float("nan"))
 
 
-def evaluate_alignments(truth_dir: str | PathLike, out_dir: str | PathLike) -> AlignEval:
+def evaluate_alignments(truth_dir: str | PathLike, out_dir: str | PathLike, *,
+                        exclude: Collection[str] = ()) -> AlignEval:
     """Compare every ``*.TextGrid`` under ``truth_dir`` with the same relative path in ``out_dir``.
+
+    ``exclude``: utterances to leave out, as relative paths without the suffix
+    (``SPEAKER/UID``), e.g. those a boundary calibration was learned from.
 
     Raises
     ------
@@ -109,6 +113,11 @@ def evaluate_alignments(truth_dir: str | PathLike, out_dir: str | PathLike) -> A
     truths = sorted(truth_dir.rglob("*.TextGrid"))
     if not truths:
         raise FacelabError("holds no .TextGrid files", path=truth_dir)
+    left_out = set(exclude)
+    truths = [p for p in truths if p.relative_to(truth_dir).with_suffix("").as_posix() not in left_out]
+    if not truths:
+        raise FacelabError("has no TextGrid left once the excluded utterances are left out",
+                           path=truth_dir)
     errors, n_truth, n_files, missing = [], 0, 0, []
     for path in truths:
         rel = path.relative_to(truth_dir)

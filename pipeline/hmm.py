@@ -28,7 +28,9 @@ Model file (:func:`save_hmm`, :func:`load_hmm`): ``NAME.json`` holds ``format =
 the name of the array file ``NAME.npz`` beside it (numpy arrays only, read with
 ``allow_pickle=False``): ``means`` (S, M, D), ``variances`` (S, M, D), ``weights`` (S, M),
 ``transitions`` (n_models, 5, 5), ``sp_transitions`` (3, 3), ``variance_floor`` (D,); state s of
-model m is row ``3 m + s``.
+model m is row ``3 m + s``. An optional ``boundary_calibration`` object in the json holds the
+boundary offsets learned from labelled utterances (:mod:`pipeline.boundary_calibration`,
+``format = "facelab-boundary-calibration/1"``); the aligner applies them to its boundaries.
 """
 from __future__ import annotations
 
@@ -72,6 +74,8 @@ class HMMSet:
     variance_floor : (D,) the smallest variance a state may get.
     features : feature settings the model was trained on (``mfcc_features`` keywords).
     report : training history (json-able).
+    calibration : boundary offsets learned from labelled utterances, in the json form of
+        :class:`pipeline.boundary_calibration.BoundaryCalibration` ({}: none).
     """
     models: tuple[str, ...]
     means: np.ndarray
@@ -82,6 +86,7 @@ class HMMSet:
     variance_floor: np.ndarray
     features: dict = field(default_factory=dict)
     report: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)
 
     @property
     def n_mixtures(self) -> int:
@@ -545,6 +550,8 @@ def save_hmm(hmm: HMMSet, path: str | PathLike) -> Path:
                            "dim": hmm.dim, "covariance": "diagonal",
                            "transitions": "HTK layout: entry, emitting states, exit"},
               "features": hmm.features, "report": hmm.report}
+    if hmm.calibration:
+        header["boundary_calibration"] = hmm.calibration
     write_text_atomic(path, json.dumps(header, indent=2, ensure_ascii=False) + "\n")
     return path
 
@@ -583,5 +590,11 @@ def load_hmm(path: str | PathLike) -> HMMSet:
         detail = "; ".join(bad) or f"means {(s, m, d)}"
         raise FacelabError(f"arrays do not fit {len(models)} models of {N_STATES} states: {detail}",
                            path=arrays_path)
+    from pipeline.boundary_calibration import BoundaryCalibration
+    calibration = header.get("boundary_calibration") or {}
+    try:
+        BoundaryCalibration.from_json(calibration, where="boundary_calibration")
+    except FacelabError as exc:
+        raise FacelabError(exc.message, path=path, field=exc.field) from None
     return HMMSet(models=models, features=dict(header.get("features", {})),
-                  report=dict(header.get("report", {})), **arrays)
+                  report=dict(header.get("report", {})), calibration=dict(calibration), **arrays)

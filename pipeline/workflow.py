@@ -6,8 +6,11 @@ the tracked takes with the audio-only speakers) and the corpus's phone alignment
 (``corpus/SPK/UID.TextGrid``, ``facelab align --train``: an HMM aligner trained on the study's
 own voices, saved as ``results/model/aligner.json`` + ``.npz``), and the phone bigram of the
 train split's alignments for transcript-free and live synthesis (``results/model/phone_bigram.json``,
-:func:`pipeline.phone_recognition.train_bigram`). When the study holds demo truth,
-the alignments are scored against it (``results/alignment_eval.json``). Then the codebook is
+:func:`pipeline.phone_recognition.train_bigram`). When the study holds demo truth, the demo
+plays a lab that hand-labelled a few utterances: the truth of the first
+``CALIBRATION_UTTERANCES`` train-split utterances of every speaker calibrates the aligner's
+boundaries (:mod:`pipeline.boundary_calibration`), and the alignments of all the *other*
+utterances are scored against the truth (``results/alignment_eval.json``). Then the codebook is
 trained on the corpus's train split (``results/model/codebook``), evaluated
 (``results/evaluation.json``, FORMATS.md §9) and swept over context levels and N
 (``results/sweep.json``, the paper's Figure 9). Last, MPEG-4: the measured and the synthesized
@@ -35,6 +38,9 @@ class WorkflowResult:
     fap_files: tuple = ()           # the .fap files written
     video: Path | None = None       # the demo video of Mike
 
+
+#: Labelled utterances per speaker the demo calibrates the aligner's boundaries with.
+CALIBRATION_UTTERANCES = 10
 
 #: (name, share of the total time) of each stage, for the progress bar.
 STAGES = (("tracking", 0.5), ("corpus", 0.05), ("alignment", 0.3), ("codebook", 0.12),
@@ -166,27 +172,40 @@ def add_visual_truth(study: Path, corpus: Path) -> int:
 def align_study(study: Path, corpus: Path, *, progress=None, cancel=None):
     """Train the aligner on the corpus's voices, align every utterance into the corpus, count
     the phone bigram of the train split's alignments (``results/model/phone_bigram.json``), and
-    score the alignments against the demo truth when the study has it."""
+    with demo truth: calibrate the boundaries on the truth of the first
+    ``CALIBRATION_UTTERANCES`` train-split utterances of every speaker and score the other
+    utterances' alignments against the truth."""
     import json
     from dataclasses import asdict
 
     from pipeline.alignment import align_corpus, evaluate_alignments
     from pipeline.atomic import write_text_atomic
+    from pipeline.formats.corpus import read_corpus
     from pipeline.hmm import load_hmm
     from pipeline.phone_recognition import BIGRAM_FILE, save_bigram, train_bigram
 
     model = study / "results" / "model" / "aligner"
     model.parent.mkdir(parents=True, exist_ok=True)
+    truth = study / "truth" / "speakers"
+    calibrate = {}
+    if truth.is_dir():
+        c = read_corpus(corpus)
+        labelled = set(c.train_ids[:CALIBRATION_UTTERANCES])
+        calibrate = {"calibrate_from": truth,
+                     "calibrate_utterances": [f"{s}/{u}" for s, ids in c.speakers.items()
+                                              for u in ids if u in labelled]}
     summary = align_corpus(corpus, corpus, train=True, save_model=model, progress=progress,
-                           cancel=cancel)
+                           cancel=cancel, **calibrate)
     hmm = load_hmm(model)
     save_bigram(train_bigram(corpus, features=hmm.features, cancel=cancel),
                 model.parent / BIGRAM_FILE)
-    truth = study / "truth" / "speakers"
     evaluation = None
     if truth.is_dir():
-        evaluation = evaluate_alignments(truth, corpus)
-        write_text_atomic(study / "results" / "alignment_eval.json",
-                          json.dumps({k: (list(v) if isinstance(v, tuple) else v)
-                                      for k, v in asdict(evaluation).items()}, indent=2))
+        held_out = summary.calibration.utterances if summary.calibration is not None else ()
+        evaluation = evaluate_alignments(truth, corpus, exclude=held_out)
+        report = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(evaluation).items()}
+        report["calibration_utterances"] = list(held_out)
+        report["note"] = ("boundaries calibrated on the truth of calibration_utterances, which "
+                          "are left out of these figures")
+        write_text_atomic(study / "results" / "alignment_eval.json", json.dumps(report, indent=2))
     return summary, evaluation

@@ -3,6 +3,7 @@ speech against the speech engine's phone timings, corpus runs with bad utterance
 from __future__ import annotations
 
 import itertools
+import re
 import shutil
 
 import numpy as np
@@ -297,3 +298,74 @@ def test_refinement_brings_boundaries_closer_to_the_speech_engine_timings(speech
     before, after = summarize_errors(np.concatenate(plain)), summarize_errors(np.concatenate(refined))
     assert after.within_10ms > before.within_10ms + 0.02
     assert after.within_20ms >= before.within_20ms - 0.01
+
+
+def test_boundary_calibration_on_real_speech_helps_held_out_sentences(speech_set):
+    """Calibrated on the truth of 5 sentences of every voice, the aligner's boundaries on the
+    other 5 sentences come closer to the speech engine's timings."""
+    from dataclasses import replace
+
+    from pipeline.boundary_calibration import learn_calibration
+    items, utts, hmm = speech_set
+    got = [align_features(f.times_s, f.values, hmm, u.phones_per_word, duration_s=s.duration_s)
+           for (s, _, f), u in zip(items, utts)]
+    labelled = [k for k in range(len(items)) if k % 10 < 5]
+    cal = learn_calibration([(f"{k}", _truth_alignment(items[k][0]), got[k]) for k in labelled])
+    calibrated = replace(hmm, calibration=cal.to_json())
+    held_out = [k for k in range(len(items)) if k % 10 >= 5]
+
+    def score(model, calibrate=True):
+        e = np.concatenate([boundary_errors(_truth_alignment(items[k][0]), align_features(
+            items[k][2].times_s, items[k][2].values, model, utts[k].phones_per_word,
+            duration_s=items[k][0].duration_s, calibrate=calibrate))[0] for k in held_out])
+        return summarize_errors(e)
+
+    before, after = score(hmm), score(calibrated)
+    assert score(calibrated, calibrate=False).within_20ms == before.within_20ms
+    print(f"held out: {100 * before.within_20ms:.1f} % -> {100 * after.within_20ms:.1f} % within 20 ms, "
+          f"mean error {before.mean_signed_ms:+.1f} -> {after.mean_signed_ms:+.1f} ms")
+    assert after.within_20ms >= before.within_20ms + 0.03
+    assert after.median_abs_ms < before.median_abs_ms
+
+
+def test_align_corpus_calibrates_from_labelled_textgrids_and_cli(tmp_path, speech_set, capsys):
+    from app.cli import main
+    from pipeline.boundary_calibration import BoundaryCalibration
+    from pipeline.hmm import load_hmm
+    items, _, hmm = speech_set
+    corpus, truth = _write_corpus(tmp_path, items, bad=False)
+    labelled = ["spk01/u001", "spk02/u001"]
+    summary = align_corpus(corpus, tmp_path / "out", model=hmm, calibrate_from=truth,
+                           calibrate_utterances=labelled, save_model=tmp_path / "cal")
+    assert summary.n_aligned == 4 and summary.calibration.utterances == tuple(labelled)
+    saved = BoundaryCalibration.from_json(load_hmm(tmp_path / "cal").calibration)
+    assert saved.offsets == pytest.approx(summary.calibration.offsets, abs=1e-6)
+    assert saved.n_boundaries > 40
+    # the labelled utterances themselves: calibrated boundaries fit their labels better
+    plain = align_corpus(corpus, tmp_path / "plain", model=hmm)
+    assert plain.calibration is None
+    cal_ev = evaluate_alignments(truth, tmp_path / "out", exclude=["spk01/u002", "spk02/u002"])
+    plain_ev = evaluate_alignments(truth, tmp_path / "plain", exclude=["spk01/u002", "spk02/u002"])
+    assert cal_ev.n_files == 2 and cal_ev.median_abs_ms < plain_ev.median_abs_ms
+    assert abs(cal_ev.mean_signed_ms) < abs(plain_ev.mean_signed_ms)
+    with pytest.raises(FacelabError, match="no labelled TextGrid"):
+        align_corpus(corpus, tmp_path / "x", model=hmm, calibrate_from=tmp_path / "out",
+                     calibrate_utterances=["spk09/u001"])
+    with pytest.raises(FacelabError, match="not a folder"):
+        align_corpus(corpus, tmp_path / "x", model=hmm, calibrate_from=tmp_path / "missing")
+    # the command line: learn from every TextGrid in the folder, then a held-out evaluation
+    only = tmp_path / "labels"
+    (only / "spk01").mkdir(parents=True)
+    (only / "spk01" / "u001.TextGrid").write_bytes((truth / "spk01" / "u001.TextGrid").read_bytes())
+    model = save_hmm(hmm, tmp_path / "small")
+    assert main(["align", str(corpus), "--model", str(model), "--out", str(tmp_path / "cli"),
+                 "--calibrate", str(only), "--save-model", str(tmp_path / "clical")]) == 0
+    out = capsys.readouterr().out
+    assert "boundary calibration learned from 1 labelled utterance(s)" in out
+    assert main(["align-eval", str(truth), str(tmp_path / "cli"),
+                 "--exclude-calibrated", str(tmp_path / "clical.json")]) == 0
+    out = capsys.readouterr().out
+    assert "leaving out the 1 utterance(s)" in out and re.search(r"^utterances +3$", out, re.M)
+    assert main(["align", str(corpus), "--model", str(model), "--out", str(tmp_path / "cli2"),
+                 "--calibrate", str(tmp_path / "nowhere")]) == 2
+    assert "not a folder" in capsys.readouterr().err

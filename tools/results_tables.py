@@ -35,8 +35,10 @@ def main() -> int:
               f"{100 * e.valid_fraction:.1f} % | {e.hidden_reported_valid} |")
 
     align = json.loads((results / "alignment_eval.json").read_text())
+    n_cal = len(align.get("calibration_utterances", []))
     print("\n**Forced alignment** (aligner trained on the study's voices, transcripts through "
-          "grapheme-to-phoneme, against the speech engine's phone timings)\n")
+          "grapheme-to-phoneme, against the speech engine's phone timings; boundaries calibrated "
+          f"on the truth of {n_cal} utterances, left out here)\n")
     print("| boundaries | within 10 ms | within 20 ms | within 40 ms | median error |")
     print("|---|---|---|---|---|")
     print(f"| {align['n_boundaries']} | {100 * align['within_10ms']:.1f} % | "

@@ -13,7 +13,7 @@ def run_align(args: argparse.Namespace) -> int:
     with progress_bar("aligning") as progress:
         summary = align_corpus(args.corpus, args.out, model=args.model, train=args.train,
                                save_model=args.save_model, phones_dir=args.phones_from,
-                               progress=progress)
+                               calibrate_from=args.calibrate, progress=progress)
     how = "trained on the corpus" if summary.trained else f"model {args.model}"
     print(f"aligned {summary.n_aligned} of {summary.n_utterances} utterances "
           f"({summary.audio_s:.0f} s of audio; {how})")
@@ -21,6 +21,8 @@ def run_align(args: argparse.Namespace) -> int:
         print(f"training took {summary.train_s:.1f} s")
     speed = summary.audio_s / summary.align_s if summary.align_s > 0 else float("inf")
     print(f"alignment took {summary.align_s:.1f} s ({speed:.0f}x real time)")
+    if summary.calibration is not None:
+        print(calibration_report(summary.calibration))
     if summary.model_path is not None:
         print(f"model saved to {summary.model_path} (+ {summary.model_path.with_suffix('.npz').name})")
     for note in summary.notes:
@@ -33,10 +35,35 @@ def run_align(args: argparse.Namespace) -> int:
     return 0
 
 
+def calibration_report(calibration, top: int = 6) -> str:
+    """A few lines on a learned boundary calibration: its size and its largest class offsets."""
+    from pipeline.boundary_calibration import MANNER
+
+    classes = set(MANNER.values())
+
+    def general(key: str) -> bool:               # "NAS>V", "START sil>STOP": classes both sides
+        return all(side in classes for side in key.split(" ")[-1].split(">"))
+
+    biggest = sorted(((k, v) for k, v in calibration.offsets.items() if general(k)),
+                     key=lambda kv: -abs(kv[1]))[:top]
+    lines = [f"boundary calibration learned from {len(calibration.utterances)} labelled "
+             f"utterance(s), {calibration.n_boundaries} boundaries, {len(calibration.offsets)} keys"]
+    if biggest:
+        lines.append("  largest class offsets (aligner - labels): " +
+                     ", ".join(f"{k} {1000 * v:+.0f} ms" for k, v in biggest))
+    return "\n".join(lines)
+
+
 def run_eval(args: argparse.Namespace) -> int:
     from pipeline.alignment import evaluate_alignments
 
-    print(evaluate_alignments(args.truth, args.out).table())
+    exclude = ()
+    if args.exclude_calibrated is not None:
+        from pipeline.boundary_calibration import BoundaryCalibration
+        from pipeline.hmm import load_hmm
+        exclude = BoundaryCalibration.from_json(load_hmm(args.exclude_calibrated).calibration).utterances
+        print(f"leaving out the {len(exclude)} utterance(s) the calibration was learned from")
+    print(evaluate_alignments(args.truth, args.out, exclude=exclude).table())
     return 0
 
 
@@ -57,6 +84,11 @@ def register(sub) -> None:
     p.add_argument("--phones-from", type=Path, metavar="DIR",
                    help="take phone sequences from DIR/SPEAKER/UID.TextGrid instead of the "
                         "transcripts (grapheme-to-phoneme)")
+    p.add_argument("--calibrate", type=Path, metavar="DIR",
+                   help="labelled TextGrids (DIR/SPEAKER/UID.TextGrid, e.g. hand-corrected in "
+                        "Praat) for some utterances: learn the offsets between the aligner's "
+                        "boundaries and these labels per kind of boundary, store them in the "
+                        "model and correct every alignment with them")
     p.set_defaults(func=run_align)
     e = sub.add_parser("align-eval", help="phone boundary accuracy of alignments against the truth",
                        description="Match the phone label sequences of TRUTH_DIR/**/X.TextGrid and "
@@ -64,4 +96,7 @@ def register(sub) -> None:
                                    "10, 20 and 40 ms and the median absolute boundary error.")
     e.add_argument("truth", type=Path, metavar="TRUTH_DIR", help="reference TextGrids")
     e.add_argument("out", type=Path, metavar="OUT_DIR", help="TextGrids to evaluate (same layout)")
+    e.add_argument("--exclude-calibrated", type=Path, metavar="M",
+                   help="leave out the utterances model M's boundary calibration was learned from "
+                        "(a held-out evaluation)")
     e.set_defaults(func=run_eval)

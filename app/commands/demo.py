@@ -26,8 +26,10 @@ def run(args: argparse.Namespace) -> int:
               f"on the study's voices ({len(a.skipped)} skipped)")
         if result.alignment_eval is not None:
             e = result.alignment_eval
+            n_cal = len(a.calibration.utterances) if a.calibration is not None else 0
             print(f"  against the truth: {100 * e.within_20ms:.1f} % of phone boundaries within "
-                  f"20 ms, median error {e.median_abs_ms:.1f} ms")
+                  f"20 ms, median error {e.median_abs_ms:.1f} ms ({e.n_files} utterances; "
+                  f"boundaries calibrated on the truth of {n_cal} others)")
         if result.evaluation is not None:
             pm = result.evaluation["pm"]
             base = result.evaluation["baselines"]["phone_mean"]
