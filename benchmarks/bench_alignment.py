@@ -132,7 +132,9 @@ def run(quick: bool) -> list[Row]:
         Row(f"align: within 20 ms, from transcripts, calibrated ({held})",
             100 * cal_held_g2p.within_20ms, "%", "≥ 80 %",
             None if quick else cal_held_g2p.within_20ms >= 0.80),
-        Row("align: within 10 ms, true phones, calibrated", 100 * cal_held.within_10ms, "%"),
-        Row("align: within 40 ms, true phones, calibrated", 100 * cal_held.within_40ms, "%"),
-        Row("align: median absolute error, true phones, calibrated", cal_held.median_abs_ms, "ms"),
+        *[Row(f"align: {what}, true phones, {how} (held-out)", scale * getattr(ev, field), unit)
+          for what, field, scale, unit in (("within 10 ms", "within_10ms", 100, "%"),
+                                           ("within 40 ms", "within_40ms", 100, "%"),
+                                           ("median abs. error", "median_abs_ms", 1, "ms"))
+          for how, ev in (("no calibration", base_held), ("calibrated", cal_held))],
     ]
