@@ -46,8 +46,11 @@ the silence before some fricatives) before it sends the consonant's event, so ta
 literally the events would give a stop's closure to the vowel before it; the silence before
 a consonant's event (below ``PREPAUSE_LEVEL``, or ``PREPAUSE_BELOW_DB`` under the phone
 before it, for breathy voices) is therefore moved into the consonant.
-Not corrected (no event marks it): after a liquid or nasal espeak sends a vowel's event only
-after the vowel's start (its first formant frames), so those vowels start 10-20 ms late.
+Not corrected (no event marks it, and libespeak-ng exports nothing that would): after a liquid
+or nasal espeak sends a vowel's event only after the vowel's start frames (``synthesize.c``,
+``Generate``: "for vowels following a liquid or nasal, do the phoneme event after the
+vowel-start"), so those vowels start 10-20 ms late. The aligner's boundary calibration
+(:mod:`pipeline.boundary_calibration`) learns such conventions from labelled utterances.
 """
 from __future__ import annotations
 
