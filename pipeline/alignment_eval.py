@@ -20,27 +20,34 @@ import numpy as np
 from pipeline.errors import FacelabError
 from pipeline.formats.textgrid import Alignment, read_textgrid
 
-__all__ = ["AlignEval", "boundary_errors", "evaluate_alignments", "summarize_errors"]
+__all__ = ["AlignEval", "matched_boundaries", "boundary_errors", "evaluate_alignments", "summarize_errors"]
 
-def boundary_errors(truth: Alignment, hypothesis: Alignment) -> tuple[np.ndarray, int]:
-    """Signed boundary errors (hypothesis − truth, seconds) between matched phones.
+def matched_boundaries(truth: Alignment, hypothesis: Alignment):
+    """Yield ``(i, j)``: the boundary after truth phone i is the one after hypothesis phone j.
 
     The two label sequences are matched (difflib, longest matching blocks); a boundary counts
     when the phones on both sides of it are matched, consecutively, in both sequences.
+    """
+    a = [iv.label for iv in truth.phones]
+    b = [iv.label for iv in hypothesis.phones]
+    matcher = difflib.SequenceMatcher(a=a, b=b, autojunk=False)
+    for block in matcher.get_matching_blocks():
+        for k in range(block.size - 1):
+            yield block.a + k, block.b + k
+
+
+def boundary_errors(truth: Alignment, hypothesis: Alignment) -> tuple[np.ndarray, int]:
+    """Signed boundary errors (hypothesis − truth, seconds) between matched phones
+    (:func:`matched_boundaries`).
 
     Returns
     -------
     errors_s : (K,) one per counted boundary.
     n_truth : the number of boundaries in ``truth`` (``len(truth.phones) - 1``).
     """
-    a = [iv.label for iv in truth.phones]
-    b = [iv.label for iv in hypothesis.phones]
-    matcher = difflib.SequenceMatcher(a=a, b=b, autojunk=False)
-    errors = []
-    for block in matcher.get_matching_blocks():
-        for k in range(block.size - 1):
-            errors.append(hypothesis.phones[block.b + k].end_s - truth.phones[block.a + k].end_s)
-    return np.asarray(errors, dtype=float), max(len(a) - 1, 0)
+    errors = [hypothesis.phones[j].end_s - truth.phones[i].end_s
+              for i, j in matched_boundaries(truth, hypothesis)]
+    return np.asarray(errors, dtype=float), max(len(truth.phones) - 1, 0)
 
 
 @dataclass(frozen=True)

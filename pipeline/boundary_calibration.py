@@ -14,8 +14,8 @@ same utterances (the automatic ones made without calibration); produces a
 :class:`BoundaryCalibration`, json-able (it is stored in the aligner's model file,
 :func:`pipeline.hmm.save_hmm`), that :func:`apply_calibration` uses on new alignments.
 
-Estimation: boundaries are matched as :func:`pipeline.alignment_eval.boundary_errors` matches
-them. Each boundary has keys from general to specific: its position and the manner classes on
+Estimation: boundaries are matched by :func:`pipeline.alignment_eval.matched_boundaries`, as
+the evaluation matches them. Each boundary has keys from general to specific: its position and the manner classes on
 both sides (``START sil>STOP``, ``NAS>V``, ``END V>sil``), then the left phone with the right
 class (``m>V``), then both phones (``m>a``). The offset of a key is its parent's plus the
 median of the errors left after the parent's offset, shrunk toward the parent by n / (n +
@@ -27,12 +27,12 @@ known key, in time order, each phone keeping at least ``MIN_PHONE_S``.
 """
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 import numpy as np
 
+from pipeline.alignment_eval import matched_boundaries
 from pipeline.errors import FacelabError
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval
@@ -65,19 +65,6 @@ def boundary_keys(left: str, right: str, *, first: bool, last: bool) -> tuple[st
     where = "START " if first else "END " if last else ""
     lc, rc = MANNER.get(left, left), MANNER.get(right, right)
     return (f"{where}{lc}>{rc}", f"{where}{left}>{rc}", f"{where}{left}>{right}")
-
-
-def matched_boundaries(labelled: Alignment, automatic: Alignment):
-    """Yield ``(i, j)``: boundary after labelled phone i is the one after automatic phone j.
-
-    The label sequences are matched as :func:`pipeline.alignment_eval.boundary_errors` does.
-    """
-    a = [iv.label for iv in labelled.phones]
-    b = [iv.label for iv in automatic.phones]
-    matcher = difflib.SequenceMatcher(a=a, b=b, autojunk=False)
-    for block in matcher.get_matching_blocks():
-        for k in range(block.size - 1):
-            yield block.a + k, block.b + k
 
 
 @dataclass(frozen=True)
