@@ -4,10 +4,10 @@ Consumes board views — image pairs captured from the chosen cameras, or a fold
 ``left_NNN.png`` / ``right_NNN.png`` pairs with its ``board.toml`` (e.g. ``STUDY/rig/board``);
 produces ``RIG/calibration.yaml`` (FORMATS.md §1, written atomically by
 :func:`pipeline.formats.calibration.write_calibration`). The calibration
-(:func:`pipeline.calibration.calibrate_stereo_images`) runs as a job with progress and cancel;
+(:func:`pipeline.capture.stereo_calibration.calibrate_stereo_images`) runs as a job with progress and cancel;
 the table shows each view's RMS error (left, right, stereo) and corner count, the summary the
 overall RMS and the baseline, and a refused calibration shows the reason from the
-:class:`~pipeline.errors.FacelabError`. Unticking a view drops it from the next computation.
+:class:`~pipeline.core.errors.FacelabError`. Unticking a view drops it from the next computation.
 Keys: Space capture a view, Ctrl+O load a folder, Ctrl+Return compute, Delete drop the
 selected views, Ctrl+S save, Escape cancel the job or close.
 """
@@ -25,9 +25,9 @@ from PySide6.QtWidgets import (QAbstractItemView, QDialog, QFileDialog, QHBoxLay
                                QVBoxLayout, QWidget)
 
 from app.jobs import JobRunner
-from pipeline.calibration import (CalibrationBoard, calibrate_stereo_images, find_image_pairs,
+from pipeline.capture.stereo_calibration import (CalibrationBoard, calibrate_stereo_images, find_image_pairs,
                                   read_board)
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,7 @@ class CalibrationWizard(QDialog):
     synchronous
         Run the calibration job on the calling thread (tests).
     max_rms_px, min_views
-        The quality gate of :func:`~pipeline.calibration.calibrate_stereo_images`.
+        The quality gate of :func:`~pipeline.capture.stereo_calibration.calibrate_stereo_images`.
     """
 
     def __init__(self, rig_dir: str | Path, *, choice=None, run_job=None, synchronous: bool = False,

@@ -1,6 +1,6 @@
 """The ``facelab`` command line: the same pipeline functions the GUI calls.
 
-Each subcommand is a module of :mod:`app.commands`. A :class:`pipeline.errors.FacelabError`
+Each subcommand is a module of :mod:`app.commands`. A :class:`pipeline.core.errors.FacelabError`
 becomes a one-line message and exit status 2; nothing here prints a traceback for bad input.
 Qt is imported only by ``facelab gui``.
 """
@@ -13,7 +13,7 @@ from typing import Sequence
 
 from app.commands import COMMAND_MODULES
 from pipeline import __version__
-from pipeline.errors import CancelledError, FacelabError
+from pipeline.core.errors import CancelledError, FacelabError
 
 
 def build_parser() -> argparse.ArgumentParser:

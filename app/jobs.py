@@ -5,7 +5,7 @@ Consumes a callable ``fn(*args, progress=cb, cancel=cb, **kwargs)`` (``progress`
 ``started(title)``, ``progressed(fraction, message)`` (rate-limited), then exactly one of
 ``succeeded(result)``, ``failed(message)``, ``cancelled()``, then ``finished()``.
 
-A :class:`pipeline.errors.FacelabError` becomes ``failed`` with its message; any other
+A :class:`pipeline.core.errors.FacelabError` becomes ``failed`` with its message; any other
 exception becomes ``failed`` with a short message, its traceback going to the log only.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 
 from PySide6.QtCore import QObject, QThread, Signal, Slot
 
-from pipeline.errors import CancelledError, FacelabError
+from pipeline.core.errors import CancelledError, FacelabError
 
 log = logging.getLogger(__name__)
 

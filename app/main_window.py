@@ -26,7 +26,7 @@ from app.jobs import JobRunner, accepts_keyword
 from app.log_panel import LogPanel
 from app.study_model import StudyModel
 from app.tabs import TabContext, tab_classes
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 log = logging.getLogger(__name__)
 
@@ -59,9 +59,9 @@ def make_icon() -> QIcon:
 
 
 def validate_to_messages(path: str, *, progress=None, cancel=None) -> list[str]:
-    """Run ``pipeline.validate.validate_path`` and give each problem as one line of text."""
+    """Run ``pipeline.study.validate.validate_path`` and give each problem as one line of text."""
     try:
-        validate = importlib.import_module("pipeline.validate").validate_path
+        validate = importlib.import_module("pipeline.study.validate").validate_path
     except (ImportError, AttributeError) as error:
         raise FacelabError("validation is not available in this version of facelab") from error
     kwargs = {name: value for name, value in (("progress", progress), ("cancel", cancel))

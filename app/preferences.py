@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipeline.atomic import write_text_atomic
+from pipeline.core.atomic import write_text_atomic
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """Undo commands for tracking corrections, and the editor of one take's tracks they act on.
 
-Consumes correction values of :mod:`pipeline.corrections`; produces :class:`TakeEditor` (the
+Consumes correction values of :mod:`pipeline.tracking.corrections`; produces :class:`TakeEditor` (the
 open take: automatic tracks with its corrections log replayed, the current tracks, a
 ``tracksEdited(frames)`` signal) and :class:`CorrectionCommand` (a ``QUndoCommand`` that
 applies a correction on redo and its inverse on undo; every application is appended to the
@@ -13,8 +13,8 @@ from pathlib import Path
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QUndoCommand
 
-from pipeline import corrections
-from pipeline.track_store import Tracks2D, read_tracks
+from pipeline.tracking import corrections
+from pipeline.tracking.track_store import Tracks2D, read_tracks
 
 
 def _frames_of(correction) -> tuple[int, ...]:

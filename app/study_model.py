@@ -1,6 +1,6 @@
 """The open study, as one Qt object that views ask for data and listen to.
 
-Consumes a study folder (see :mod:`pipeline.study`) and the user's preferences; produces the
+Consumes a study folder (see :mod:`pipeline.study.summary`) and the user's preferences; produces the
 signals ``studyOpened(path)``, ``studyChanged()``, ``studyClosed()``, ``summaryChanged()``
 and ``recentChanged()``. It owns the :class:`QUndoStack` that later tabs push their edits on.
 """
@@ -14,9 +14,9 @@ from pathlib import Path
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QUndoStack
 
-import pipeline.study
+import pipeline.study.summary
 from app import preferences as prefs
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ class StudyModel(QObject):
                                   else prefs.preferences_path())
         self._preferences = prefs.load_preferences(self._preferences_file)
         self._path: Path | None = None
-        self._summary: pipeline.study.StudySummary | None = None
+        self._summary: pipeline.study.summary.StudySummary | None = None
         self.undo_stack = QUndoStack(self)
 
     # --- what views ask -------------------------------------------------------------------
@@ -62,7 +62,7 @@ class StudyModel(QObject):
         return self._path
 
     @property
-    def summary(self) -> pipeline.study.StudySummary | None:
+    def summary(self) -> pipeline.study.summary.StudySummary | None:
         """The latest summary of the open study, or None before one was computed."""
         return self._summary
 
@@ -105,9 +105,9 @@ class StudyModel(QObject):
         return path
 
     def create_study(self, path: str | os.PathLike, *, name: str | None = None) -> Path:
-        """Create a new study in ``path`` (through ``pipeline.study.create_study``) and open it."""
+        """Create a new study in ``path`` (through ``pipeline.study.summary.create_study``) and open it."""
         path = Path(path).expanduser().resolve()
-        create = getattr(pipeline.study, "create_study", None)
+        create = getattr(pipeline.study.summary, "create_study", None)
         if create is None:
             raise FacelabError("creating a study is not available in this version of facelab")
         create(path, name or path.name)
@@ -127,7 +127,7 @@ class StudyModel(QObject):
         if self._path is not None:
             self.studyChanged.emit()
 
-    def set_summary(self, summary: pipeline.study.StudySummary) -> None:
+    def set_summary(self, summary: pipeline.study.summary.StudySummary) -> None:
         """Store a freshly computed summary of the open study (ignored for another folder)."""
         if self._path is None or Path(summary.path).resolve() != self._path:
             log.info("Ignoring a summary of %s: it is not the open study", summary.path)

@@ -1,4 +1,4 @@
-"""Benchmark the HMM forced aligner (pipeline/hmm.py, pipeline/alignment.py): speed and accuracy.
+"""Benchmark the HMM forced aligner (pipeline/speech/hmm.py, pipeline/speech/alignment.py): speed and accuracy.
 
 Synthesizes the default demo corpus's speech without its video (the demo's voices: the
 audio-visual speaker and 4 audio-only voices, 40 sentences each with the demo's prosody draws,
@@ -6,8 +6,8 @@ about 12 minutes of audio; ``--quick``: 10 sentences × 3 voices), trains the mo
 (flat start, Baum–Welch, 1 → 2 → 4 → 6 mixtures), then aligns every utterance given its true phone
 sequence and from its transcript through grapheme-to-phoneme conversion (Viterbi on 10 ms frames,
 then the 5 ms boundary refinement). Truth: the speech
-engine's tr29 phone timings (a stop's closure counted in the stop: pipeline/demo/voice.py).
-Then the boundary calibration (pipeline/boundary_calibration.py): the truth of the first
+engine's tr29 phone timings (a stop's closure counted in the stop: pipeline/speech/espeak.py).
+Then the boundary calibration (pipeline/speech/boundary_calibration.py): the truth of the first
 ``CALIBRATION_SENTENCES`` sentences of every voice (a lab's hand-labelled utterances) calibrates
 the boundaries, and the *other* sentences are scored, with and without the calibration.
 Targets (issue 5): alignment ≥ 50× real time; training on the default demo corpus < 5 minutes; ≥ 85 % of boundaries within 20 ms given the true phones
@@ -27,10 +27,10 @@ CALIBRATION_SENTENCES = 10
 
 
 def _speech(n_sentences: int, n_voices: int):
-    from pipeline.audio import Audio, resample
+    from pipeline.core.audio import Audio, resample
     from pipeline.demo.build import AV_SPEAKER, draw_prosody, other_voices
-    from pipeline.demo.sentences import load_sentences
-    from pipeline.demo.voice import synthesize
+    from pipeline.speech.sentences import load_sentences
+    from pipeline.speech.espeak import synthesize
 
     rng = np.random.default_rng(SEED)
     texts = load_sentences()[:n_sentences]
@@ -54,7 +54,7 @@ def _truth(speech):
 
 def _align(items, hmm, phones_of, *, calibrate: bool = True):
     """(alignments, seconds of alignment incl. features and refinement) of all utterances."""
-    from pipeline.alignment import align_utterance
+    from pipeline.speech.alignment import align_utterance
 
     out, wall = [], 0.0
     for text, speech, audio in items:
@@ -67,7 +67,7 @@ def _align(items, hmm, phones_of, *, calibrate: bool = True):
 
 
 def _score(items, alignments, keep=None):
-    from pipeline.alignment import boundary_errors, summarize_errors
+    from pipeline.speech.alignment import boundary_errors, summarize_errors
     errors = [boundary_errors(_truth(speech), got)[0]
               for k, ((_, speech, _), got) in enumerate(zip(items, alignments))
               if keep is None or keep(k)]
@@ -75,10 +75,10 @@ def _score(items, alignments, keep=None):
 
 
 def run(quick: bool) -> list[Row]:
-    from pipeline.alignment import FEATURES, transcript_phones
+    from pipeline.speech.alignment import FEATURES, transcript_phones
     from pipeline.formats.phoneset import PAUSES
-    from pipeline.hmm import TrainingUtterance, train_hmm
-    from pipeline.mfcc import mfcc_features
+    from pipeline.speech.hmm import TrainingUtterance, train_hmm
+    from pipeline.speech.mfcc import mfcc_features
 
     n_voices = 3 if quick else 5
     n_cal = 3 if quick else CALIBRATION_SENTENCES
@@ -107,7 +107,7 @@ def run(quick: bool) -> list[Row]:
     # calibration on the first sentences of every voice; the others are scored
     from dataclasses import replace
 
-    from pipeline.boundary_calibration import learn_calibration
+    from pipeline.speech.boundary_calibration import learn_calibration
     n_sent = len(items) // n_voices
     labelled = [k for k in range(len(items)) if k % n_sent < n_cal]
     calibration = learn_calibration([(f"{k}", _truth(items[k][1]), got_true[k]) for k in labelled])

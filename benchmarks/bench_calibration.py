@@ -16,7 +16,7 @@ SEEDS = (7, 101, 202)
 
 
 def _one(seed: int) -> dict[str, float]:
-    from pipeline.calibration import calibrate_stereo_images
+    from pipeline.capture.stereo_calibration import calibrate_stereo_images
     from pipeline.demo import rig
 
     truth = rig.true_rig(np.random.default_rng([seed, 1]))

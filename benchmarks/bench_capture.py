@@ -1,7 +1,7 @@
 """Benchmark the whole capture pipeline (`facelab track`) on demo takes: speed, memory, accuracy.
 
 Builds a demo study (6 sentences in two takes, seed 17: not one the stages were tuned on),
-then, in a fresh child process, runs :func:`pipeline.take_tracking.track_take` on each take
+then, in a fresh child process, runs :func:`pipeline.tracking.take_tracking.track_take` on each take
 (labeling, NCC tracking with decoding, triangulation, head-motion removal, resampling, writing)
 and compares the outputs with the demo truth (:func:`pipeline.demo.compare.compare_take`).
 Targets (issue 3): ≥ 90 frame pairs/s; 3-D RMS ≤ 0.5 mm rig frame and head frame; head rotation
@@ -18,7 +18,7 @@ SEED = 17
 
 _CHILD = r'''
 import json, time
-from pipeline.take_tracking import track_take
+from pipeline.tracking.take_tracking import track_take
 from pipeline.demo.compare import compare_take
 study = {study!r}
 out = study + "/results/tracking"

@@ -44,11 +44,11 @@ def _best(fn, repeats: int) -> tuple[float, object]:
 
 
 def run(quick: bool) -> list[Row]:
-    from pipeline.audio import load_audio
+    from pipeline.core.audio import load_audio
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.textgrid import read_textgrid
-    from pipeline.model import synthesize_utterance, train_model
-    from pipeline.sweep import sweep
+    from pipeline.codebook.model import synthesize_utterance, train_model
+    from pipeline.evaluation.sweep import sweep
 
     corpus_dir = _corpus(quick)
     corpus = read_corpus(corpus_dir)

@@ -1,4 +1,4 @@
-"""Benchmark ``facelab evaluate`` and the Figure 9 sweep (pipeline/evaluation.py, pipeline/sweep.py).
+"""Benchmark ``facelab evaluate`` and the Figure 9 sweep (pipeline/evaluation/report.py, pipeline/evaluation/sweep.py).
 
 Runs on an existing demo corpus (a built and aligned demo study's ``corpus/``): the folder in
 ``FACELAB_EVAL_CORPUS``, else the paper-sized bench study's corpus (``.bench/paper200/corpus``),
@@ -30,9 +30,9 @@ def _corpus() -> Path | None:
 
 
 def run(quick: bool) -> list[Row]:
-    from pipeline.evaluation import evaluate_corpus
-    from pipeline.model import train_model
-    from pipeline.sweep import sweep
+    from pipeline.evaluation.report import evaluate_corpus
+    from pipeline.codebook.model import train_model
+    from pipeline.evaluation.sweep import sweep
 
     corpus = _corpus()
     if corpus is None:

@@ -8,7 +8,7 @@ software OpenGL), and plays a 60 s animation (``--quick``: 10 s) in the Face tab
 (``interpolated``; the older nearest-frame loop, ``tab``, a 30 ms coarse timer showing the
 nearest 25 fps FAP frame, is kept in the child for comparison): a 20 ms precise timer shows
 the face at the clock's position plus the view's :attr:`~widgets.face_view.FaceView.render_latency_s`, interpolated between FAP frames
-(:func:`pipeline.video_export.frames_between`). Two clocks: the timer clock (this machine has
+(:func:`pipeline.mpeg4.video_export.frames_between`). Two clocks: the timer clock (this machine has
 no sound card) and the audio clock fed by a simulated sound device, a thread that pulls
 512-sample blocks from the clock's callback at the real sample rate and plays each one block
 later (its ``latency``), so the audio path runs as it would while the audio plays. A VTK observer
@@ -16,7 +16,7 @@ on the render window's ``EndEvent`` (after the buffer swap) counts the frames dr
 the clock then; drift is |animation time shown - clock position when drawn| (for the device,
 the position it has played by its own timeline at that moment, not the clock's estimate).
 
-Export: :func:`pipeline.video_export.export_video` of a 60 s animation (``--quick``: 20 s) with
+Export: :func:`pipeline.mpeg4.video_export.export_video` of a 60 s animation (``--quick``: 20 s) with
 its audio, in a fresh Python: one track front at 480x480, and two tracks side by side (front
 and profile of each, 1920x480, as the demo writes); speed = animation seconds per wall second,
 imports excluded.
@@ -35,8 +35,8 @@ FPS_TARGET, DRIFT_TARGET_MS, EXPORT_TARGET = 30.0, 20.0, 2.0
 
 _ANIMATION = r"""
 import numpy as np
-from pipeline.fapu import N_FAPS, FapSequence
-from pipeline.video_export import FaceAnimation
+from pipeline.mpeg4.fapu import N_FAPS, FapSequence
+from pipeline.mpeg4.video_export import FaceAnimation
 from scipy.ndimage import gaussian_filter1d
 
 def speech_like(seconds, fps=25.0, rate=22050, seed=8):
@@ -66,10 +66,10 @@ from PySide6.QtCore import Qt, QTimer
 from PySide6.QtWidgets import QApplication
 app = QApplication(sys.argv)
 ANIMATION
-from pipeline.face_model import load_mike
-from pipeline.fap_decoder import FapDecoder
-from pipeline.playback import PlaybackClock
-from pipeline.video_export import face_vertices, frame_at, frames_between
+from pipeline.mpeg4.face_model import load_mike
+from pipeline.mpeg4.fap_decoder import FapDecoder
+from pipeline.mpeg4.playback import PlaybackClock
+from pipeline.mpeg4.video_export import face_vertices, frame_at, frames_between
 from widgets.face_view import FaceView
 
 SECONDS, TICK_MS, PROPOSED_TICK_MS, BLOCK = DURATION, 30, 20, 512
@@ -190,9 +190,9 @@ print(json.dumps(out))
 _EXPORT = r"""
 import json, os, sys, tempfile, time
 ANIMATION
-from pipeline.face_model import load_mike
-from pipeline.fap_decoder import FapDecoder
-from pipeline.video_export import FaceAnimation, export_video
+from pipeline.mpeg4.face_model import load_mike
+from pipeline.mpeg4.fap_decoder import FapDecoder
+from pipeline.mpeg4.video_export import FaceAnimation, export_video
 one = speech_like(DURATION)
 two = FaceAnimation({"measured": speech_like(DURATION, seed=9).tracks["synthesized"],
                      "synthesized": one.tracks["synthesized"]}, one.samples, one.rate_hz, "two")

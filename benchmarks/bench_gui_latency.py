@@ -30,7 +30,7 @@ from app.jobs import JobRunner
 from app.study_model import StudyModel
 from app.tabs import TabContext
 from app.tabs.training import TrainingTab
-from pipeline.study import create_study
+from pipeline.study.summary import create_study
 from tests.test_model import make_corpus
 
 root = Path(tempfile.mkdtemp(prefix="bench-gui-latency-"))

@@ -8,7 +8,7 @@ small demo study (6 sentences) and trains both on it (minutes).
 
 What is measured:
 
-* PM (eq. 10, :mod:`pipeline.evaluation`) on the corpus's test split of the audio-visual speaker,
+* PM (eq. 10, :mod:`pipeline.evaluation.report`) on the corpus's test split of the audio-visual speaker,
   over the speech frames of the *aligned* TextGrid for every variant, of synthesis with the
   aligned phones (the paper's setting), with phones recognised offline (phone loop + bigram of
   the train split's TextGrids, B-spline smoothing) and streaming (:class:`LiveSynthesizer` with
@@ -50,7 +50,7 @@ def _study(quick: bool) -> Path:
     import tempfile
 
     from pipeline.demo.build import build_demo
-    from pipeline.workflow import run_all_stages
+    from pipeline.study.workflow import run_all_stages
 
     study = Path(tempfile.mkdtemp(prefix="bench-live-")) / "study"
     build_demo(study, utterances=6 if quick else 20, voices=1, seed=11)
@@ -59,7 +59,7 @@ def _study(quick: bool) -> Path:
 
 
 def _pool_pm(pool, eigenvalues) -> float:
-    from pipeline.evaluation import performance_measure
+    from pipeline.evaluation.report import performance_measure
     return performance_measure(pool.mean(), eigenvalues)
 
 
@@ -67,10 +67,10 @@ def pm_comparison(corpus_dir, model, hmm, *, bigram=None, ids=None, streaming: b
                   live_options: dict | None = None) -> dict[str, float]:
     """PM of aligned / recognised-offline / streaming synthesis, raw and smoothed, on ``ids``
     (default the test split) of the corpus's audio-visual speaker."""
-    from pipeline.evaluation import CorrelationPool, load_measured
+    from pipeline.evaluation.report import CorrelationPool, load_measured
     from pipeline.formats.corpus import read_corpus
-    from pipeline.live import frames_to_arrays, synthesize_streaming, synthesize_transcript_free
-    from pipeline.synthesis import synthesize_utterance
+    from pipeline.live.streaming import frames_to_arrays, synthesize_streaming, synthesize_transcript_free
+    from pipeline.codebook.synthesis import synthesize_utterance
 
     corpus = read_corpus(corpus_dir)
     kinds = ["aligned", "recognised"] + (["streaming"] if streaming else [])
@@ -99,8 +99,8 @@ def streaming_speed(model, hmm, audio_paths, *, bigram=None, repeats: int = 3) -
     """Best of ``repeats``: seconds of audio synthesized per second of (wall-clock, CPU) time,
     10 ms blocks. The CPU figure (this process's CPU time, all its threads) is the one that
     means "on one core" on a machine shared with other work."""
-    from pipeline.audio import load_audio
-    from pipeline.live import synthesize_streaming
+    from pipeline.core.audio import load_audio
+    from pipeline.live.streaming import synthesize_streaming
 
     audios = [load_audio(p) for p in audio_paths]
     total = sum(a.duration_s for a in audios)
@@ -128,8 +128,8 @@ def loopback_releases(model, hmm, wav_path, alignment, *, bigram=None, layout=No
     """Latencies (s) from each bilabial release's acoustic onset to the emission of the first
     frame whose lip opening rose (module docstring), for one recording."""
     from pipeline.formats.phoneset import VOWELS
-    from pipeline.live import LiveSynthesizer
-    from pipeline.live_input import VirtualInput
+    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.live.session import VirtualInput
 
     synth = LiveSynthesizer(model, hmm, bigram=bigram, layout=layout, lookahead_s=lookahead_s,
                             fps=fps)
@@ -171,9 +171,9 @@ def loopback_releases(model, hmm, wav_path, alignment, *, bigram=None, layout=No
 def run(quick: bool) -> list[Row]:
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.textgrid import read_textgrid
-    from pipeline.hmm import load_hmm
-    from pipeline.model import load_model
-    from pipeline.phone_recognition import train_bigram
+    from pipeline.speech.hmm import load_hmm
+    from pipeline.codebook.model import load_model
+    from pipeline.speech.phone_recognition import train_bigram
 
     study = _study(quick)
     corpus_dir = study / "corpus"

@@ -31,7 +31,7 @@ TARGET_MS = 50.0
 
 def _study(folder: Path) -> Path:
     from pipeline.demo.build import build_demo
-    from pipeline.track_store import write_tracks
+    from pipeline.tracking.track_store import write_tracks
     from tests.test_corrections import truth_tracks
 
     study = folder / "study"
@@ -81,7 +81,7 @@ def _measure(app, tab, quick: bool) -> dict[str, list[float]]:
 
 
 def _opencv_random(app, tab, quick: bool) -> list[float]:
-    from pipeline.video_frames import StereoFrames
+    from pipeline.core.video_frames import StereoFrames
 
     paths = tab.frames.paths
     tab.frames.close()

@@ -1,6 +1,6 @@
-"""Benchmark LSF extraction (pipeline/lsf.py): speed against real time, and accuracy.
+"""Benchmark LSF extraction (pipeline/speech/lsf.py): speed against real time, and accuracy.
 
-Synthesizes Turkish sentences with two demo voices (pipeline.demo.voice), resamples them to
+Synthesizes Turkish sentences with two demo voices (pipeline.speech.espeak), resamples them to
 16 kHz and times ``lsf_features`` (pre-emphasis, 25 ms Hamming frames every 10 ms, LPC of
 order 18, Chebyshev-domain LSF search) several times; the best and median speeds are
 reported as multiples of real time (other work on the 2-core machine skews single runs),
@@ -24,8 +24,8 @@ SEED = 5
 def _speech(seconds: float) -> np.ndarray:
     from scipy.signal import resample_poly
 
-    from pipeline.demo.sentences import load_sentences, words_of
-    from pipeline.demo.voice import VoiceSpec, synthesize
+    from pipeline.speech.sentences import load_sentences, words_of
+    from pipeline.speech.espeak import VoiceSpec, synthesize
 
     voices = [VoiceSpec("m", variant="m3", pitch=35), VoiceSpec("f", variant="f2", pitch=70)]
     parts, total = [], 0.0
@@ -51,7 +51,7 @@ def _roots_lsf(a: np.ndarray) -> np.ndarray:
 
 
 def run(quick: bool) -> list[Row]:
-    from pipeline.lsf import lpc_to_lsf, lsf_features, lsf_to_lpc
+    from pipeline.speech.lsf import lpc_to_lsf, lsf_features, lsf_to_lpc
 
     seconds, repeats = (20.0, 5) if quick else (120.0, 7)
     x = _speech(seconds)

@@ -7,7 +7,7 @@ machine skews single runs), and decodes the two videos alone. Reports the best a
 pairs per second, the CPU time per pair over all processes (the load-independent figure: a
 2-core machine can do at most 2000 / that pairs per second), the peak resident memory of the
 tracking process and of its worker, and the accuracy against the demo truth: 2-D RMS error,
-hidden samples reported valid, and — through :func:`pipeline.take_tracking.track_take` and
+hidden samples reported valid, and — through :func:`pipeline.tracking.take_tracking.track_take` and
 :func:`pipeline.demo.compare.compare_take` — 3-D RMS error in the rig and head frames and the
 head rotation error. Target (issue 3): ≥ 90 frame pairs/s on the 2-core machine.
 """
@@ -29,9 +29,9 @@ import cv2, numpy as np
 sys.path.insert(0, {root!r})
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
-from pipeline.head_motion import remove_head_motion
-from pipeline.tracking import track_recording
-from pipeline.triangulation import triangulate
+from pipeline.tracking.head_motion_removal import remove_head_motion
+from pipeline.tracking.stereo_tracker import track_recording
+from pipeline.tracking.triangulation import triangulate
 study, mode = {study!r}, {mode!r}
 take = study + "/recordings/take01"
 if mode == "decode":
@@ -73,7 +73,7 @@ out = {{"fps": n / wall, "cpu_ms": 1e3 * cpu / n, "rms": float(np.sqrt(np.mean(e
         "hidden_valid": int((np.isfinite(err) & ~V).sum()),
         "rss_self": cpu1[0].ru_maxrss / 1024, "rss_worker": cpu1[1].ru_maxrss / 1024}}
 if mode == "accuracy":
-    from pipeline.take_tracking import track_take
+    from pipeline.tracking.take_tracking import track_take
     from pipeline.demo.compare import compare_take
     track_take(take, study + "/results/bench-tracking")
     e = compare_take(study, study + "/results/bench-tracking", "take01")

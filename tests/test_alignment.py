@@ -1,4 +1,4 @@
-"""Forced alignment (pipeline/alignment.py): Viterbi known answers, accuracy on synthetic Turkish
+"""Forced alignment (pipeline/speech/alignment.py): Viterbi known answers, accuracy on synthetic Turkish
 speech against the speech engine's phone timings, corpus runs with bad utterances, evaluation."""
 from __future__ import annotations
 
@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from pipeline.alignment import (align_corpus, align_features, align_utterance, boundary_errors,
+from pipeline.speech.alignment import (align_corpus, align_features, align_utterance, boundary_errors,
                                 evaluate_alignments, summarize_errors, viterbi, words_of_alignment)
-from pipeline.audio import Audio, resample
-from pipeline.demo.sentences import letters_to_phones, load_sentences, words_of
-from pipeline.demo.voice import VoiceSpec, synthesize
-from pipeline.errors import FacelabError
+from pipeline.core.audio import Audio, resample
+from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
+from pipeline.speech.espeak import VoiceSpec, synthesize
+from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import write_corpus_manifest
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
-from pipeline.hmm import TrainingUtterance, flat_start, save_hmm, train_hmm
-from pipeline.mfcc import mfcc_features
+from pipeline.speech.hmm import TrainingUtterance, flat_start, save_hmm, train_hmm
+from pipeline.speech.mfcc import mfcc_features
 from resources import resource_path
 
 VOICES = (VoiceSpec("v1", "f2", 150, 58, 55), VoiceSpec("v2", "m1", 170, 35, 50),
@@ -238,7 +238,7 @@ def test_truth_gives_a_stop_its_closure():
 
 
 def test_a_vowel_and_its_lengthening_share_the_span_evenly():
-    from pipeline.alignment import split_lengthening
+    from pipeline.speech.alignment import split_lengthening
 
     def tier(spans):
         edges = np.cumsum([0.0] + [d for _, d in spans])
@@ -257,9 +257,9 @@ def test_a_vowel_and_its_lengthening_share_the_span_evenly():
 
 
 def test_refinement_moves_a_boundary_to_where_the_frames_change(rng):
-    from pipeline.alignment import refine_boundaries
-    from pipeline.hmm import MODELS, initial_transitions
-    from pipeline.hmm import HMMSet as Models
+    from pipeline.speech.alignment import refine_boundaries
+    from pipeline.speech.hmm import MODELS, initial_transitions
+    from pipeline.speech.hmm import HMMSet as Models
 
     d, n_states = 3, 3 * len(MODELS)
     means = rng.normal(0, 3, (n_states, 1, d))
@@ -284,7 +284,7 @@ def test_refinement_moves_a_boundary_to_where_the_frames_change(rng):
 
 
 def test_refinement_brings_boundaries_closer_to_the_speech_engine_timings(speech_set):
-    from pipeline.alignment import fine_features
+    from pipeline.speech.alignment import fine_features
     items, utts, hmm = speech_set
     plain, refined = [], []
     for (speech, audio, f), u in zip(items, utts):
@@ -305,7 +305,7 @@ def test_boundary_calibration_on_real_speech_helps_held_out_sentences(speech_set
     other 5 sentences come closer to the speech engine's timings."""
     from dataclasses import replace
 
-    from pipeline.boundary_calibration import learn_calibration
+    from pipeline.speech.boundary_calibration import learn_calibration
     items, utts, hmm = speech_set
     got = [align_features(f.times_s, f.values, hmm, u.phones_per_word, duration_s=s.duration_s)
            for (s, _, f), u in zip(items, utts)]
@@ -330,8 +330,8 @@ def test_boundary_calibration_on_real_speech_helps_held_out_sentences(speech_set
 
 def test_align_corpus_calibrates_from_labelled_textgrids_and_cli(tmp_path, speech_set, capsys):
     from app.cli import main
-    from pipeline.boundary_calibration import BoundaryCalibration
-    from pipeline.hmm import load_hmm
+    from pipeline.speech.boundary_calibration import BoundaryCalibration
+    from pipeline.speech.hmm import load_hmm
     items, _, hmm = speech_set
     corpus, truth = _write_corpus(tmp_path, items, bad=False)
     labelled = ["spk01/u001", "spk02/u001"]

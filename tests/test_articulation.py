@@ -9,7 +9,7 @@ import pytest
 
 from pipeline.demo.articulation import (PARAM_NAMES, ScriptedPhone, SpeakerStyle,
                                         phones_from_text, simulate_articulation)
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout
 
 LAYOUT_PATH = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"

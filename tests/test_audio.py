@@ -1,4 +1,4 @@
-"""Tests of pipeline.audio: loading, resampling, errors for bad files, the clipping warning."""
+"""Tests of pipeline.core.audio: loading, resampling, errors for bad files, the clipping warning."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,9 +6,9 @@ import pytest
 import soundfile
 from scipy.signal import resample_poly
 
-from pipeline.audio import (CLIP_WARN_FRACTION, Audio, ClippingWarning, Features, load_audio,
+from pipeline.core.audio import (CLIP_WARN_FRACTION, Audio, ClippingWarning, Features, load_audio,
                             resample)
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 
 def tone(rate_hz: int, seconds: float, freq_hz: float, amplitude: float = 0.5) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Boundary calibration (pipeline/boundary_calibration.py): known offsets recovered on synthetic
+"""Boundary calibration (pipeline/speech/boundary_calibration.py): known offsets recovered on synthetic
 alignments, back-off to general keys, application limits, the json form and the model file."""
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.alignment_eval import boundary_errors
-from pipeline.boundary_calibration import (MANNER, BoundaryCalibration, apply_calibration,
+from pipeline.speech.alignment_eval import boundary_errors
+from pipeline.speech.boundary_calibration import (MANNER, BoundaryCalibration, apply_calibration,
                                            boundary_keys, learn_calibration)
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.textgrid import Alignment, Interval
 
 PHONES = ("a", "e", "i", "o", "m", "n", "l", "r", "t", "k", "s", "S1", "b", "y")
@@ -131,7 +131,7 @@ def test_keys_use_the_manner_classes():
 
 
 def test_model_file_keeps_the_calibration(tmp_path):
-    from pipeline.hmm import MODELS, flat_start, load_hmm, save_hmm, TrainingUtterance
+    from pipeline.speech.hmm import MODELS, flat_start, load_hmm, save_hmm, TrainingUtterance
     from dataclasses import replace
     rng = np.random.default_rng(3)
     utt = TrainingUtterance(rng.normal(size=(200, 6)), (("a", "m", "a"),), np.arange(200) * 0.01)

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from app.cli import main as cli_main
-from pipeline import calibration as C
+from pipeline.capture import stereo_calibration as C
 from pipeline.demo import rig
-from pipeline.errors import CancelledError, FacelabError
+from pipeline.core.errors import CancelledError, FacelabError
 from pipeline.formats.calibration import read_calibration
 from tests.conftest import SEED
 

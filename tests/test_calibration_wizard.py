@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("pytestqt")
 
 from app.calibration_wizard import CalibrationWizard  # noqa: E402
-from pipeline.calibration import calibrate_stereo  # noqa: E402
+from pipeline.capture.stereo_calibration import calibrate_stereo  # noqa: E402
 from pipeline.formats.calibration import read_calibration  # noqa: E402
 
 pytestmark = pytest.mark.gui

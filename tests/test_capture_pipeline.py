@@ -11,14 +11,14 @@ from app.cli import main as cli
 from pipeline.demo.compare import compare_take
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.trajectories import read_c3d
-from pipeline.validate import validate_path
+from pipeline.study.validate import validate_path
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def staged(demo_study):
-    from pipeline.workflow import run_all_stages
+    from pipeline.study.workflow import run_all_stages
 
     return run_all_stages(demo_study)
 
@@ -37,7 +37,7 @@ def test_every_marker_labeled_correctly_in_the_first_frame(demo_study):
     from pipeline.formats.calibration import read_calibration
     from pipeline.formats.markers import read_markers
     from pipeline.formats.recording import read_recording
-    from pipeline.take_tracking import label_first_frame
+    from pipeline.tracking.take_tracking import label_first_frame
 
     for take in ("take01", "take02"):
         rec = read_recording(demo_study / "recordings" / take)
@@ -75,7 +75,7 @@ def test_outputs_follow_the_formats(demo_study, staged):
             assert (tracks / f"{take}{suffix}").is_file()
         assert validate_path(tracks / f"{take}.c3d") == []
         assert validate_path(tracks / f"{take}.quality.csv") == []
-    from pipeline.phone_recognition import load_bigram
+    from pipeline.speech.phone_recognition import load_bigram
 
     bigram = load_bigram(demo_study / "results" / "model" / "phone_bigram.json")
     corpus = read_corpus(staged.corpus)        # the train split of every speaker, no test sentence

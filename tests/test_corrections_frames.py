@@ -1,12 +1,12 @@
-"""Exact random access to video frames (pipeline.video_frames), against OpenCV's sequential decode."""
+"""Exact random access to video frames (pipeline.core.video_frames), against OpenCV's sequential decode."""
 from __future__ import annotations
 
 import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
-from pipeline.video_frames import StereoFrames, VideoFrames, pyav_available
+from pipeline.core.errors import FacelabError
+from pipeline.core.video_frames import StereoFrames, VideoFrames, pyav_available
 
 N_FRAMES = 40
 BACKENDS = ["opencv"] + (["pyav"] if pyav_available() else [])

@@ -15,13 +15,13 @@ from praatio import textgrid as praat_textgrid
 from scipy.spatial.transform import Rotation
 
 from pipeline.demo.build import build_demo
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
 from pipeline.formats.textgrid import read_textgrid
 from pipeline.formats.trajectories import read_c3d
-from pipeline.validate import validate_path
+from pipeline.study.validate import validate_path
 
 pytestmark = pytest.mark.slow
 
@@ -152,7 +152,7 @@ def test_cancel_leaves_nothing(tmp_path):
         calls.append(1)
         return len(calls) > 3
 
-    from pipeline.errors import CancelledError
+    from pipeline.core.errors import CancelledError
     with pytest.raises(CancelledError):
         build_demo(out, utterances=1, voices=0, cancel=cancel)
     assert not out.exists() and list(tmp_path.iterdir()) == []

@@ -17,8 +17,8 @@ from pipeline.demo import rig
 from pipeline.demo.articulation import SpeakerStyle, phones_from_text, simulate_articulation
 from pipeline.demo.head_motion import base_pose
 from pipeline.demo.render import StereoRenderer
-from pipeline.detection import Candidates, DetectionParams, detect_candidates, face_mask
-from pipeline.errors import FacelabError
+from pipeline.tracking.detection import Candidates, DetectionParams, detect_candidates, face_mask
+from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import ColorClass, MarkerLayout, read_markers
 from tests.conftest import SEED
 

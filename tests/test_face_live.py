@@ -1,13 +1,13 @@
 """GUI tests of the Face tab's Live mode: the microphone (or a file played as one) to Mike.
 
 The input is replaced by a small thread that calls the tab's audio callback with known blocks,
-as a sound card would (and, where :mod:`pipeline.live_input` is there, the real "no microphone"
+as a sound card would (and, where :mod:`pipeline.live.session` is there, the real "no microphone"
 path of this machine and the real file input). The synthesizer is either a fake with the
-:class:`pipeline.live.LiveSynthesizer` interface (frames whose FAPs follow the block level) or the
+:class:`pipeline.live.streaming.LiveSynthesizer` interface (frames whose FAPs follow the block level) or the
 real one on a small trained study.
 
 References: the blocks the input sent (everything captured, in order), the FAP decoder's own
-vertices for the newest frame, :func:`pipeline.live.level_db` of the blocks, and the frames the
+vertices for the newest frame, :func:`pipeline.live.streaming.level_db` of the blocks, and the frames the
 real synthesizer gives for the same audio pushed directly.
 """
 from __future__ import annotations
@@ -22,11 +22,11 @@ pytest.importorskip("pytestqt")
 
 from app.tabs import face_live  # noqa: E402
 from app.tabs.face import FaceTab  # noqa: E402
-from pipeline.errors import FacelabError  # noqa: E402
-from pipeline.live import LiveFrame  # noqa: E402
-from pipeline.live_input import InputStatus  # noqa: E402
-from pipeline.model import save_model, train_model  # noqa: E402
-from pipeline.study import create_study  # noqa: E402
+from pipeline.core.errors import FacelabError  # noqa: E402
+from pipeline.live.streaming import LiveFrame  # noqa: E402
+from pipeline.live.session import InputStatus  # noqa: E402
+from pipeline.codebook.model import save_model, train_model  # noqa: E402
+from pipeline.study.summary import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -102,7 +102,7 @@ def syllables(n_blocks: int, rng) -> np.ndarray:
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     """A small study with a codebook model and an aligner trained on its voices."""
-    from pipeline.alignment import align_corpus
+    from pipeline.speech.alignment import align_corpus
     study = tmp_path_factory.mktemp("live") / "study"
     create_study(study, "live test")
     corpus = make_corpus(study / "corpus", n_utts=8, n_speakers=1, seed=3)
@@ -181,7 +181,7 @@ def test_no_microphone_says_so_and_offers_a_file(make_tab, monkeypatch):
 
 
 def test_real_machine_without_sound_card_reports_no_microphone(make_tab):
-    pytest.importorskip("pipeline.live_input")
+    pytest.importorskip("pipeline.live.session")
     import sounddevice
     if sounddevice.query_devices():
         pytest.skip("this machine has a sound device")
@@ -257,11 +257,11 @@ def test_live_needs_a_trained_model_and_aligner(qtbot, tab_context, tmp_path):
 def test_real_synthesizer_in_the_tab_matches_pushing_directly(make_tab, qtbot, monkeypatch,
                                                                study, tmp_path):
     pytest.importorskip("espeakng_loader")
-    from pipeline.audio import load_audio
-    from pipeline.hmm import load_hmm
-    from pipeline.live import LiveSynthesizer
-    from pipeline.model import load_model
-    from pipeline.tts import speak, write_wav
+    from pipeline.core.audio import load_audio
+    from pipeline.speech.hmm import load_hmm
+    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.codebook.model import load_model
+    from pipeline.speech.tts import speak, write_wav
 
     speech = speak("Bu bir deneme")
     write_wav(speech.audio, speech.sample_rate, tmp_path / "voice.wav")
@@ -289,9 +289,9 @@ def test_real_synthesizer_in_the_tab_matches_pushing_directly(make_tab, qtbot, m
 def test_save_as_take_writes_the_session(make_tab, qtbot, monkeypatch, study, tmp_path):
     from pipeline.formats.fap import read_fap
     from pipeline.formats.trajectories import read_c3d
-    from pipeline.hmm import load_hmm
-    from pipeline.live import LiveSynthesizer
-    from pipeline.model import load_model
+    from pipeline.speech.hmm import load_hmm
+    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.codebook.model import load_model
     import soundfile
 
     model = load_model(study / "results" / "model" / "codebook")
@@ -345,10 +345,10 @@ def test_default_synthesizer_uses_the_bigram_beside_the_model(qtbot, tab_context
     """Without a factory the tab builds LiveSynthesizer(model, hmm) itself, with
     results/model/phone_bigram.json when it is there; an unreadable one is reported."""
     import soundfile
-    from pipeline.hmm import load_hmm
-    from pipeline.live import LiveSynthesizer
-    from pipeline.model import load_model
-    from pipeline.phone_recognition import BIGRAM_FILE, load_bigram, save_bigram, train_bigram
+    from pipeline.speech.hmm import load_hmm
+    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.codebook.model import load_model
+    from pipeline.speech.phone_recognition import BIGRAM_FILE, load_bigram, save_bigram, train_bigram
 
     model = load_model(study / "results" / "model" / "codebook")
     hmm = load_hmm(study / "results" / "model" / "aligner")

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
-from pipeline.face_model import FaceModel, load_face, load_mike, read_mesh, read_obj, read_ply
-from pipeline.fap_decoder import REQUIRED_FEATURE_POINTS
+from pipeline.core.errors import FacelabError
+from pipeline.mpeg4.face_model import FaceModel, load_face, load_mike, read_mesh, read_obj, read_ply
+from pipeline.mpeg4.fap_decoder import REQUIRED_FEATURE_POINTS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +78,7 @@ def test_resource_matches_the_build_script(mike):
 def test_every_triangle_on_the_inner_lip_rim_is_lip_coloured(mike):
     # The corners 2.4/2.5 (and 8.3/8.4) belong to both lips, so the triangles that join a lip's
     # inner rim to its outer contour at the corners are lip, not skin patches (issue #8).
-    from pipeline.face_model import REGION_RGB, triangle_colors_rgb
+    from pipeline.mpeg4.face_model import REGION_RGB, triangle_colors_rgb
 
     f = mike.triangles
     colors = triangle_colors_rgb(mike)

@@ -4,8 +4,8 @@ playback on the timer clock, the exaggeration slider, the three modes, and scree
 the test's folder; docs/screenshots/face*.png are made on the 60-sentence demo study by
 tools/screenshot_face.py).
 
-References: the FAP decoder's own vertices for the take's measured FAPs (pipeline.fap.encode_faps
-+ FapDecoder.deform), the clock's timer against the frames shown, and pipeline.tts.say called
+References: the FAP decoder's own vertices for the take's measured FAPs (pipeline.mpeg4.fap_encoder.encode_faps
++ FapDecoder.deform), the clock's timer against the frames shown, and pipeline.speech.tts.say called
 directly with the same voice settings.
 """
 from __future__ import annotations
@@ -18,8 +18,8 @@ import pytest
 pytest.importorskip("pytestqt")
 
 from app.tabs.face import FaceTab  # noqa: E402
-from pipeline.model import save_model, train_model  # noqa: E402
-from pipeline.study import create_study  # noqa: E402
+from pipeline.codebook.model import save_model, train_model  # noqa: E402
+from pipeline.study.summary import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -50,7 +50,7 @@ def take_of(study: Path) -> Path:
 
 
 def test_take_loads_measured_and_synthesized_and_matches_the_decoder(tab, study):
-    from pipeline.fap import encode_faps
+    from pipeline.mpeg4.fap_encoder import encode_faps
     from pipeline.formats.markers import read_markers
     from pipeline.formats.trajectories import read_c3d
 
@@ -110,7 +110,7 @@ def test_typed_text_is_spoken_and_synthesized(tab, qtbot, tmp_path):
 
 def test_text_mode_voice_rate_and_pitch_reach_the_voice(tab, qtbot):
     pytest.importorskip("espeakng_loader")
-    from pipeline.tts import say
+    from pipeline.speech.tts import say
     assert tab.voice_combo.count() >= 13 and tab.voice_combo.currentData() == "m1"
     tab.voice_combo.setCurrentIndex(tab.voice_combo.findData("f2"))
     durations = {}

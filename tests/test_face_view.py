@@ -1,9 +1,9 @@
 """The 3-D face view of :mod:`widgets.face_view`: what it draws, when, and in which colours.
 
 References: VTK's own vertex normals (``vtkPolyDataNormals`` through pyvista's
-``compute_normals``); the software rasteriser of :mod:`pipeline.video_export` for the silhouette
+``compute_normals``); the software rasteriser of :mod:`pipeline.mpeg4.video_export` for the silhouette
 and the camera (front and profile); the face's display colours
-(:func:`pipeline.face_model.triangle_colors_rgb`) for the lips and eyes. Under Xvfb (pytest-xvfb,
+(:func:`pipeline.mpeg4.face_model.triangle_colors_rgb`) for the lips and eyes. Under Xvfb (pytest-xvfb,
 the ``xcb`` platform) the OpenGL view is tested; on ``offscreen`` its software fallback.
 """
 from __future__ import annotations
@@ -13,9 +13,9 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from pipeline.face_model import load_mike, triangle_colors_rgb  # noqa: E402
-from pipeline.fap_decoder import FapDecoder  # noqa: E402
-from pipeline.video_export import _colors, render_frame  # noqa: E402
+from pipeline.mpeg4.face_model import load_mike, triangle_colors_rgb  # noqa: E402
+from pipeline.mpeg4.fap_decoder import FapDecoder  # noqa: E402
+from pipeline.mpeg4.video_export import _colors, render_frame  # noqa: E402
 from widgets.face_view import FaceView, VertexNormals  # noqa: E402
 
 pytestmark = pytest.mark.gui

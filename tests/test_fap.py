@@ -1,13 +1,13 @@
-"""FAPU and the FAP encoder (pipeline/fapu.py, pipeline/fap.py): known answers, an independent
+"""FAPU and the FAP encoder (pipeline/mpeg4/fapu.py, pipeline/mpeg4/fap_encoder.py): known answers, an independent
 per-FAP reference written from MPEG4.md §3/§6, resampling against numpy interpolation."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
-from pipeline.fap import ENCODED_FAPS, INNER_FROM_OUTER, encode_faps, encode_positions
-from pipeline.fapu import (FAP_MAX, FAPS, FAPU, N_FAPS, FapSequence, compute_fapu, fap_by_name,
+from pipeline.core.errors import FacelabError
+from pipeline.mpeg4.fap_encoder import ENCODED_FAPS, INNER_FROM_OUTER, encode_faps, encode_positions
+from pipeline.mpeg4.fapu import (FAP_MAX, FAPS, FAPU, N_FAPS, FapSequence, compute_fapu, fap_by_name,
                            fapu_from_feature_points)
 from pipeline.formats.markers import read_markers
 from pipeline.formats.trajectories import Trajectories
@@ -250,7 +250,7 @@ def test_cli_fap_and_fap_info(tmp_path, layout, rng, capsys):
 def test_synthesized_positions_encode_like_measured_ones(layout, rng):
     from types import SimpleNamespace
 
-    from pipeline.fap import trajectories_from_synthesis
+    from pipeline.mpeg4.fap_encoder import trajectories_from_synthesis
 
     pos = layout.neutral_mm[None] + rng.normal(0, 0.3, (12,) + layout.neutral_mm.shape)
     model = SimpleNamespace(layout_names=layout.names, fps=30.0, neutral_mm=layout.neutral_mm)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
+from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
 from pipeline.formats.fap import fap_text, read_fap, write_fap
 
 INTEROP = Path(__file__).resolve().parents[2] / "shared" / "interop" / "fap"

@@ -1,4 +1,4 @@
-"""pipeline.figures: Figure 10 data against synthesis and the C3D, the tables against the §9
+"""pipeline.evaluation.figures: Figure 10 data against synthesis and the C3D, the tables against the §9
 report, Figure 9 series against the sweep report, CSV round trips; on a tiny synthetic study."""
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from tests.test_sweep import FPS, LAYOUT, _utterance, _write
 
 
@@ -20,8 +20,8 @@ def build_tiny_study(root: Path, *, n_utterances: int = 8) -> Path:
     from pipeline.formats.corpus import write_corpus_manifest, write_split
     from pipeline.formats.markers import read_markers
     from pipeline.formats.trajectories import Trajectories, write_c3d
-    from pipeline.model import save_model, train_model
-    from pipeline.study import create_study
+    from pipeline.codebook.model import save_model, train_model
+    from pipeline.study.summary import create_study
 
     study = create_study(root / "study", "tiny")
     corpus = study / "corpus"
@@ -57,24 +57,24 @@ def study(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def model(study):
-    from pipeline.model import load_model
+    from pipeline.codebook.model import load_model
 
     return load_model(study / "results" / "model" / "codebook")
 
 
 @pytest.fixture(scope="module")
 def report(study, model):
-    from pipeline.evaluation import evaluate_corpus
+    from pipeline.evaluation.report import evaluate_corpus
 
     return evaluate_corpus(study / "corpus", model=model)
 
 
 def test_utterance_trajectories_match_synthesis_and_c3d(study, model):
-    from pipeline.audio import load_audio
-    from pipeline.figures import channel_series, figure10_channels, utterance_trajectories
+    from pipeline.core.audio import load_audio
+    from pipeline.evaluation.figures import channel_series, figure10_channels, utterance_trajectories
     from pipeline.formats.textgrid import read_textgrid
     from pipeline.formats.trajectories import read_c3d
-    from pipeline.synthesis import synthesize_utterance
+    from pipeline.codebook.synthesis import synthesize_utterance
 
     corpus = study / "corpus"
     fractions = []
@@ -104,8 +104,8 @@ def test_utterance_trajectories_match_synthesis_and_c3d(study, model):
 
 
 def test_contributing_entries_weights_sum_to_one(study, model):
-    from pipeline.codebook import MAX_CONTEXT, PHONES
-    from pipeline.figures import contributing_entries, utterance_trajectories
+    from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
+    from pipeline.evaluation.figures import contributing_entries, utterance_trajectories
 
     data = utterance_trajectories(study / "corpus", "spk02", "u003", model)
     assert data.has_truth
@@ -127,7 +127,7 @@ def _read_csv(path):
 
 
 def test_tables_and_csv_hold_the_report_numbers(report, tmp_path):
-    from pipeline.figures import table1_rows, table2_rows, write_csv
+    from pipeline.evaluation.figures import table1_rows, table2_rows, write_csv
 
     header, rows = table1_rows(report)
     lines = _read_csv(write_csv(header, rows, tmp_path / "t1.csv"))
@@ -151,8 +151,8 @@ def test_tables_and_csv_hold_the_report_numbers(report, tmp_path):
 
 
 def test_figure9_series_follow_the_sweep_report(study, model):
-    from pipeline.figures import figure9_rows, figure9_series
-    from pipeline.sweep import sweep
+    from pipeline.evaluation.figures import figure9_rows, figure9_series
+    from pipeline.evaluation.sweep import sweep
 
     result = sweep(study / "corpus", contexts=(0, 2), tops=(1, 3), model=model)
     series = figure9_series(result)

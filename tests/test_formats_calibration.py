@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import StereoCalibration, read_calibration, write_calibration
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import soundfile
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import default_split, read_corpus, write_corpus_manifest, write_split
 from pipeline.formats.markers import write_markers
 from pipeline.formats.trajectories import Trajectories, write_c3d

@@ -7,7 +7,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout, read_markers, write_markers
 
 LAYOUT_TOML = """\

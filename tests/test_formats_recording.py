@@ -12,7 +12,7 @@ import soundfile
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.markers import write_markers
 from pipeline.formats.recording import (RecordingManifest, Utterance, check_recording, read_frames_csv,

@@ -5,7 +5,7 @@ import pytest
 from praatio import textgrid as praat
 from praatio.data_classes.interval_tier import IntervalTier
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import TR29_LABELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
 

@@ -7,7 +7,7 @@ import ezc3d
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.trajectories import (Quality, Trajectories, read_c3d, read_quality_csv, write_c3d,
                                            write_quality_csv)
 

@@ -1,4 +1,4 @@
-"""Tests of pipeline.g2p: Turkish text → words and tr29 phones.
+"""Tests of pipeline.speech.g2p: Turkish text → words and tr29 phones.
 
 References: Turkish orthography (number names, letter names written out by hand), an
 independent number-words parser (round trip), libespeak-ng's own Turkish number reading, and
@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.demo.sentences import load_sentences, words_of
-from pipeline.demo.voice import VoiceSpec, synthesize
-from pipeline.errors import FacelabError
+from pipeline.speech.sentences import load_sentences, words_of
+from pipeline.speech.espeak import VoiceSpec, synthesize
+from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import LETTER_TO_PHONE, PAUSES, SHORT_PAUSE, SILENCE, TR29_PHONES
-from pipeline.g2p import (DEFAULT_LEXICON, Transcription, cardinal_words, load_lexicon,
+from pipeline.speech.g2p import (DEFAULT_LEXICON, Transcription, cardinal_words, load_lexicon,
                           ordinal_words, phone_sequence, transcribe)
 
 ENGINE = VoiceSpec("t")

@@ -19,13 +19,13 @@ import pytest
 pytest.importorskip("pytestqt")
 
 import pipeline.demo.build  # noqa: E402
-import pipeline.study  # noqa: E402
+import pipeline.study.summary  # noqa: E402
 from app import dialogs  # noqa: E402
 from app import preferences as prefs  # noqa: E402
 from app.jobs import JobRunner  # noqa: E402
 from app.main_window import MainWindow  # noqa: E402
-from pipeline.errors import FacelabError, check_cancel  # noqa: E402
-from pipeline.study import RecordingSummary, SpeakerSummary, StudySummary  # noqa: E402
+from pipeline.core.errors import FacelabError, check_cancel  # noqa: E402
+from pipeline.study.summary import RecordingSummary, SpeakerSummary, StudySummary  # noqa: E402
 
 pytestmark = pytest.mark.gui
 TIMEOUT_MS = 10_000
@@ -74,7 +74,7 @@ def fake_summarize_study(path) -> StudySummary:
 
 @pytest.fixture
 def fake_summary(monkeypatch):
-    monkeypatch.setattr(pipeline.study, "summarize_study", fake_summarize_study, raising=False)
+    monkeypatch.setattr(pipeline.study.summary, "summarize_study", fake_summarize_study, raising=False)
 
 
 @pytest.fixture
@@ -319,11 +319,11 @@ def test_build_demo_runs_as_a_job_and_opens_the_study(qtbot, window, tmp_path, r
 
 def test_validate_runs_as_a_job_and_lists_the_problems(qtbot, window, tmp_path, monkeypatch):
     problem = types.SimpleNamespace
-    fake = types.ModuleType("pipeline.validate")
+    fake = types.ModuleType("pipeline.study.validate")
     fake.validate_path = lambda path: [problem(path=f"{path}/markers.toml", field="marker 'x'",
                                                message="uses colour 'red'"),
                                        problem(path=f"{path}/a.wav", field=None, message="is empty")]
-    monkeypatch.setitem(sys.modules, "pipeline.validate", fake)
+    monkeypatch.setitem(sys.modules, "pipeline.study.validate", fake)
     shown = []
     monkeypatch.setattr(dialogs.ProblemsDialog, "exec", lambda self: shown.append(self.problems) or 0)
     runner = window.validate(tmp_path)
@@ -418,7 +418,7 @@ def test_the_overview_uses_the_real_summarize_study(qtbot, tmp_path):
     folder.mkdir()
     (folder / "study.toml").write_text('format = "facelab-study/1"\nname = "Boş çalışma"\n',
                                        encoding="utf-8")
-    reference = pipeline.study.summarize_study(folder)
+    reference = pipeline.study.summary.summarize_study(folder)
     win = MainWindow()
     qtbot.addWidget(win)
     with qtbot.waitSignal(win.model.summaryChanged, timeout=TIMEOUT_MS):

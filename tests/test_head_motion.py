@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pipeline.demo.head_motion import HeadPose, base_pose, simulate_head_pose
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 
 @pytest.fixture

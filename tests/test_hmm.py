@@ -1,4 +1,4 @@
-"""HMM phone models (pipeline/hmm.py): forward-backward against brute force, topology, training,
+"""HMM phone models (pipeline/speech/hmm.py): forward-backward against brute force, topology, training,
 mixture splitting and the model file."""
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
-from pipeline.hmm import (MODEL_FORMAT, MODELS, TrainingUtterance, build_network, flat_start,
+from pipeline.core.errors import FacelabError
+from pipeline.speech.hmm import (MODEL_FORMAT, MODELS, TrainingUtterance, build_network, flat_start,
                           forward_backward, forward_backward_log, load_hmm, network_matrix, save_hmm, split_mixtures,
                           train_hmm)
 
@@ -138,7 +138,7 @@ def _synthetic_utterances(rng, n: int = 12):
 
 
 def test_training_raises_the_likelihood_and_recovers_the_segmentation(rng):
-    from pipeline.alignment import align_features
+    from pipeline.speech.alignment import align_features
     utts, truth = _synthetic_utterances(rng)
     hmm = train_hmm(utts, schedule=((1, 4), (2, 2)))
     passes = [p["log_likelihood_per_frame"] for p in hmm.report["passes"]]

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from pipeline.demo import head_surface
-from pipeline.detection import Candidates, detect_candidates
-from pipeline.errors import FacelabError
+from pipeline.tracking.detection import Candidates, detect_candidates
+from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import Marker
-from pipeline.labeling import LabelingParams, fit_similarity, label_markers, stereo_pairs
+from pipeline.tracking.auto_labeling import LabelingParams, fit_similarity, label_markers, stereo_pairs
 from tests.conftest import SEED
 from tests.test_detection import make_scene, seen_whole
 

@@ -227,15 +227,15 @@ def test_any_frame_shows_its_own_candidates_and_labels_and_is_edited_there(qtbot
 def _tracking_from_any_frame() -> bool:
     import inspect
 
-    from pipeline import take_tracking
+    from pipeline.tracking import take_tracking
     return "start_frame" in inspect.signature(take_tracking.track_take).parameters
 
 
 @pytest.mark.skipif(not _tracking_from_any_frame(),
-                    reason="pipeline.take_tracking.track_take has no start_frame yet")
+                    reason="pipeline.tracking.take_tracking.track_take has no start_frame yet")
 def test_tracking_starts_from_the_labeled_frame(qtbot, tab, demo_study, monkeypatch):
-    from pipeline import take_tracking
-    from pipeline.track_store import read_tracks
+    from pipeline.tracking import take_tracking
+    from pipeline.tracking.track_store import read_tracks
 
     calls = []
     real = take_tracking.track_take

@@ -105,7 +105,7 @@ def _loaded_after_importing_pipeline(extra: str = "") -> dict:
 
 def test_importing_every_pipeline_module_loads_no_gui():
     report = _loaded_after_importing_pipeline()
-    assert "pipeline.errors" in report["imported"]
+    assert "pipeline.core.errors" in report["imported"]
     assert report["loaded"] == []
 
 

@@ -1,4 +1,4 @@
-"""Streaming synthesis (pipeline.live) and its inputs and takes (pipeline.live_input)."""
+"""Streaming synthesis (pipeline.live.streaming) and its inputs and takes (pipeline.live.session)."""
 from __future__ import annotations
 
 import time
@@ -8,21 +8,21 @@ import numpy as np
 import pytest
 import soundfile
 
-from pipeline.audio import load_audio
-from pipeline.errors import FacelabError
-from pipeline.evaluation import CorrelationPool, load_measured, performance_measure
-from pipeline.fap import encode_positions
+from pipeline.core.audio import load_audio
+from pipeline.core.errors import FacelabError
+from pipeline.evaluation.report import CorrelationPool, load_measured, performance_measure
+from pipeline.mpeg4.fap_encoder import encode_positions
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.fap import read_fap
 from pipeline.formats.textgrid import read_textgrid
 from pipeline.formats.trajectories import read_c3d
-from pipeline.live import (LiveSynthesizer, StreamingMfcc, causal_context_scores,
+from pipeline.live.streaming import (LiveSynthesizer, StreamingMfcc, causal_context_scores,
                            frames_to_arrays, level_db,
                            synthesize_streaming, synthesize_transcript_free)
-from pipeline.live_input import InputStatus, LiveSession, VirtualInput, open_input, save_live_take
-from pipeline.lsf import preemphasize
-from pipeline.phone_recognition import labels_to_alignment
-from pipeline.synthesis import frame_phones, synthesize_utterance
+from pipeline.live.session import InputStatus, LiveSession, VirtualInput, open_input, save_live_take
+from pipeline.speech.lsf import preemphasize
+from pipeline.speech.phone_recognition import labels_to_alignment
+from pipeline.codebook.synthesis import frame_phones, synthesize_utterance
 from tests.test_phone_recognition import features_of, small_setup
 
 
@@ -94,8 +94,8 @@ def test_with_known_phones_and_no_context_streaming_equals_offline_synthesis(set
 
 
 def test_causal_scores_are_eq3_less_its_right_context_terms(setup, rng):
-    from pipeline.codebook import MAX_CONTEXT
-    from pipeline.synthesis import context_scores
+    from pipeline.codebook.context_codebook import MAX_CONTEXT
+    from pipeline.codebook.synthesis import context_scores
 
     _, model, _ = setup
     cb = model.codebook

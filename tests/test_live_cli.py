@@ -14,8 +14,8 @@ from app.cli import main as cli
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.textgrid import check_alignment, read_textgrid
 from pipeline.formats.trajectories import read_c3d
-from pipeline.hmm import save_hmm
-from pipeline.model import save_model
+from pipeline.speech.hmm import save_hmm
+from pipeline.codebook.model import save_model
 from tests.test_phone_recognition import small_setup
 
 
@@ -58,7 +58,7 @@ def test_live_seconds_limits_the_capture(files, tmp_path, capsys):
 
 
 def test_ctrl_c_stops_and_keeps_what_was_captured(files, tmp_path, capsys, monkeypatch):
-    from pipeline.live_input import VirtualInput
+    from pipeline.live.session import VirtualInput
 
     take = tmp_path / "take"
     timers = []

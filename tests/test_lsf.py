@@ -1,4 +1,4 @@
-"""Tests of pipeline.lsf (paper section 3.2) and ``facelab features``.
+"""Tests of pipeline.speech.lsf (paper section 3.2) and ``facelab features``.
 
 References are independent of the module: scipy.signal.lfilter for pre-emphasis,
 scipy.signal.get_window for the Hamming window, numpy.correlate for the autocorrelation,
@@ -18,11 +18,11 @@ from scipy.linalg import solve_toeplitz
 from scipy.signal import get_window, lfilter, resample_poly
 
 from app.cli import main as cli_main
-from pipeline.audio import Audio, load_audio
-from pipeline.demo.sentences import load_sentences, words_of
-from pipeline.demo.voice import VoiceSpec, synthesize
-from pipeline.errors import CancelledError, FacelabError
-from pipeline.lsf import lpc, lpc_to_lsf, lsf_features, lsf_to_lpc
+from pipeline.core.audio import Audio, load_audio
+from pipeline.speech.sentences import load_sentences, words_of
+from pipeline.speech.espeak import VoiceSpec, synthesize
+from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.speech.lsf import lpc, lpc_to_lsf, lsf_features, lsf_to_lpc
 
 RATE = 16000
 ORDER = 18

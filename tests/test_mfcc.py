@@ -1,17 +1,17 @@
-"""MFCC features (pipeline/mfcc.py) against a second, loop-based implementation and known answers."""
+"""MFCC features (pipeline/speech/mfcc.py) against a second, loop-based implementation and known answers."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.audio import Audio
-from pipeline.errors import FacelabError
-from pipeline.mfcc import (delta_coefficients, hz_from_mel, mel_filterbank, mel_from_hz,
+from pipeline.core.audio import Audio
+from pipeline.core.errors import FacelabError
+from pipeline.speech.mfcc import (delta_coefficients, hz_from_mel, mel_filterbank, mel_from_hz,
                            mfcc_features)
 
 
 def _reference_mfcc(x: np.ndarray, rate: int, n_mels: int = 26, n_ceps: int = 13) -> np.ndarray:
-    """Frame by frame, with explicit formulas: no shared code with pipeline.mfcc."""
+    """Frame by frame, with explicit formulas: no shared code with pipeline.speech.mfcc."""
     frame_len, hop, n_fft = int(0.025 * rate), int(0.010 * rate), 512
     y = np.empty_like(x)
     y[0] = x[0]
@@ -86,7 +86,7 @@ def test_mel_scale_and_filterbank_shape():
 def test_a_tone_peaks_in_the_filter_around_its_frequency():
     x = np.sin(2 * np.pi * 1000 * np.arange(8000) / 16000)
     fb = mel_filterbank()
-    from pipeline.mfcc import frame_signal
+    from pipeline.speech.mfcc import frame_signal
     frames = frame_signal(x, frame_len=400, hop=160)
     power = np.abs(np.fft.rfft(frames * np.hamming(400), 512)) ** 2
     peak = int(np.argmax((power @ fb.T).mean(0)))

@@ -7,23 +7,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.alignment import FEATURES, viterbi, words_of_alignment
-from pipeline.audio import load_audio
-from pipeline.errors import FacelabError
+from pipeline.speech.alignment import FEATURES, viterbi, words_of_alignment
+from pipeline.core.audio import load_audio
+from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.phoneset import TR29_LABELS
 from pipeline.formats.textgrid import check_alignment, read_textgrid
-from pipeline.hmm import TrainingUtterance, state_log_likelihoods, train_hmm
-from pipeline.mfcc import mfcc_features
-from pipeline.phone_recognition import (BIGRAM_FORMAT, StreamingRecogniser, bigram_from_sequences,
+from pipeline.speech.hmm import TrainingUtterance, state_log_likelihoods, train_hmm
+from pipeline.speech.mfcc import mfcc_features
+from pipeline.speech.phone_recognition import (BIGRAM_FORMAT, StreamingRecogniser, bigram_from_sequences,
                                         labels_to_alignment, load_bigram, loop_network,
                                         recognise_phones, save_bigram, train_bigram, unit_labels)
-from pipeline.synthesis import frame_phones
+from pipeline.codebook.synthesis import frame_phones
 from tests.test_model import make_corpus
 
 
 def features_of(audio, **overrides):
-    """MFCC features with the aligner's settings (:data:`pipeline.alignment.FEATURES`)."""
+    """MFCC features with the aligner's settings (:data:`pipeline.speech.alignment.FEATURES`)."""
     settings = {k: v for k, v in FEATURES.items() if k != "kind"} | overrides
     return mfcc_features(audio, **settings)
 
@@ -31,7 +31,7 @@ def features_of(audio, **overrides):
 def small_setup(root: Path):
     """(corpus folder, trained model, HMMs trained on its train split): a synthetic corpus of
     formant voices (tests/test_model.make_corpus), 12 utterances, 2 speakers."""
-    from pipeline.model import train_model
+    from pipeline.codebook.model import train_model
 
     corpus_dir = make_corpus(root / "corpus", n_utts=12, n_speakers=2, seed=5)
     corpus = read_corpus(corpus_dir)
@@ -90,7 +90,7 @@ def test_offline_recognition_is_the_streaming_decoder_run_to_the_end(setup):
 
 
 def test_a_long_lookahead_gives_the_exact_viterbi_path_of_the_loop(setup):
-    """Against pipeline.alignment.viterbi on the loop network (a start state prepended)."""
+    """Against pipeline.speech.alignment.viterbi on the loop network (a start state prepended)."""
     corpus_dir, _, hmm = setup
     feats, _ = _features(corpus_dir, "spk01", "u010")
     x = feats.values
@@ -224,15 +224,15 @@ def test_bad_parameters_are_refused(setup):
 
 
 def test_workflow_writes_the_train_split_bigram_beside_the_aligner(tmp_path, monkeypatch):
-    """pipeline.workflow.align_study: results/model/phone_bigram.json loads, carries the HMMs'
+    """pipeline.study.workflow.align_study: results/model/phone_bigram.json loads, carries the HMMs'
     feature settings, and its counts are the label transitions of the train split's new
     TextGrids (counted here by hand), none of the test split's."""
     import functools
 
-    import pipeline.alignment as alignment
-    from pipeline.hmm import load_hmm
-    from pipeline.phone_recognition import BIGRAM_FILE, bigram_beside
-    from pipeline.workflow import align_study
+    import pipeline.speech.alignment as alignment
+    from pipeline.speech.hmm import load_hmm
+    from pipeline.speech.phone_recognition import BIGRAM_FILE, bigram_beside
+    from pipeline.study.workflow import align_study
 
     study = tmp_path / "study"
     corpus_dir = make_corpus(study / "corpus", n_utts=6, n_speakers=1, seed=9)

@@ -1,4 +1,4 @@
-"""The animation clock and the pitch-keeping time stretch of :mod:`pipeline.playback`.
+"""The animation clock and the pitch-keeping time stretch of :mod:`pipeline.mpeg4.playback`.
 
 References: the F0 of a stretched tone and of a voiced pulse train, measured independently by
 the autocorrelation peak (scipy.signal.correlate); the clock against a fake monotonic timer and a
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.signal import correlate
 
-from pipeline.errors import FacelabError
-from pipeline.playback import TIMER_NOTE, PlaybackClock, time_stretch
+from pipeline.core.errors import FacelabError
+from pipeline.mpeg4.playback import TIMER_NOTE, PlaybackClock, time_stretch
 
 RATE = 22050
 

@@ -113,7 +113,7 @@ def test_records_a_valid_take_from_the_virtual_camera_and_microphone(qtbot, stud
 
 def test_preview_draws_the_markers_and_counts_them_per_camera(qtbot, study, demo_study,
                                                             monkeypatch, tmp_path):
-    from pipeline.detection import detect_candidates
+    from pipeline.tracking.detection import detect_candidates
 
     model = StudyModel(preferences_file=tmp_path / "prefs.toml")
     model.open_study(study)

@@ -17,9 +17,9 @@ import soundfile as sf
 
 from app.cli import main
 from pipeline.capture import recorder as recorder_module
-from pipeline.capture import (AudioClock, Recorder, SoundDeviceMicrophone, VideoPairWriter,
-                              VirtualTake, describe_devices, list_devices)
-from pipeline.errors import FacelabError
+from pipeline.capture.recorder import AudioClock, Recorder, VideoPairWriter
+from pipeline.capture.sources import SoundDeviceMicrophone, VirtualTake, describe_devices, list_devices
+from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.recording import read_manifest, read_recording
 from pipeline.demo.rig import true_rig

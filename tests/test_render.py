@@ -10,7 +10,7 @@ import pytest
 from pipeline.demo import head_surface, rig
 from pipeline.demo.head_motion import base_pose
 from pipeline.demo.render import StereoRenderer
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import read_markers
 from tests.conftest import SEED
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import FacelabError
-from pipeline.resample import frame_times, resample_nearest, resample_positions
+from pipeline.core.errors import FacelabError
+from pipeline.core.resample import frame_times, resample_nearest, resample_positions
 
 
 def _jittered_times(rng, n, fps=30.0, start=0.013):

@@ -1,6 +1,6 @@
-"""``facelab say`` and :mod:`pipeline.tts`: Turkish text → built-in voice → Mike.
+"""``facelab say`` and :mod:`pipeline.speech.tts`: Turkish text → built-in voice → Mike.
 
-References: the one-phone-per-letter rule of :func:`pipeline.g2p.transcribe` for the voice's phone
+References: the one-phone-per-letter rule of :func:`pipeline.speech.g2p.transcribe` for the voice's phone
 sequence; the existing file-based path (``animation_from_audio`` on the written ``.wav`` and
 ``.TextGrid``) for the synthesized FAPs; the ``.fap`` reader; OpenCV and ffmpeg's own probe for
 the video; an autocorrelation F0 estimate for the pitch control.
@@ -17,12 +17,12 @@ import soundfile
 pytest.importorskip("espeakng_loader")
 
 from app.cli import main  # noqa: E402
-from pipeline.errors import CancelledError, FacelabError  # noqa: E402
+from pipeline.core.errors import CancelledError, FacelabError  # noqa: E402
 from pipeline.formats.fap import read_fap  # noqa: E402
 from pipeline.formats.textgrid import read_textgrid  # noqa: E402
-from pipeline.g2p import transcribe  # noqa: E402
-from pipeline.model import load_model, save_model, train_model  # noqa: E402
-from pipeline.tts import (animation_from_speech, make_voice, say, speak, text_words,  # noqa: E402
+from pipeline.speech.g2p import transcribe  # noqa: E402
+from pipeline.codebook.model import load_model, save_model, train_model  # noqa: E402
+from pipeline.speech.tts import (animation_from_speech, make_voice, say, speak, text_words,  # noqa: E402
                           voice_names, write_say)
 from tests.test_model import make_corpus  # noqa: E402
 
@@ -93,7 +93,7 @@ def test_bad_voice_settings_are_named(kwargs, field):
 
 
 def test_written_wav_and_textgrid_resynthesize_like_the_animation(model, tmp_path):
-    from pipeline.video_export import animation_from_audio, speech_alignment
+    from pipeline.mpeg4.video_export import animation_from_audio, speech_alignment
     speech = speak("Şimdi bir deneme yapalım")
     animation = animation_from_speech(speech, model)
     written = write_say(animation, tmp_path / "s.wav", speech=speech)

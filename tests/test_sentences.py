@@ -1,4 +1,4 @@
-"""Tests of pipeline.demo.sentences and the shipped resources/sentences_tr.txt."""
+"""Tests of pipeline.speech.sentences and the shipped resources/sentences_tr.txt."""
 from __future__ import annotations
 
 import re
@@ -7,9 +7,9 @@ from collections import Counter
 import pytest
 from hypothesis import given, strategies as st
 
-from pipeline.demo.sentences import (DEFAULT_SENTENCES, letters_to_phones, load_sentences,
+from pipeline.speech.sentences import (DEFAULT_SENTENCES, letters_to_phones, load_sentences,
                                      phone_coverage, turkish_lower, words_of)
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import LETTER_TO_PHONE, TR29_PHONES
 
 TURKISH_LETTERS = "abcçdefgğhıijklmnoöprsştuüvyz"

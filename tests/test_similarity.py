@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.codebook import PHONES, SILENCE_INDEX, assemble_codebook, av_entries
+from pipeline.codebook.context_codebook import PHONES, SILENCE_INDEX, assemble_codebook, av_entries
 from pipeline.demo.articulation import phones_from_text, simulate_articulation
-from pipeline.demo.sentences import load_sentences
+from pipeline.speech.sentences import load_sentences
 from pipeline.formats.markers import read_markers
 from pipeline.formats.textgrid import Alignment, Interval
-from pipeline.pca import fit_pca, to_pcs
-from pipeline.similarity import similarity_matrix, visual_similarity
+from pipeline.codebook.pca import fit_pca, to_pcs
+from pipeline.codebook.similarity import similarity_matrix, visual_similarity
 from tests.test_model import MARKERS
 
 

@@ -1,7 +1,7 @@
 """GUI tests of the Similarity tab on a model trained on a small synthetic study (b/p/m share a
-lip closure by construction), and of the pure functions in :mod:`pipeline.similarity_view`.
+lip closure by construction), and of the pure functions in :mod:`pipeline.codebook.similarity_analysis`.
 
-References: eq. 2 rebuilt from the codebook with :func:`pipeline.similarity.similarity_matrix`
+References: eq. 2 rebuilt from the codebook with :func:`pipeline.codebook.similarity.similarity_matrix`
 at the model's stored distance scale, and scipy's own dendrogram of the linkage.
 """
 from __future__ import annotations
@@ -14,13 +14,13 @@ pytest.importorskip("pytestqt")
 from scipy.cluster.hierarchy import dendrogram  # noqa: E402
 
 from app.tabs.similarity import SimilarityTab  # noqa: E402
-from pipeline.errors import FacelabError  # noqa: E402
+from pipeline.core.errors import FacelabError  # noqa: E402
 from pipeline.formats.phoneset import TR29_LABELS  # noqa: E402
-from pipeline.model import save_model, train_model  # noqa: E402
-from pipeline.similarity import pc_scales, similarity_matrix, visual_similarity  # noqa: E402
-from pipeline.similarity_view import (cluster_phones, nearest_phones,  # noqa: E402
+from pipeline.codebook.model import save_model, train_model  # noqa: E402
+from pipeline.codebook.similarity import pc_scales, similarity_matrix, visual_similarity  # noqa: E402
+from pipeline.codebook.similarity_analysis import (cluster_phones, nearest_phones,  # noqa: E402
                                       normalised_distances, similarity_at)
-from pipeline.study import create_study  # noqa: E402
+from pipeline.study.summary import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui

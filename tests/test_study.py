@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import soundfile
 
-from pipeline.errors import FacelabError
-from pipeline.study import StudySummary, create_study, is_study, summarize_study
+from pipeline.core.errors import FacelabError
+from pipeline.study.summary import StudySummary, create_study, is_study, summarize_study
 from tests.test_validate import make_study
 
 

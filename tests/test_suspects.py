@@ -5,9 +5,9 @@ import dataclasses
 
 import numpy as np
 
-from pipeline import corrections as C
+from pipeline.tracking import corrections as C
 from pipeline.formats.markers import read_markers
-from pipeline.suspects import find_suspects
+from pipeline.tracking.suspects import find_suspects
 from tests.test_corrections import make_tracks, truth_tracks
 
 

@@ -87,13 +87,13 @@ def tiny_corpus(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def model(tiny_corpus):
-    from pipeline.model import train_model
+    from pipeline.codebook.model import train_model
 
     return train_model(tiny_corpus, n_pcs=6)
 
 
 def test_evaluate_corpus_report_validates_and_makes_sense(tiny_corpus, model, tmp_path):
-    from pipeline.evaluation import evaluate_corpus
+    from pipeline.evaluation.report import evaluate_corpus
     from pipeline.formats.evaluation import write_evaluation
 
     fractions = []
@@ -114,11 +114,11 @@ def test_evaluate_corpus_report_validates_and_makes_sense(tiny_corpus, model, tm
 
 
 def test_sweep_matches_per_n_synthesis_and_has_figure9_shape(tiny_corpus, model):
-    from pipeline.audio import load_audio
-    from pipeline.evaluation import load_measured
+    from pipeline.core.audio import load_audio
+    from pipeline.evaluation.report import load_measured
     from pipeline.formats.corpus import read_corpus
-    from pipeline.sweep import sweep, synthesize_tops, validate_sweep
-    from pipeline.synthesis import synthesize_utterance
+    from pipeline.evaluation.sweep import sweep, synthesize_tops, validate_sweep
+    from pipeline.codebook.synthesis import synthesize_utterance
 
     corpus = read_corpus(tiny_corpus)
     measured = load_measured(corpus, "spk01", corpus.test_ids[0], model)
@@ -146,7 +146,7 @@ def test_sweep_matches_per_n_synthesis_and_has_figure9_shape(tiny_corpus, model)
 def test_cli_evaluate_and_sweep(tiny_corpus, model, tmp_path, capsys):
     from app.commands.sweep import parse_levels
     from app.cli import main
-    from pipeline.model import save_model
+    from pipeline.codebook.model import save_model
 
     assert parse_levels("1..12") == tuple(range(1, 13))
     assert parse_levels("1,2,6") == (1, 2, 6)
@@ -169,12 +169,12 @@ def test_knot_spacing_is_a_parameter_of_evaluate_and_sweep(tiny_corpus, model):
     """m reaches the synthesis and the report; the re-smoothing table agrees with a run at that
     m; smoothing the measured PCs themselves keeps them (nearly) intact at fine knots and removes
     more of them as the knots get sparser."""
-    from pipeline.audio import load_audio
-    from pipeline.evaluation import KNOT_FACTORS, evaluate_corpus, load_measured
+    from pipeline.core.audio import load_audio
+    from pipeline.evaluation.report import KNOT_FACTORS, evaluate_corpus, load_measured
     from pipeline.formats.corpus import read_corpus
-    from pipeline.smoothing import smooth_pcs
-    from pipeline.sweep import synthesize_tops
-    from pipeline.synthesis import synthesize_utterance
+    from pipeline.codebook.smoothing import smooth_pcs
+    from pipeline.evaluation.sweep import synthesize_tops
+    from pipeline.codebook.synthesis import synthesize_utterance
 
     report = evaluate_corpus(tiny_corpus, model=model, knot_factor_m=6)
     validate_evaluation(report)
@@ -246,7 +246,7 @@ def test_truth_corpus_is_reproducible_and_consistent(tmp_path):
 def test_choice_on_validation_never_reads_the_test_split(tiny_corpus, monkeypatch):
     """C and N are chosen on the last quarter of the train split, with a model fitted on the
     rest; the test utterances are never loaded."""
-    import pipeline.sweep as sweep_module
+    import pipeline.evaluation.sweep as sweep_module
     from pipeline.formats.corpus import read_corpus
 
     corpus = read_corpus(tiny_corpus)

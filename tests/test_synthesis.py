@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from app.cli import main as cli
-from pipeline.codebook import MAX_CONTEXT, PHONES, phone_indices
+from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES, phone_indices
 from pipeline.formats.textgrid import read_textgrid
 from pipeline.formats.trajectories import read_c3d
-from pipeline.model import load_model, train_model
-from pipeline.pca import displacements_of, to_pcs
-from pipeline.synthesis import (GAMMAS, context_scores, gamma_search, perceptual_weights,
+from pipeline.codebook.model import load_model, train_model
+from pipeline.codebook.pca import displacements_of, to_pcs
+from pipeline.codebook.synthesis import (GAMMAS, context_scores, gamma_search, perceptual_weights,
                                 synthesize_utterance, top_entries, weighted_distances)
 from tests.test_model import make_corpus
 
@@ -118,7 +118,7 @@ def test_unknown_context_phones_still_synthesize(model, corpus):
 
 
 def test_synthesize_command(model, corpus, tmp_path):
-    from pipeline.model import save_model
+    from pipeline.codebook.model import save_model
 
     save_model(model, tmp_path / "model")
     wav = corpus / "spk02" / "u014.wav"

@@ -1,4 +1,4 @@
-"""Tests of pipeline.textgrid_import: Praat / MFA TextGrids → tr29 alignments.
+"""Tests of pipeline.speech.textgrid_import: Praat / MFA TextGrids → tr29 alignments.
 
 References: praatio (an independent TextGrid reader and writer) for the long and short formats,
 the shipped mapping file for MFA labels, and facelab's own TextGrid reader for what is written.
@@ -10,10 +10,10 @@ from praatio import textgrid as praat_textgrid
 from praatio.data_classes.interval_tier import IntervalTier
 
 from app.cli import main as cli_main
-from pipeline.errors import CancelledError, FacelabError
+from pipeline.core.errors import CancelledError, FacelabError
 from pipeline.formats.phoneset import TR29_LABELS, TR29_PHONES
 from pipeline.formats.textgrid import read_textgrid, write_textgrid
-from pipeline.textgrid_import import (DEFAULT_MAPPING, import_textgrid, import_textgrids,
+from pipeline.speech.textgrid_import import (DEFAULT_MAPPING, import_textgrid, import_textgrids,
                                       load_mapping, read_praat_textgrid)
 
 #: (start, end, label) of a tr29 "phones" tier: "sil ç a y sp d a ğ sil".

@@ -1,4 +1,4 @@
-"""Tests of pipeline/tracking.py: NCC marker tracking against the demo lab's truth.
+"""Tests of pipeline/tracking/stereo_tracker.py: NCC marker tracking against the demo lab's truth.
 
 Data: a real demo take built with a seed the tracker was not tuned on (module fixture), a
 short clip rendered here with a pen sweeping across the mouth (occlusion and reacquisition),
@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import CancelledError, FacelabError
+from pipeline.core.errors import CancelledError, FacelabError
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout, read_markers
-from pipeline.camera_tracker import _class_images_all, _membership_luts
-from pipeline.tracking import TrackingParams, TrackResult, track_recording
+from pipeline.tracking.camera_tracker import _class_images_all, _membership_luts
+from pipeline.tracking.stereo_tracker import TrackingParams, TrackResult, track_recording
 from resources import resource_path
 
 BUILD_SEED = 913

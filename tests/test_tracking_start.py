@@ -8,8 +8,8 @@
   implementations (OpenCV moments; the per-sticker loop they replaced);
 - ``take_tracking.label_frame`` and ``track_take(start_frame=k)`` on the demo study; frame k
   read by seeking (PyAV and the OpenCV fallback) against decoding from the start;
-- the tracker's names stay importable from ``pipeline.tracking`` after its move to
-  ``pipeline.camera_tracker``.
+- the tracker's names stay importable from ``pipeline.tracking.stereo_tracker`` after its move to
+  ``pipeline.tracking.camera_tracker``.
 """
 from __future__ import annotations
 
@@ -18,12 +18,12 @@ import cv2
 import numpy as np
 import pytest
 
-import pipeline.camera_tracker as camera_tracker
-import pipeline.tracking as tracking
-import pipeline.tracking_streams as tracking_streams
-from pipeline.errors import FacelabError
+import pipeline.tracking.camera_tracker as camera_tracker
+import pipeline.tracking.stereo_tracker as tracking
+import pipeline.tracking.streams as tracking_streams
+from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import read_markers
-from pipeline.tracking import TrackingParams, track_recording
+from pipeline.tracking.stereo_tracker import TrackingParams, track_recording
 from tests.test_tracking import _disc_frames, _disc_layout, _read_truth, _write_video
 
 
@@ -283,7 +283,7 @@ def test_tracking_params_still_checked():
 
 
 def test_moved_names_stay_importable_from_tracking():
-    """pipeline.corrections and older code import the tracker from pipeline.tracking; the
+    """pipeline.tracking.corrections and older code import the tracker from pipeline.tracking.stereo_tracker; the
     right-camera worker unpickles tracking._track_camera by reference."""
     import pickle
 
@@ -291,7 +291,7 @@ def test_moved_names_stay_importable_from_tracking():
                  "_coverage_centroids"):
         assert getattr(tracking, name) is getattr(camera_tracker, name)
     assert pickle.loads(pickle.dumps(tracking._track_camera)) is tracking._track_camera
-    assert tracking._track_camera.__module__ == "pipeline.tracking"
+    assert tracking._track_camera.__module__ == "pipeline.tracking.stereo_tracker"
 
 
 # ------------------------------------------------------------------------------ take_tracking
@@ -300,7 +300,7 @@ def test_label_frame_and_track_take_from_frame_k(demo_study, take, tmp_path):
     from pipeline.formats.calibration import read_calibration
     from pipeline.formats.trajectories import read_c3d
     from pipeline.formats.recording import read_recording
-    from pipeline.take_tracking import label_first_frame, label_frame, track_take
+    from pipeline.tracking.take_tracking import label_first_frame, label_frame, track_take
 
     folder, layout, points, visible, _ = take
     rec = read_recording(folder)
@@ -340,12 +340,12 @@ def _decoded_from_start(path, frames):
 
 @pytest.mark.parametrize("pyav", [True, False], ids=["pyav", "opencv"])
 def test_label_frame_reads_frame_k_exactly(demo_study, take, monkeypatch, pyav):
-    import pipeline.video_frames as video_frames
-    from pipeline.detection import detect_candidates
+    import pipeline.core.video_frames as video_frames
+    from pipeline.tracking.detection import detect_candidates
     from pipeline.formats.calibration import read_calibration
     from pipeline.formats.recording import read_recording
-    from pipeline.labeling import label_markers
-    from pipeline.take_tracking import _frames_at, label_frame
+    from pipeline.tracking.auto_labeling import label_markers
+    from pipeline.tracking.take_tracking import _frames_at, label_frame
 
     if not pyav:
         monkeypatch.setattr(video_frames, "pyav_available", lambda: False)

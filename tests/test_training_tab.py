@@ -21,8 +21,8 @@ from app.tabs.training import (STAGES, TrainingTab, context_strings,  # noqa: E4
                                needs_alignment)
 from pipeline.formats.corpus import read_corpus  # noqa: E402
 from pipeline.formats.textgrid import read_textgrid  # noqa: E402
-from pipeline.model import load_model  # noqa: E402
-from pipeline.study import create_study  # noqa: E402
+from pipeline.codebook.model import load_model  # noqa: E402
+from pipeline.study.summary import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui

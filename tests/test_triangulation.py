@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from pipeline.demo.rig import true_rig
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import StereoCalibration
-from pipeline.triangulation import (METHODS, correct_matches, fundamental_matrix, triangulate,
+from pipeline.tracking.triangulation import (METHODS, correct_matches, fundamental_matrix, triangulate,
                                     undistort_pixels)
 
 

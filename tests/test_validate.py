@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import soundfile
 
-from pipeline.errors import CancelledError
+from pipeline.core.errors import CancelledError
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.evaluation import write_evaluation
 from pipeline.formats.markers import write_markers
 from pipeline.formats.textgrid import Alignment, Interval, write_textgrid
 from pipeline.formats.trajectories import Trajectories, write_c3d
-from pipeline.study import create_study
-from pipeline.validate import Problem, validate_path
+from pipeline.study.summary import create_study
+from pipeline.study.validate import Problem, validate_path
 from tests.test_formats_calibration import _raw_values, _write_raw, sample_calibration
 from tests.test_formats_corpus import make_corpus
 from tests.test_formats_evaluation import sample_report

@@ -1,4 +1,4 @@
-"""Video export of :mod:`pipeline.video_export` and ``facelab export-video``.
+"""Video export of :mod:`pipeline.mpeg4.video_export` and ``facelab export-video``.
 
 References: the MP4 is opened by OpenCV (cv2.VideoCapture: frame count, size) and its streams are
 listed by the ffmpeg binary of imageio-ffmpeg (``ffmpeg -i``); the rasteriser is checked against
@@ -16,10 +16,10 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import CancelledError, FacelabError
-from pipeline.face_model import REGION_RGB, SKIN_RGB, load_mike, triangle_colors_rgb
-from pipeline.fapu import N_FAPS, FapSequence
-from pipeline.video_export import (FaceAnimation, export_video, ffmpeg_exe, frames_between,
+from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.mpeg4.face_model import REGION_RGB, SKIN_RGB, load_mike, triangle_colors_rgb
+from pipeline.mpeg4.fapu import N_FAPS, FapSequence
+from pipeline.mpeg4.video_export import (FaceAnimation, export_video, ffmpeg_exe, frames_between,
                                    render_frame, render_view)
 
 RATE = 22050
@@ -184,7 +184,7 @@ def test_cancelled_export_leaves_no_file(tmp_path):
 
 
 def test_encoder_failure_is_a_facelab_error(tmp_path, monkeypatch):
-    import pipeline.video_export as video_export
+    import pipeline.mpeg4.video_export as video_export
     monkeypatch.setattr(video_export, "X264_PARAMS", ("-preset", "no-such-preset"))
     with pytest.raises(FacelabError, match="ffmpeg"):
         export_video(open_jaw_animation(), tmp_path / "x.mp4", size=(96, 96))

@@ -1,4 +1,4 @@
-"""Tests of pipeline.demo.voice: libespeak-ng Turkish speech with tr29 phone timings."""
+"""Tests of pipeline.speech.espeak: libespeak-ng Turkish speech with tr29 phone timings."""
 from __future__ import annotations
 
 import hashlib
@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.demo.sentences import letters_to_phones, load_sentences, words_of
-from pipeline.demo.voice import (ESPEAK_TO_TR29, SAMPLE_RATE, Speech, VoiceSpec,
+from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
+from pipeline.speech.espeak import (ESPEAK_TO_TR29, SAMPLE_RATE, Speech, VoiceSpec,
                                  available_variants, espeak_to_tr29, synthesize)
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import PAUSES, TR29_LABELS, TR29_PHONES
 
 PLAIN = VoiceSpec("spk01")
@@ -242,7 +242,7 @@ def test_the_same_input_gives_identical_speech_with_other_syntheses_between():
 
 
 def test_a_b_a_in_one_process_equals_a_in_a_fresh_process():
-    script = ("import hashlib; from pipeline.demo.voice import VoiceSpec, synthesize\n"
+    script = ("import hashlib; from pipeline.speech.espeak import VoiceSpec, synthesize\n"
               f"s = synthesize({A_WORDS!r}, {A_VOICE!r})\n"
               "print(hashlib.sha1(s.audio.tobytes()).hexdigest() + repr(s.phones))\n")
     fresh = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
@@ -281,7 +281,7 @@ def test_voice_settings_do_not_leak_between_calls():
 
 
 def test_a_fresh_process_repeats_the_same_calls_exactly():
-    script = ("import sys, hashlib; from pipeline.demo.voice import VoiceSpec, synthesize\n"
+    script = ("import sys, hashlib; from pipeline.speech.espeak import VoiceSpec, synthesize\n"
               "for v in ('m1', 'f2', 'm1'):\n"
               "    s = synthesize(['merhaba', 'dünya'], VoiceSpec('a', v))\n"
               "    print(hashlib.sha1(s.audio.tobytes()).hexdigest(), s.phones[-2].end_s)\n")

@@ -274,7 +274,7 @@ def write(mike: dict, folder: Path) -> None:
     """Write mike.obj and mike_fdp.toml into ``folder`` (atomically)."""
     import tomli_w
 
-    from pipeline.atomic import write_text_atomic
+    from pipeline.core.atomic import write_text_atomic
 
     v, f = mike["vertices_mm"], mike["triangles"]
     lines = ["# Mike, facelab's MPEG-4 face: built by tools/build_mike.py (do not edit by hand).",
@@ -335,8 +335,8 @@ def _render(folder: str) -> None:
     import numpy as np
     import pyvista as pv
 
-    from pipeline.face_model import load_mike
-    from pipeline.fap_decoder import FapDecoder
+    from pipeline.mpeg4.face_model import load_mike
+    from pipeline.mpeg4.fap_decoder import FapDecoder
 
     face = load_mike()
     decoder = FapDecoder(face)

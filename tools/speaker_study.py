@@ -5,7 +5,7 @@
     .venv/bin/python -m tools.speaker_study --corpus /tmp/final60/corpus --json out.json
 
 Consumes demo studies built from seeds (or existing corpora whose audio-only speakers have
-visual truth ``.c3d``, see :func:`pipeline.workflow.add_visual_truth`); produces a table on
+visual truth ``.c3d``, see :func:`pipeline.study.workflow.add_visual_truth`); produces a table on
 stdout and a JSON report (``facelab-speaker-study/1``). For every corpus and every audio-only
 voice V with visual truth ("held out"):
 
@@ -56,14 +56,14 @@ def build_truth_corpus(out: str | Path, *, utterances: int = 200, voices: int = 
 
     import soundfile as sf
 
-    from pipeline.atomic import atomic_folder, atomic_path, write_text_atomic
+    from pipeline.core.atomic import atomic_folder, atomic_path, write_text_atomic
     from pipeline.demo import takes as take_sim
     from pipeline.demo.build import (AV_SPEAKER, UTTERANCES_PER_TAKE, draw_prosody, other_voices)
     from pipeline.demo.rig import true_rig
-    from pipeline.demo.sentences import load_sentences
+    from pipeline.speech.sentences import load_sentences
     from pipeline.demo.truth import _alignment
-    from pipeline.demo.voice import synthesize
-    from pipeline.errors import FacelabError, check_cancel
+    from pipeline.speech.espeak import synthesize
+    from pipeline.core.errors import FacelabError, check_cancel
     from pipeline.formats.corpus import default_split, write_corpus_manifest, write_split
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import write_textgrid
@@ -153,7 +153,7 @@ def build_in_fresh_process(out: str | Path, *, utterances: int, voices: int, see
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=Path(__file__).resolve().parents[1])
     if proc.returncode != 0:
-        from pipeline.errors import FacelabError
+        from pipeline.core.errors import FacelabError
 
         raise FacelabError(f"building the truth corpus failed: {proc.stderr.strip()[-800:]}",
                            path=out)
@@ -163,8 +163,8 @@ def build_in_fresh_process(out: str | Path, *, utterances: int, voices: int, see
 # ----------------------------------------------------------------------------- the study
 def held_out_pm(model, corpus, speaker: str) -> dict:
     """PM (raw and smoothed) of ``model`` on ``speaker``'s test utterances against its truth."""
-    from pipeline.evaluation import CorrelationPool, load_measured, performance_measure
-    from pipeline.synthesis import synthesize_utterance
+    from pipeline.evaluation.report import CorrelationPool, load_measured, performance_measure
+    from pipeline.codebook.synthesis import synthesize_utterance
 
     raw, smooth = CorrelationPool(), CorrelationPool()
     for uid in corpus.test_ids:
@@ -184,9 +184,9 @@ def held_out_pm(model, corpus, speaker: str) -> dict:
 
 def corpus_study(corpus_dir: str | Path, *, progress=None, cancel=None) -> dict:
     """Hold out each audio-only voice with visual truth in turn; see the module docstring."""
-    from pipeline.errors import FacelabError, check_cancel
+    from pipeline.core.errors import FacelabError, check_cancel
     from pipeline.formats.corpus import read_corpus
-    from pipeline.model import train_model
+    from pipeline.codebook.model import train_model
 
     report = progress or (lambda f, m="": None)
     corpus = read_corpus(corpus_dir)
@@ -269,7 +269,7 @@ def main(argv=None) -> int:
                         help="an existing corpus with visual truth for its audio-only voices")
     parser.add_argument("--json", type=Path, required=True)
     args = parser.parse_args(argv)
-    from pipeline.atomic import write_text_atomic
+    from pipeline.core.atomic import write_text_atomic
 
     corpora, data = list(args.corpus), []
     if args.corpus:

@@ -3,10 +3,10 @@
 Consumes a face (triangles, neutral vertices, regions) and (V, 3) vertex positions in mm;
 produces nothing (a view). It is a pyvistaqt ``QtInteractor`` where OpenGL works (the ``xcb``
 platform, under Xvfb too); on ``offscreen`` or without pyvistaqt it says so in a visible message
-and shows a software-rasterised image (:func:`pipeline.video_export.render_frame`) instead, and
+and shows a software-rasterised image (:func:`pipeline.mpeg4.video_export.render_frame`) instead, and
 :attr:`FaceView.available` is False. Both show the face's display colours — skin, lips, mouth,
 eyes — from the one definition the video export uses
-(:func:`pipeline.face_model.triangle_colors_rgb`).
+(:func:`pipeline.mpeg4.face_model.triangle_colors_rgb`).
 
 Made for playback at 30 frames/s and more with Mesa's software OpenGL: a frame writes the new
 positions and vertex normals into the mesh's existing VTK arrays (no new meshes, no filters),
@@ -24,10 +24,10 @@ from PySide6.QtCore import Qt
 from PySide6.QtGui import QGuiApplication, QImage, QPixmap
 from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
-from pipeline.face_model import triangle_colors_rgb
+from pipeline.mpeg4.face_model import triangle_colors_rgb
 
 BACKGROUND = "#282828"
-#: Margin around the neutral head in the view, as in :func:`pipeline.video_export.render_frame`.
+#: Margin around the neutral head in the view, as in :func:`pipeline.mpeg4.video_export.render_frame`.
 MARGIN = 1.1
 
 
@@ -204,7 +204,7 @@ class FaceView(QWidget):
             self._normals_vtk.Modified()
             self.plotter.render()
             return
-        from pipeline.video_export import render_frame
+        from pipeline.mpeg4.video_export import render_frame
 
         size = max(min(self.image.width(), self.image.height()), 240)
         bgr = render_frame(self._vertices, self.face, view=self.view, size=(size, size),
@@ -224,8 +224,8 @@ def _demo() -> None:  # pragma: no cover - manual demo
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QApplication
 
-    from pipeline.face_model import load_mike
-    from pipeline.fap_decoder import FapDecoder
+    from pipeline.mpeg4.face_model import load_mike
+    from pipeline.mpeg4.fap_decoder import FapDecoder
 
     app = QApplication.instance() or QApplication([])
     face = load_mike()

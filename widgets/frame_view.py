@@ -10,7 +10,7 @@ coordinates (x right, y down, origin at the centre of the top-left pixel); produ
 
 The wheel zooms around the mouse, the middle button (or the left button on the background)
 pans, ``+``/``-`` zoom and ``F`` fits the image. Points keep their size on screen when zoomed.
-A point's ``style`` is one of :data:`STYLES` (the track sources of ``pipeline.track_store``
+A point's ``style`` is one of :data:`STYLES` (the track sources of ``pipeline.tracking.track_store``
 plus ``candidate`` for unlabeled detections). Run ``python -m widgets.frame_view`` for a demo.
 
 Public API (kept small; other tabs use it): :class:`FrameView` with ``set_image``,

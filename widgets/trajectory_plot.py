@@ -175,8 +175,8 @@ def export_scene(scene, path: str | Path, *, width: int = 1600) -> Path:
     from PySide6.QtGui import QPainter
     from PySide6.QtSvg import QSvgGenerator
 
-    from pipeline.atomic import atomic_path
-    from pipeline.errors import FacelabError
+    from pipeline.core.atomic import atomic_path
+    from pipeline.core.errors import FacelabError
 
     path = Path(path)
     suffix = path.suffix.lower()

@@ -8,7 +8,7 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.corpus_builder import build_corpus
+    from pipeline.tracking.corpus_builder import build_corpus
     from pipeline.formats.corpus import read_corpus
 
     with progress_bar("corpus") as progress:

@@ -10,7 +10,7 @@ from app.commands import progress_bar
 def run(args: argparse.Namespace) -> int:
     from pipeline.demo.build import build_demo, describe_demo
 
-    from pipeline.workflow import run_all_stages
+    from pipeline.study.workflow import run_all_stages
 
     with progress_bar("demo lab") as progress:
         study = build_demo(args.out, utterances=args.utterances, voices=args.voices,

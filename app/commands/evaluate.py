@@ -59,7 +59,7 @@ def format_report(report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.evaluation import evaluate_corpus
+    from pipeline.evaluation.report import evaluate_corpus
     from pipeline.formats.evaluation import write_evaluation
 
     with progress_bar("evaluating") as progress:

@@ -10,7 +10,7 @@ _CORPUS_DEPTH = 3
 
 def corpus_layout_path(c3d: Path) -> Path:
     """The ``markers.toml`` of the corpus that ``c3d`` sits in (FORMATS.md §6)."""
-    from pipeline.errors import FacelabError
+    from pipeline.core.errors import FacelabError
     from pipeline.formats.common import get_field, load_toml
 
     folder = Path(c3d).resolve().parent
@@ -26,8 +26,8 @@ def corpus_layout_path(c3d: Path) -> Path:
 
 def run_fap(args: argparse.Namespace) -> int:
     from app.commands import progress_bar
-    from pipeline.fap import encode_faps, neutral_positions
-    from pipeline.fapu import compute_fapu
+    from pipeline.mpeg4.fap_encoder import encode_faps, neutral_positions
+    from pipeline.mpeg4.fapu import compute_fapu
     from pipeline.formats.fap import write_fap
     from pipeline.formats.markers import read_markers
     from pipeline.formats.trajectories import read_c3d

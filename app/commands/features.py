@@ -13,28 +13,28 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 KINDS = ("lsf", "mfcc")
 
 
 def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
-    """Load ``audio_path`` and compute its features (``pipeline.lsf`` or ``pipeline.mfcc``)."""
-    from pipeline.audio import load_audio
+    """Load ``audio_path`` and compute its features (``pipeline.speech.lsf`` or ``pipeline.speech.mfcc``)."""
+    from pipeline.core.audio import load_audio
 
     if kind not in KINDS:
         raise FacelabError(f"unknown feature kind {kind!r}; choose one of {', '.join(KINDS)}")
     if kind == "mfcc":
         try:
-            mfcc = importlib.import_module("pipeline.mfcc")
+            mfcc = importlib.import_module("pipeline.speech.mfcc")
         except ModuleNotFoundError as error:
-            if error.name != "pipeline.mfcc":
+            if error.name != "pipeline.speech.mfcc":
                 raise
             raise FacelabError("MFCC features are not available in this version of facelab",
                                field="--kind mfcc") from error
         extractor = mfcc.mfcc_features
     else:
-        from pipeline.lsf import lsf_features as extractor
+        from pipeline.speech.lsf import lsf_features as extractor
     audio = load_audio(audio_path)
     if fps is None:
         return extractor(audio)
@@ -48,7 +48,7 @@ def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
 
 def write_features_csv(path: Path, features) -> None:
     """Write ``features`` as ``t_s,<kind>1,...`` rows (atomically)."""
-    from pipeline.atomic import atomic_write
+    from pipeline.core.atomic import atomic_write
 
     table = np.column_stack([features.times_s, features.values])
     with atomic_write(path, newline="") as handle:

@@ -9,7 +9,7 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.textgrid_import import import_textgrids
+    from pipeline.speech.textgrid_import import import_textgrids
 
     with progress_bar("import") as progress:
         summary = import_textgrids(args.src, args.out, mapping=args.mapping,

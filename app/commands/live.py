@@ -7,9 +7,9 @@ import signal
 import sys
 from pathlib import Path
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
-#: pipeline.phone_recognition.BIGRAM_FILE (not imported here: the CLI starts without numpy).
+#: pipeline.speech.phone_recognition.BIGRAM_FILE (not imported here: the CLI starts without numpy).
 BIGRAM_NAME = "phone_bigram.json"
 
 
@@ -26,7 +26,7 @@ def default_model(model: Path | None) -> Path:
 
 def load_aligner(aligner: Path | None, model: Path):
     """The phone HMMs: --aligner, or ``aligner`` beside the model."""
-    from pipeline.hmm import load_hmm
+    from pipeline.speech.hmm import load_hmm
 
     path = aligner or Path(model).parent / "aligner"
     if not path.with_suffix(".json").is_file() and not path.is_file():
@@ -39,7 +39,7 @@ def load_aligner(aligner: Path | None, model: Path):
 def load_or_train_bigram(bigram: Path | None, model: Path, hmm=None):
     """--bigram FILE.json, or --bigram CORPUS (counted from its train TextGrids and saved as
     ``phone_bigram.json`` beside the model), or that file when it exists; else None."""
-    from pipeline.phone_recognition import bigram_beside, load_bigram, save_bigram, train_bigram
+    from pipeline.speech.phone_recognition import bigram_beside, load_bigram, save_bigram, train_bigram
 
     beside = Path(model).parent / BIGRAM_NAME
     if bigram is not None and bigram.is_dir():
@@ -52,7 +52,7 @@ def load_or_train_bigram(bigram: Path | None, model: Path, hmm=None):
 
 
 def _source(args, session):
-    from pipeline.live_input import VirtualInput, open_input
+    from pipeline.live.session import VirtualInput, open_input
 
     if args.file is not None:
         return VirtualInput(args.file, realtime=not args.fast, block_s=args.block,
@@ -69,9 +69,9 @@ def status_line(frame) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.live import LiveSynthesizer
-    from pipeline.live_input import LiveSession, save_live_take
-    from pipeline.model import load_model
+    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.live.session import LiveSession, save_live_take
+    from pipeline.codebook.model import load_model
 
     model_path = default_model(args.model)
     model = load_model(model_path)
@@ -133,7 +133,7 @@ def register(sub) -> None:
     p.add_argument("--save", type=Path, default=None, metavar="DIR", help="keep the take here")
     p.add_argument("--seconds", type=float, default=None, metavar="S", help="stop after S s")
     p.add_argument("--lookahead", type=float, default=0.01, metavar="S",
-                   help="phone decision look-ahead, s (default 0.01, pipeline.live.LIVE_LOOKAHEAD_S)")
+                   help="phone decision look-ahead, s (default 0.01, pipeline.live.streaming.LIVE_LOOKAHEAD_S)")
     p.add_argument("--block", type=float, default=0.01, metavar="S",
                    help="audio block length, s (default 0.01)")
     p.add_argument("--fast", action="store_true",

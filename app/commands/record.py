@@ -7,7 +7,7 @@ import signal
 from pathlib import Path
 
 from app.commands import progress_bar
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 
 def _relative(path: Path | None, folder: Path, default: str) -> str:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 def run(args: argparse.Namespace) -> int:
     from app.commands import progress_bar
-    from pipeline.errors import FacelabError
-    from pipeline.tts import make_voice, say_outputs, speak, write_say
+    from pipeline.core.errors import FacelabError
+    from pipeline.speech.tts import make_voice, say_outputs, speak, write_say
 
     say_outputs(args.out)                               # check everything before working
     spec = make_voice(args.voice, rate_wpm=args.rate, pitch=args.pitch)
@@ -18,17 +18,17 @@ def run(args: argparse.Namespace) -> int:
                            "STUDY/results/model/codebook); a .wav needs none", field="--model")
     model = None
     if not wav_only:
-        from pipeline.model import load_model
+        from pipeline.codebook.model import load_model
         model = load_model(args.model)
     with progress_bar("say") as progress:
         progress(0.02, f"voice {spec.name}")
         speech = speak(args.text, voice=spec.name, rate_wpm=spec.rate_wpm, pitch=spec.pitch)
         progress(0.2, f"{speech.duration_s:.2f} s of speech")
         if wav_only:
-            from pipeline.video_export import FaceAnimation
+            from pipeline.mpeg4.video_export import FaceAnimation
             animation = FaceAnimation({}, speech.audio, speech.sample_rate, args.out.stem)
         else:
-            from pipeline.tts import animation_from_speech
+            from pipeline.speech.tts import animation_from_speech
             animation = animation_from_speech(speech, model, fps=args.fps)
         progress(0.35, "synthesized")
         written = write_say(animation, args.out, speech=speech, view=args.view,

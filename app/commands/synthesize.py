@@ -10,7 +10,7 @@ from app.commands import add_knots_option
 
 def _alignment(args: argparse.Namespace, audio):
     """The utterance's phone alignment: --textgrid, or align --text (or the .txt beside it)."""
-    from pipeline.errors import FacelabError
+    from pipeline.core.errors import FacelabError
     from pipeline.formats.textgrid import read_textgrid
 
     textgrid = args.textgrid
@@ -25,8 +25,8 @@ def _alignment(args: argparse.Namespace, audio):
         raise FacelabError("has neither a phone alignment (--textgrid, or a .TextGrid beside it) "
                            "nor a transcript (--text, or a .txt beside it); add --no-transcript to "
                            "synthesize from phones recognised in the audio", path=args.audio)
-    from pipeline.alignment import align_utterance
-    from pipeline.hmm import load_hmm
+    from pipeline.speech.alignment import align_utterance
+    from pipeline.speech.hmm import load_hmm
 
     aligner = args.aligner or Path(args.model).parent / "aligner"
     if not aligner.with_suffix(".json").is_file():
@@ -37,7 +37,7 @@ def _alignment(args: argparse.Namespace, audio):
 
 def _write_fap(args: argparse.Namespace, model, result) -> None:
     """--fap: the synthesized positions as MPEG-4 FAPs (FAPU of the model's neutral face)."""
-    from pipeline.fap import encode_faps, trajectories_from_synthesis
+    from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
     from pipeline.formats.fap import write_fap
     from pipeline.formats.markers import read_markers
     from resources import resource_path
@@ -53,7 +53,7 @@ def _transcript_free(args: argparse.Namespace, model, audio, out: Path):
     from app.commands import progress_bar
     from app.commands.live import load_aligner, load_or_train_bigram
     from pipeline.formats.textgrid import write_textgrid
-    from pipeline.live import synthesize_transcript_free
+    from pipeline.live.streaming import synthesize_transcript_free
 
     hmm = load_aligner(args.aligner, args.model)
     bigram = load_or_train_bigram(args.bigram, args.model, hmm)
@@ -72,10 +72,10 @@ def _transcript_free(args: argparse.Namespace, model, audio, out: Path):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from pipeline.atomic import write_text_atomic
-    from pipeline.audio import load_audio
+    from pipeline.core.atomic import write_text_atomic
+    from pipeline.core.audio import load_audio
     from pipeline.formats.trajectories import Trajectories, write_c3d
-    from pipeline.model import load_model, synthesize_utterance
+    from pipeline.codebook.model import load_model, synthesize_utterance
 
     model = load_model(args.model)
     audio = load_audio(args.audio)

@@ -8,7 +8,7 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.take_tracking import track_takes
+    from pipeline.tracking.take_tracking import track_takes
 
     with progress_bar("tracking") as progress:
         results = track_takes(args.recordings, args.out, progress=progress,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.validate import validate_path
+    from pipeline.study.validate import validate_path
 
     problems = validate_path(args.path)
     if not problems:

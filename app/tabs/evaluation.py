@@ -3,7 +3,7 @@
 Consumes the open study's ``corpus/``, its model ``results/model/codebook`` (trained on the
 train split when absent) and the reports ``results/evaluation.json`` (FORMATS.md §9) and
 ``results/sweep.json`` (``facelab-sweep/1``), read when present. Produces new reports there
-(:func:`pipeline.evaluation.evaluate_corpus`, :func:`pipeline.sweep.sweep`, the same functions
+(:func:`pipeline.evaluation.report.evaluate_corpus`, :func:`pipeline.evaluation.sweep.sweep`, the same functions
 ``facelab evaluate`` and ``facelab sweep`` call), and on request the tables as CSV and the
 Figure 9 plot as PNG / SVG.
 """
@@ -19,8 +19,8 @@ from PySide6.QtWidgets import (QFileDialog, QGroupBox, QHBoxLayout, QHeaderView,
                                QTableWidgetItem, QVBoxLayout, QWidget)
 
 from app.tabs import TabContext
-from pipeline import figures
-from pipeline.errors import FacelabError
+from pipeline.evaluation import figures
+from pipeline.core.errors import FacelabError
 from widgets.trajectory_plot import export_scene
 
 log = logging.getLogger(__name__)
@@ -35,7 +35,7 @@ def _model_or_none(study: Path):
 
 def evaluate_study(study: str | Path, *, progress=None, cancel=None) -> dict:
     """Job: evaluate the study's model on its corpus; write ``results/evaluation.json``."""
-    from pipeline.evaluation import evaluate_corpus
+    from pipeline.evaluation.report import evaluate_corpus
     from pipeline.formats.evaluation import write_evaluation
 
     study = Path(study)
@@ -48,7 +48,7 @@ def evaluate_study(study: str | Path, *, progress=None, cancel=None) -> dict:
 def sweep_study(study: str | Path, *, contexts=(0, 1, 2, 3, 4), tops=tuple(range(1, 13)),
                 progress=None, cancel=None) -> dict:
     """Job: the Figure 9 sweep of the study's corpus; write ``results/sweep.json``."""
-    from pipeline.sweep import sweep, write_sweep
+    from pipeline.evaluation.sweep import sweep, write_sweep
 
     study = Path(study)
     report = sweep(study / "corpus", contexts=contexts, tops=tops, model=_model_or_none(study),
@@ -172,7 +172,7 @@ class EvaluationTab(QWidget):
     def reload(self) -> None:
         """Read the study's ``results/evaluation.json`` and ``results/sweep.json`` if present."""
         from pipeline.formats.evaluation import read_evaluation
-        from pipeline.sweep import validate_sweep
+        from pipeline.evaluation.sweep import validate_sweep
 
         self.report = self.sweep_report = None
         study = self.model.path

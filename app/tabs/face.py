@@ -4,9 +4,9 @@ Three modes, chosen in a bar at the top (for speech therapists):
 
 - **Open file**: an audio file (synthesized by the study's model), a measured take (``uNNN.c3d``
   of a corpus, with the synthesized track beside it when the study has a model) or a
-  synthesized result (``.fap`` or ``.c3d``); loading runs as a job (:mod:`pipeline.video_export`).
+  synthesized result (``.fap`` or ``.c3d``); loading runs as a job (:mod:`pipeline.mpeg4.video_export`).
 - **Type text**: Turkish text spoken by the built-in voice with a voice, rate (wpm) and pitch
-  chosen beside the text box, then synthesized (:func:`pipeline.tts.say`, a job) and played.
+  chosen beside the text box, then synthesized (:func:`pipeline.speech.tts.say`, a job) and played.
 - **Live microphone**: start / stop, a level meter, a latency readout, the recognised phone and
   Mike moving with the stream (:class:`app.tabs.face_live.LiveRunner`); "Play a file as the
   microphone" where there is no sound card; "Save as take…" keeps what was captured.
@@ -14,7 +14,7 @@ Three modes, chosen in a bar at the top (for speech therapists):
 File and text results play with one :class:`widgets.face_view.FaceView` per track (measured and
 synthesized side by side), play / pause, a scrub slider, speed 0.25×–1× (audio time-stretched,
 pitch kept), a loop selection, front / profile view, an exaggeration slider that scales the
-displacements, and "Export video…". The animation follows :class:`pipeline.playback.PlaybackClock`
+displacements, and "Export video…". The animation follows :class:`pipeline.mpeg4.playback.PlaybackClock`
 — the audio clock when a sound device plays, a timer otherwise, with a visible note saying so.
 """
 from __future__ import annotations
@@ -30,8 +30,8 @@ from PySide6.QtWidgets import (QCheckBox, QComboBox, QDoubleSpinBox, QFileDialog
 
 from app.tabs import TabContext
 from app.tabs.face_live import LiveMode
-from pipeline.playback import PlaybackClock
-from pipeline.video_export import (FaceAnimation, animation_from_audio, animation_from_result,
+from pipeline.mpeg4.playback import PlaybackClock
+from pipeline.mpeg4.video_export import (FaceAnimation, animation_from_audio, animation_from_result,
                                    animation_from_take, export_video, face_vertices,
                                    frames_between)
 
@@ -52,8 +52,8 @@ class FaceTab(QWidget):
     def __init__(self, context: TabContext, parent: QWidget | None = None, *,
                  open_stream="default", synthesizer_factory=None) -> None:
         super().__init__(parent)
-        from pipeline.face_model import load_mike
-        from pipeline.fap_decoder import FapDecoder
+        from pipeline.mpeg4.face_model import load_mike
+        from pipeline.mpeg4.fap_decoder import FapDecoder
 
         self.context = context
         self.face = load_mike()
@@ -153,7 +153,7 @@ class FaceTab(QWidget):
         return row
 
     def _text_row(self) -> QWidget:
-        from pipeline.tts import (DEFAULT_PITCH, DEFAULT_RATE_WPM, MAIN_VOICES, PITCH_RANGE,
+        from pipeline.speech.tts import (DEFAULT_PITCH, DEFAULT_RATE_WPM, MAIN_VOICES, PITCH_RANGE,
                                   RATE_RANGE_WPM)
         row = QWidget(self)
         self.text_edit = QLineEdit(row)
@@ -219,7 +219,7 @@ class FaceTab(QWidget):
         target = None if path is None else Path(path) / "results" / "model" / "codebook"
         if target is None or not target.with_suffix(".json").is_file():
             return None
-        from pipeline.model import load_model
+        from pipeline.codebook.model import load_model
         self.trained = load_model(target)
         return self.trained
 
@@ -231,7 +231,7 @@ class FaceTab(QWidget):
 
     def open_path(self, path) -> None:
         """A ``.wav`` (synthesized), a take ``.c3d`` (beside ``neutral.c3d``), or a result."""
-        from pipeline.errors import FacelabError
+        from pipeline.core.errors import FacelabError
         path = Path(path)
         self.set_mode(0)
         if path.suffix.lower() == ".wav":
@@ -247,8 +247,8 @@ class FaceTab(QWidget):
 
     def say(self, text: str) -> None:
         """Speak ``text`` with the chosen voice, rate and pitch, synthesize, show and play it."""
-        from pipeline.errors import FacelabError
-        from pipeline.tts import say
+        from pipeline.core.errors import FacelabError
+        from pipeline.speech.tts import say
         self.set_mode(1)
         if not text.strip():
             self.status.setText("Type some Turkish text first.")
@@ -267,7 +267,7 @@ class FaceTab(QWidget):
         self.play()
 
     def _need_model(self):
-        from pipeline.errors import FacelabError
+        from pipeline.core.errors import FacelabError
         model = self.study_model()
         if model is None:
             self.status.setText("No trained model: open a study with results/model/codebook.")

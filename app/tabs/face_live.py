@@ -1,14 +1,14 @@
 """The Face tab's Live mode: the microphone (or a file played as one) to Mike, as it is spoken.
 
-Consumes audio blocks from an input (:func:`pipeline.live_input.open_input`, or
-:class:`pipeline.live_input.VirtualInput` playing a file in real time where there is no sound
-card) and a streaming synthesizer (:class:`pipeline.live.LiveSynthesizer` of the study's model
-and aligner); produces, on the GUI thread, the newest :class:`pipeline.live.LiveFrame` drawn on
+Consumes audio blocks from an input (:func:`pipeline.live.session.open_input`, or
+:class:`pipeline.live.session.VirtualInput` playing a file in real time where there is no sound
+card) and a streaming synthesizer (:class:`pipeline.live.streaming.LiveSynthesizer` of the study's model
+and aligner); produces, on the GUI thread, the newest :class:`pipeline.live.streaming.LiveFrame` drawn on
 Mike, a level meter, a latency readout and the recognised phone, and on request a saved take
-(:func:`pipeline.live.save_live_take`, a job).
+(:func:`pipeline.live.streaming.save_live_take`, a job).
 
 Threads: the input's callback (its own thread) only queues the block in a
-:class:`pipeline.live_input.LiveSession` and returns; a worker thread (:class:`LiveRunner`) runs
+:class:`pipeline.live.session.LiveSession` and returns; a worker thread (:class:`LiveRunner`) runs
 the synthesizer on the queue, and the session keeps all audio and frames; the worker tells the
 GUI thread through a queued Qt signal, at most one pending at a time, and the GUI draws only the
 newest frame — it never waits for the worker. An input overflow, a device that disappears, or
@@ -27,7 +27,7 @@ import numpy as np
 from PySide6.QtCore import QObject, QTimer, Signal, Slot
 from PySide6.QtWidgets import QFileDialog, QHBoxLayout, QLabel, QPushButton, QWidget
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ NO_MICROPHONE = ("No microphone: {why}. Use “Play a file as the microphone…�
 # --- inputs (module functions so that tests can replace them) ------------------------------
 def open_microphone(callback, *, on_status=None):
     """The default microphone, started, calling ``callback(samples)``; FacelabError without one."""
-    from pipeline.live_input import open_input
+    from pipeline.live.session import open_input
     source = open_input(None, rate_hz=RATE_HZ, block_s=BLOCK_S, callback=callback,
                         status_callback=on_status)
     source.start()
@@ -54,7 +54,7 @@ def open_microphone(callback, *, on_status=None):
 
 def open_file_input(path, callback, *, on_status=None):
     """``path`` played in real time through ``callback(samples)`` as if it were the microphone."""
-    from pipeline.live_input import VirtualInput
+    from pipeline.live.session import VirtualInput
     source = VirtualInput(path, realtime=True, block_s=BLOCK_S, callback=callback,
                           status_callback=on_status, rate_hz=RATE_HZ)
     source.start()
@@ -94,14 +94,14 @@ def phone_text(label: str) -> str:
 
 def default_synthesizer(model, hmm, *, bigram=None):
     """The live synthesizer of a codebook model and its aligner, with the phone bigram
-    (:class:`pipeline.phone_recognition.PhoneBigram`, or None for a flat phone loop)."""
-    from pipeline.live import LiveSynthesizer
+    (:class:`pipeline.speech.phone_recognition.PhoneBigram`, or None for a flat phone loop)."""
+    from pipeline.live.streaming import LiveSynthesizer
     return LiveSynthesizer(model, hmm, rate_hz=RATE_HZ, bigram=bigram)
 
 
 # --- the worker ----------------------------------------------------------------------------
 class LiveRunner(QObject):
-    """Runs a :class:`pipeline.live_input.LiveSession` on a worker thread.
+    """Runs a :class:`pipeline.live.session.LiveSession` on a worker thread.
 
     :meth:`feed` and :meth:`report` are the input's callbacks (audio thread): they queue the
     block or the status and return at once. Signals (queued to the GUI thread):
@@ -116,7 +116,7 @@ class LiveRunner(QObject):
     finished = Signal()
 
     def __init__(self, synthesizer, parent: QObject | None = None) -> None:
-        from pipeline.live_input import LiveSession
+        from pipeline.live.session import LiveSession
         super().__init__(parent)
         self.session = LiveSession(synthesizer, max_seconds=MAX_SECONDS)
         self.samples_fed = 0
@@ -141,7 +141,7 @@ class LiveRunner(QObject):
         self.session.callback(block)
 
     def report(self, status) -> None:
-        """Audio thread: an :class:`pipeline.live_input.InputStatus` to keep and show."""
+        """Audio thread: an :class:`pipeline.live.session.InputStatus` to keep and show."""
         self.session.status_callback(status)
         self.faulted.emit(status.kind, status.message)
 
@@ -258,14 +258,14 @@ class LiveMode(QObject):
                                "(results/model/codebook and aligner): train one in the "
                                "Training tab")
         if self.hmm is None or self.hmm[0] != aligner:
-            from pipeline.hmm import load_hmm
+            from pipeline.speech.hmm import load_hmm
             self.hmm = (aligner, load_hmm(aligner))
         return model, self.hmm[1]
 
     def _default_synthesizer(self, model, hmm):
         """:func:`default_synthesizer` with the study's ``results/model/phone_bigram.json``
         when there is one (FacelabError when that file is unreadable)."""
-        from pipeline.phone_recognition import bigram_beside
+        from pipeline.speech.phone_recognition import bigram_beside
         path = self.tab.context.model.path
         bigram = None if path is None else bigram_beside(
             Path(path) / "results" / "model" / "codebook")
@@ -399,8 +399,8 @@ class LiveMode(QObject):
     # --- drawing -------------------------------------------------------------------------------
     def vertices(self, frame) -> np.ndarray:
         """(V, 3) Mike's vertices for a frame's FAPs, with the tab's exaggeration, mm."""
-        from pipeline.fap import ENCODED_FAPS
-        from pipeline.fapu import N_FAPS
+        from pipeline.mpeg4.fap_encoder import ENCODED_FAPS
+        from pipeline.mpeg4.fapu import N_FAPS
         faps = np.asarray(frame.faps, dtype=float).reshape(-1)
         if faps.shape[0] != N_FAPS:                      # the 20 encoded FAPs, ascending
             full = np.full(N_FAPS, np.nan)
@@ -446,7 +446,7 @@ class LiveMode(QObject):
         if runner is None or runner.session.duration_s == 0:
             self.tab.status.setText("Nothing captured to save yet.")
             return
-        from pipeline.live_input import save_live_take
+        from pipeline.live.session import save_live_take
         model, _ = self._models()
         self.tab.context.job(save_live_take, runner.session, Path(out_dir), model,
                              title="Save live take",

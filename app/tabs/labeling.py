@@ -1,17 +1,17 @@
 """The Labeling tab: check and correct the marker labels of any frame of a take, then track it.
 
 Consumes a recording of the open study, its calibration and marker layout; shows any frame's
-left and right image with the marker candidates (:func:`pipeline.detection.detect_candidates`)
-and the automatic labels with their confidence (:func:`pipeline.labeling.label_markers`).
-Produces ``results/tracking/NAME.labels.json`` (:mod:`pipeline.labels_store`), saved after every
-edit, and — on Track — the take's tracking results (:func:`pipeline.take_tracking.track_take`
+left and right image with the marker candidates (:func:`pipeline.tracking.detection.detect_candidates`)
+and the automatic labels with their confidence (:func:`pipeline.tracking.auto_labeling.label_markers`).
+Produces ``results/tracking/NAME.labels.json`` (:mod:`pipeline.tracking.labels_store`), saved after every
+edit, and — on Track — the take's tracking results (:func:`pipeline.tracking.take_tracking.track_take`
 with the corrected labels), run as a job.
 
 One frame of the take is the labeled frame (saved in the labels file; tracking runs forward
 and backward from it, ``track_take(..., start_frame=frame)``). Any other frame shows its own
 candidates and automatic labels; the first edit there (or Ctrl+L) makes it the labeled frame,
 starting from its automatic labels — one undo step, which undo takes back.
-Edits are :class:`pipeline.labels_store.LabelEdit` / ``ReplaceLabels`` values pushed on the
+Edits are :class:`pipeline.tracking.labels_store.LabelEdit` / ``ReplaceLabels`` values pushed on the
 study's undo stack. Keys: Return / A assign the selected candidate to the chosen marker, S swap
 the two selected markers, Delete mark the selected marker absent, Ctrl+L label this frame
 automatically, Ctrl+T track from the labeled frame, Ctrl+Z / Ctrl+Shift+Z undo / redo (the
@@ -33,8 +33,8 @@ from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QGridLayout, QHBoxL
 
 from app.tabs import TabContext
 from app.tabs.record import marker_colors
-from pipeline import labels_store as store
-from pipeline.errors import FacelabError
+from pipeline.tracking import labels_store as store
+from pipeline.core.errors import FacelabError
 from widgets.frame_view import FrameView
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,7 @@ class FrameDetections:
 
 def read_frame_pair(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
     """(left, right) BGR images of frame ``frame`` of a recording (exact frame, any order)."""
-    from pipeline.video_frames import VideoFrames
+    from pipeline.core.video_frames import VideoFrames
 
     images = []
     for path in (recording.left_path, recording.right_path):
@@ -68,11 +68,11 @@ def read_frame_pair(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
 
 def detect_frame(recording_dir: str, frame: int, *, progress=None, cancel=None) -> FrameDetections:
     """Read frame ``frame`` of a take, detect its candidates and label them automatically."""
-    from pipeline.detection import detect_candidates
+    from pipeline.tracking.detection import detect_candidates
     from pipeline.formats.calibration import read_calibration
     from pipeline.formats.markers import read_markers
     from pipeline.formats.recording import read_recording
-    from pipeline.labeling import label_markers
+    from pipeline.tracking.auto_labeling import label_markers
 
     recording = read_recording(recording_dir)
     layout = read_markers(recording.markers_path)
@@ -477,7 +477,7 @@ class LabelingTab(QWidget):
     def track(self):
         """Track the take forward and backward from the labeled frame, as a job; returns its
         runner."""
-        from pipeline.take_tracking import track_take
+        from pipeline.tracking.take_tracking import track_take
 
         if self.labels is None:
             self.status.setText("Nothing to track: no labels yet.")

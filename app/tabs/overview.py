@@ -1,6 +1,6 @@
 """The study overview tab: recordings, speakers, what has been computed, and problems.
 
-Consumes :class:`pipeline.study.StudySummary` (computed by ``summarize_study`` as a job and
+Consumes :class:`pipeline.study.summary.StudySummary` (computed by ``summarize_study`` as a job and
 kept by the :class:`~app.study_model.StudyModel`); produces nothing but a view.
 """
 from __future__ import annotations
@@ -14,11 +14,11 @@ from PySide6.QtWidgets import (QAbstractItemView, QGridLayout, QGroupBox, QHBoxL
                                QSplitter, QStackedWidget, QTableWidget, QTableWidgetItem,
                                QVBoxLayout, QWidget)
 
-import pipeline.study
+import pipeline.study.summary
 from app.jobs import JobRunner, accepts_keyword
 from app.tabs import TabContext
-from pipeline.errors import FacelabError
-from pipeline.study import StudySummary
+from pipeline.core.errors import FacelabError
+from pipeline.study.summary import StudySummary
 
 log = logging.getLogger(__name__)
 
@@ -29,8 +29,8 @@ YES, NO = "✓", "—"
 
 
 def summarize(path: str, *, progress=None, cancel=None) -> StudySummary:
-    """Call ``pipeline.study.summarize_study`` (looked up now, so it can be replaced)."""
-    function = getattr(pipeline.study, "summarize_study", None)
+    """Call ``pipeline.study.summary.summarize_study`` (looked up now, so it can be replaced)."""
+    function = getattr(pipeline.study.summary, "summarize_study", None)
     if function is None:
         raise FacelabError("summarising a study is not available in this version of facelab",
                            path=path)

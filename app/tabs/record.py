@@ -8,7 +8,7 @@ produces one recording folder per take, ``STUDY/recordings/sNNN`` named after it
 
 The preview runs on its own thread (:class:`PreviewThread`) at a modest rate: it reads a frame
 pair (from its own sources while idle, from taps on the recorder's cameras while recording),
-detects marker candidates (:func:`pipeline.detection.detect_candidates`) and hands the latest
+detects marker candidates (:func:`pipeline.tracking.detection.detect_candidates`) and hands the latest
 result to the GUI, never queueing more than one. Keys: F9 start/stop, Page Down / Page Up next /
 previous sentence, F5 search devices again, Ctrl+Shift+C calibration wizard.
 """
@@ -32,10 +32,11 @@ from PySide6.QtWidgets import (QComboBox, QFileDialog, QFormLayout, QGridLayout,
 from app.tabs import TabContext
 from pipeline.capture.sources import (DeviceList, OpenCVCamera, SoundDeviceMicrophone, VirtualTake,
                                       list_devices)
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from widgets.frame_view import FrameView
 from widgets.level_meter import LevelMeter
 from widgets.sentence_prompt import SentencePrompt
+from resources import resource_path
 
 log = logging.getLogger(__name__)
 
@@ -171,7 +172,7 @@ class LiveSources:
 class PreviewFrame:
     left: np.ndarray
     right: np.ndarray
-    candidates: tuple            # (left, right) pipeline.detection.Candidates
+    candidates: tuple            # (left, right) pipeline.tracking.detection.Candidates
 
 
 class PreviewThread(QThread):
@@ -199,7 +200,7 @@ class PreviewThread(QThread):
         self.wait()
 
     def run(self) -> None:  # preview thread
-        from pipeline.detection import detect_candidates
+        from pipeline.tracking.detection import detect_candidates
 
         try:
             if self._on_start is not None:
@@ -404,13 +405,12 @@ class RecordTab(QWidget):
 
     # --- study ----------------------------------------------------------------------------
     def _load_study(self) -> None:
-        from pipeline.demo.sentences import load_sentences
+        from pipeline.speech.sentences import load_sentences
         from pipeline.formats.markers import read_markers
 
         study = self.model.path
-        resources = Path(__file__).resolve().parents[2] / "resources"
         markers = study / "markers.toml" if study and (study / "markers.toml").is_file() else \
-            resources / "markers.toml"
+            resource_path("markers.toml")
         self.layout_markers = read_markers(markers)
         self._colors = marker_colors(self.layout_markers)
         sentences = study / "sentences.txt" if study and (study / "sentences.txt").is_file() else None

@@ -8,7 +8,7 @@ Keys: ←/→ frame, Home/End first/last frame, N / Shift+N next/previous suspec
 suspect list jumps, M mark missing, I interpolate the gap, S swap the two selected markers from
 this frame on, R re-track forward, Ctrl+Z / Ctrl+Shift+Z undo / redo, Ctrl+E export.
 Corrections act in the active camera (the one last clicked; Tab toggles it).
-Frames come from :class:`pipeline.video_frames.StereoFrames`: exact frame seeks, an LRU cache,
+Frames come from :class:`pipeline.core.video_frames.StereoFrames`: exact frame seeks, an LRU cache,
 and the frames around the one shown decoded in the background once it is drawn.
 """
 from __future__ import annotations
@@ -24,13 +24,13 @@ from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QListWidget, QLis
 
 from app.review_commands import CorrectionCommand, TakeEditor
 from app.tabs import TabContext
-from pipeline import corrections
-from pipeline.errors import FacelabError
+from pipeline.tracking import corrections
+from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
-from pipeline.suspects import find_suspects, review_metrics, update_metrics
-from pipeline.track_store import SOURCES
+from pipeline.tracking.suspects import find_suspects, review_metrics, update_metrics
+from pipeline.tracking.track_store import SOURCES
 from widgets.markers3d import Markers3DView
 from widgets.stereo_view import StereoView
 from widgets.timeline import Timeline

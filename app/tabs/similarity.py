@@ -1,11 +1,11 @@
 """The Similarity tab: the visual phoneme similarity matrix (the paper's Figure 7).
 
 Consumes the open study's model (``results/model/codebook``; reloaded when the study changes,
-e.g. after training) or a :class:`pipeline.model.TrainedModel` given directly; produces a
+e.g. after training) or a :class:`pipeline.codebook.model.TrainedModel` given directly; produces a
 view: the matrix as a heat map with every phone label on both axes and values on hover,
 ordered by phoneme or by hierarchical clustering (with its dendrogram), a slider for the
 constant v of eq. 2 that redraws ``S = exp(−v · d)`` live from the model's normalised
-distances (:mod:`pipeline.similarity_view`), and for the selected phoneme its nearest phonemes.
+distances (:mod:`pipeline.codebook.similarity_analysis`), and for the selected phoneme its nearest phonemes.
 """
 from __future__ import annotations
 
@@ -17,9 +17,9 @@ from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QListWidget, QSli
                                QVBoxLayout, QWidget)
 
 from app.tabs import TabContext
-from pipeline.errors import FacelabError
-from pipeline.similarity import V_DEFAULT
-from pipeline.similarity_view import cluster_phones, nearest_phones, normalised_distances, similarity_at
+from pipeline.core.errors import FacelabError
+from pipeline.codebook.similarity import V_DEFAULT
+from pipeline.codebook.similarity_analysis import cluster_phones, nearest_phones, normalised_distances, similarity_at
 from widgets.heatmap import HeatMap
 
 log = logging.getLogger(__name__)
@@ -91,7 +91,7 @@ class SimilarityTab(QWidget):
     # --- data -------------------------------------------------------------------------------
     def reload_model(self) -> None:
         """Show the open study's saved model, if it has one."""
-        from pipeline.model import load_model
+        from pipeline.codebook.model import load_model
 
         path = self.model.path
         target = path / "results" / "model" / "codebook.json" if path is not None else None
@@ -106,7 +106,7 @@ class SimilarityTab(QWidget):
             self.stack.setCurrentIndex(0)
 
     def set_trained_model(self, trained) -> None:
-        """Show the similarity of a :class:`pipeline.model.TrainedModel`."""
+        """Show the similarity of a :class:`pipeline.codebook.model.TrainedModel`."""
         self.trained = trained
         self.phones = tuple(trained.phones)
         self.distances = normalised_distances(trained.similarity, v=float(trained.params.get("v", V_DEFAULT)))

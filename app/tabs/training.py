@@ -27,11 +27,11 @@ from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QFileDialog, QFormL
 
 from app.jobs import JobRunner
 from app.tabs import TabContext
-from pipeline.alignment import align_corpus
-from pipeline.codebook import MAX_CONTEXT, PHONES
-from pipeline.errors import CancelledError, FacelabError, check_cancel
+from pipeline.speech.alignment import align_corpus
+from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
+from pipeline.core.errors import CancelledError, FacelabError, check_cancel
 from pipeline.formats.corpus import read_corpus
-from pipeline.model import load_model, save_model, train_model
+from pipeline.codebook.model import load_model, save_model, train_model
 from widgets.variance_plot import VariancePlot
 
 log = logging.getLogger(__name__)
@@ -46,7 +46,7 @@ LSF_HZ = 8000.0 / np.pi
 
 @dataclass(frozen=True)
 class TrainingResult:
-    model: object       # pipeline.model.TrainedModel
+    model: object       # pipeline.codebook.model.TrainedModel
     path: Path          # the model's .json
     aligned: bool       # whether the corpus was aligned first
 
@@ -113,7 +113,7 @@ class TrainingTab(QWidget):
         super().__init__(parent)
         self.context = context
         self.model = context.model
-        self.trained = None                 # pipeline.model.TrainedModel shown
+        self.trained = None                 # pipeline.codebook.model.TrainedModel shown
         self.runner: JobRunner | None = None
         self._cancel_event = threading.Event()
         self._outcome = ""
@@ -407,7 +407,7 @@ class TrainingTab(QWidget):
 
     # --- results and browser ----------------------------------------------------------------
     def show_model(self, trained) -> None:
-        """Show a :class:`pipeline.model.TrainedModel`: variance plot, counts, browser."""
+        """Show a :class:`pipeline.codebook.model.TrainedModel`: variance plot, counts, browser."""
         self.trained = trained
         cb = trained.codebook
         level = int(trained.params.get("context", 3))

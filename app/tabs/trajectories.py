@@ -1,9 +1,9 @@
 """The Trajectories tab: the paper's Figure 10 for any utterance of the study's corpus.
 
 Consumes the open study's ``corpus/`` (``.wav``, ``.TextGrid``, ``.c3d``) and its trained model
-``results/model/codebook`` (:func:`pipeline.model.load_model`); produces a view: the waveform
+``results/model/codebook`` (:func:`pipeline.codebook.model.load_model`); produces a view: the waveform
 with phone labels, the centre upper-lip and lower-lip y trajectories (original, synthesized raw
-and smoothed; :func:`pipeline.figures.utterance_trajectories`), any marker axis or PC on
+and smoothed; :func:`pipeline.evaluation.figures.utterance_trajectories`), any marker axis or PC on
 request, a cursor that plays the audio from its time, and the codebook entries that made the
 frame under the cursor with their weights. Exports the figure as PNG or SVG.
 """
@@ -19,8 +19,8 @@ from PySide6.QtWidgets import (QComboBox, QFileDialog, QHBoxLayout, QHeaderView,
                                QVBoxLayout, QWidget)
 
 from app.tabs import TabContext
-from pipeline import figures
-from pipeline.errors import FacelabError
+from pipeline.evaluation import figures
+from pipeline.core.errors import FacelabError
 from widgets.trajectory_plot import TrajectoryPlot
 
 log = logging.getLogger(__name__)
@@ -51,7 +51,7 @@ def audio_output() -> tuple[object | None, str]:
 
 def load_utterance(corpus: Path, speaker: str, uid: str, model, *, progress=None, cancel=None):
     """Job: ``(model, UtteranceTrajectories)`` (the model is loaded when a path is given)."""
-    from pipeline.model import load_model
+    from pipeline.codebook.model import load_model
 
     if isinstance(model, (str, Path)):
         model = load_model(model)
@@ -200,7 +200,7 @@ class TrajectoriesTab(QWidget):
 
     # --- channels -------------------------------------------------------------------------
     def add_channel(self, channel: str) -> None:
-        """Add a plot of ``channel`` (see :func:`pipeline.figures.channel_names`)."""
+        """Add a plot of ``channel`` (see :func:`pipeline.evaluation.figures.channel_names`)."""
         if self.data is None or not channel or channel in [c for _, c in self.channels]:
             return
         figures.channel_series(self.data, channel)          # refuses an unknown channel

@@ -1,14 +1,7 @@
-"""Capture: camera and microphone sources and the synchronized stereo + audio recorder.
+"""Capture: the stereo rig and the recorder — camera and microphone sources, the synchronized
+stereo + audio recorder, and stereo calibration.
 
-Consumes devices (OpenCV cameras, sounddevice inputs) or a recorded take; produces recording
-folders (FORMATS.md §3). See :mod:`pipeline.capture.sources` and :mod:`pipeline.capture.recorder`.
+Consumes devices (OpenCV cameras, sounddevice inputs), a recorded take or calibration board
+views; produces recording folders (FORMATS.md §3) and the rig calibration (FORMATS.md §1).
+Imports neither tracking nor speech (an import contract enforces it).
 """
-from pipeline.capture.recorder import (AudioClock, Recorder, RecorderStatus, RecordingResult,
-                                       VideoPairWriter, record)
-from pipeline.capture.sources import (AudioBlock, AudioSource, CameraSource, DeviceList,
-                                      OpenCVCamera, SoundDeviceMicrophone, VirtualTake,
-                                      describe_devices, list_devices)
-
-__all__ = ["AudioBlock", "AudioClock", "AudioSource", "CameraSource", "DeviceList", "OpenCVCamera",
-           "Recorder", "RecorderStatus", "RecordingResult", "SoundDeviceMicrophone",
-           "VideoPairWriter", "VirtualTake", "describe_devices", "list_devices", "record"]

@@ -28,7 +28,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from pipeline.capture.sources import AudioBlock, AudioSource, CameraSource
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.recording import (AUDIO_NAME, MANIFEST, VIDEO_NAMES, RecordingManifest,
                                         write_frames_csv, write_manifest)
 

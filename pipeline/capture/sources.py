@@ -31,7 +31,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 FrameRead = tuple[bool, "np.ndarray | None", float]
 

@@ -40,7 +40,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 from pipeline.demo.head_surface import front_surface
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import MarkerLayout
 from pipeline.formats.phoneset import LETTER_TO_PHONE, PAUSES, TR29_LABELS
 

@@ -1,6 +1,6 @@
 """Build the demo lab: a study that stands in for the paper's lab session, with ground truth.
 
-Consumes a seed and a size; produces a study folder (layout in :mod:`pipeline.study`):
+Consumes a seed and a size; produces a study folder (layout in :mod:`pipeline.study.summary`):
 ``rig/`` (true calibration and ChArUco board views), ``recordings/takeNN/`` (stereo FFV1 video,
 audio, frames.csv, utterances.csv), ``audio_only/spkNN/`` (other voices reading the same
 sentences) and ``truth/`` (see docs/demo-lab.md, "Truth files"). The same seed always gives the
@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_folder
-from pipeline.errors import FacelabError, check_cancel
+from pipeline.core.atomic import atomic_folder
+from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.demo import takes as take_sim
-from pipeline.demo.sentences import load_sentences, words_of
-from pipeline.demo.voice import VoiceSpec, synthesize
+from pipeline.speech.sentences import load_sentences, words_of
+from pipeline.speech.espeak import VoiceSpec, synthesize
 from resources import resource_path
 
 #: The audio-visual speaker: a female voice, as in the paper.
@@ -173,7 +173,7 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, worke
 
 def describe_demo(study: str | Path) -> str:
     """A short human summary of a built demo study: what is where."""
-    from pipeline.study import summarize_study
+    from pipeline.study.summary import summarize_study
 
     summary = summarize_study(study)
     lines = [f"Demo study written to {summary.path}",

@@ -1,6 +1,6 @@
 """Compare what the capture pipeline measured on a demo take with the demo's ground truth.
 
-Consumes a demo study's ``truth/takes/NAME/`` and the outputs of :mod:`pipeline.take_tracking`
+Consumes a demo study's ``truth/takes/NAME/`` and the outputs of :mod:`pipeline.tracking.take_tracking`
 for that take; produces :class:`CaptureErrors` (the Capture issue's accuracy figures).
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import read_c3d
-from pipeline.resample import resample_nearest, resample_positions
+from pipeline.core.resample import resample_nearest, resample_positions
 
 
 @dataclass(frozen=True)

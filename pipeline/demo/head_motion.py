@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 #: Soft limits of the simulated motion over a take: rotation (rad) and translation (mm) per axis.
 MAX_ROTATION_RAD = np.deg2rad(6.0)

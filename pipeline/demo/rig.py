@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.atomic import write_text_atomic
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.errors import FacelabError
 
 IMAGE_SIZE = (640, 480)          # (width, height), pixels
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
@@ -307,7 +307,7 @@ def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generat
         ``(480, 640, 3)`` uint8 images; the pose maps board coordinates (OpenCV ChArUco board
         frame, mm) to the rig frame: ``X_rig = R_board X_board + t_board``.
     """
-    from pipeline.errors import check_cancel
+    from pipeline.core.errors import check_cancel
 
     if n_views < 1:
         raise FacelabError(f"n_views must be >= 1, got {n_views}", field="n_views")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import CancelledError, check_cancel
+from pipeline.core.errors import CancelledError, check_cancel
 
 FPS = 30.0
 #: Camera latency: the first video frame is captured this long after the first audio sample.
@@ -199,7 +199,7 @@ def _render_one(args, report=None, cancel=None):
     """Render one take's stereo video into its recording folder; return the true 2-D points."""
     import cv2
 
-    from pipeline.atomic import atomic_path
+    from pipeline.core.atomic import atomic_path
     from pipeline.demo.render import StereoRenderer
 
     index, folder, job, calibration, seed = args
@@ -234,7 +234,7 @@ def _render_one(args, report=None, cancel=None):
             count = int(written.get(cv2.CAP_PROP_FRAME_COUNT)) if written.isOpened() else 0
             written.release()
             if count != n:
-                from pipeline.errors import FacelabError
+                from pipeline.core.errors import FacelabError
 
                 raise FacelabError(f"holds {count} of the {n} frames rendered (is the disk full?)",
                                    path=Path(folder) / ("left.mkv" if path == lpath else "right.mkv"))

@@ -16,7 +16,7 @@ import soundfile as sf
 import tomli_w
 from scipy.spatial.transform import Rotation
 
-from pipeline.atomic import atomic_path, write_text_atomic
+from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.recording import (RecordingManifest, Utterance, write_frames_csv,
                                         write_manifest, write_utterances_csv)

@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.atomic import atomic_path
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import FacelabError
 from pipeline.formats.common import check_format, format_string, require_file
 
 KIND = "calibration"

@@ -22,7 +22,7 @@ from typing import Any
 
 import soundfile
 
-from pipeline.errors import FacelabError
+from pipeline.core.errors import FacelabError
 
 #: The major version of every format this build reads and writes.
 FORMAT_MAJOR = 1

@@ -4,7 +4,7 @@ Consumes a folder with ``corpus.toml``, one sub-folder per speaker holding ``<id
 ``<id>.txt`` (+ optional ``<id>.TextGrid`` and ``<id>.c3d``), ``neutral.c3d`` for the
 audio-visual speaker, and optional ``train.txt`` / ``test.txt``; produces :class:`Corpus`.
 Writes the manifest and the split files. Audio contents and TextGrids are not read here
-(``pipeline.validate`` does that); this module checks the structure.
+(``pipeline.study.validate`` does that); this module checks the structure.
 """
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import tomli_w
 
-from pipeline.atomic import write_text_atomic
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.errors import FacelabError
 from pipeline.formats.common import format_string, get_field, load_toml
 
 KIND = "corpus"

@@ -12,8 +12,8 @@ import math
 from os import PathLike
 from pathlib import Path
 
-from pipeline.atomic import write_text_atomic
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.errors import FacelabError
 from pipeline.formats.common import check_format, format_string, require_file
 
 KIND = "eval"

@@ -1,6 +1,6 @@
 """MPEG-4 ASCII ``.fap`` files (FORMATS.md §8): writer and tolerant reader.
 
-Consumes and produces :class:`~pipeline.fapu.FapSequence`. The writer emits the form that
+Consumes and produces :class:`~pipeline.mpeg4.fapu.FapSequence`. The writer emits the form that
 Xface, Greta, visage and VREng all parse (MPEG4.md §5.6)::
 
     2.1 <name-without-spaces> <integer fps> <N>
@@ -13,7 +13,7 @@ The reader also accepts what those players write and names what it met in
 ``v2.0`` (values divided by 20, as VREng does), ``v2.2``, ``69-mask`` (Greta), ``spaced-name``,
 ``float-fps``, ``float-values``, ``tabs``, ``crlf``, ``trailing-space``, ``comments``
 (``#`` lines), ``blank-lines``, ``frames-from-1``, ``high-level`` (FAP 1/2 present),
-``no-final-newline``. A malformed file raises :class:`~pipeline.errors.FacelabError` naming
+``no-final-newline``. A malformed file raises :class:`~pipeline.core.errors.FacelabError` naming
 the file and the line.
 """
 from __future__ import annotations
@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.atomic import atomic_write
-from pipeline.errors import FacelabError
-from pipeline.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
+from pipeline.core.atomic import atomic_write
+from pipeline.core.errors import FacelabError
+from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
 
 __all__ = ["FapFileInfo", "FapSequence", "read_fap", "write_fap", "fap_text"]
 

@@ -14,8 +14,8 @@ from os import PathLike
 import numpy as np
 import tomli_w
 
-from pipeline.atomic import write_text_atomic
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.errors import FacelabError
 from pipeline.formats.common import format_string, get_field, load_toml
 
 KIND = "markers"

@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 import tomli_w
 
-from pipeline.atomic import write_text_atomic
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.errors import FacelabError
 from pipeline.formats.common import (check_audio_file, csv_text, format_string, get_field,
                                      load_toml, read_csv_rows, require_file)
 

@@ -14,8 +14,8 @@ from pathlib import Path
 from praatio import textgrid as praat_textgrid
 from praatio.data_classes.interval_tier import IntervalTier
 
-from pipeline.atomic import atomic_path
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import FacelabError
 from pipeline.formats.common import require_file
 from pipeline.formats.phoneset import is_tr29
 

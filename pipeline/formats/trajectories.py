@@ -14,8 +14,8 @@ from pathlib import Path
 import ezc3d
 import numpy as np
 
-from pipeline.atomic import atomic_path, write_text_atomic
-from pipeline.errors import FacelabError
+from pipeline.core.atomic import atomic_path, write_text_atomic
+from pipeline.core.errors import FacelabError
 from pipeline.formats.common import csv_text, read_csv_rows, require_file
 
 QUALITY_HEADER = ["frame", "marker", "score", "reproj_px", "source"]

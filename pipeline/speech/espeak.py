@@ -1,0 +1,725 @@
+"""Turkish voices for the demo lab: libespeak-ng (from ``espeakng-loader``) through ctypes.
+
+Consumes a list of words and a :class:`VoiceSpec` (one simulated speaker); produces a
+:class:`Speech`: mono float32 audio at 22050 Hz with tr29 phone timings (FORMATS.md §7)
+that tile the whole utterance, and word timings.
+
+How espeak's phoneme events become tr29 (measured with libespeak-ng 1.52, voice ``tr``):
+
+===========  =====  =========================================================
+espeak       tr29   seen for
+===========  =====  =========================================================
+a            a      a
+e E &        e      e (``&`` = stressed open e, ``E`` = unstressed)
+i I          i      i (``I`` = lax i)
+@            I1     ı
+o O          o      o
+u U          u      u
+y Y          U1     ü
+W            O1     ö
+b d f h      same   b d f h, and m n p s t v z likewise
+k c          k      k (``c`` = palatal k, e.g. "iki")
+g J          g      g (``J`` = palatal g before front vowels: "göl", "güzel")
+l L          l      l (``L`` = velarised l: "bol", "lale")
+R *          r      r (``*`` = tap between vowels, ``R`` elsewhere)
+S            S1     ş
+tS           C1     ç
+dZ           c      c
+Z            j      j
+j            y      y, and ğ where it is realised as a glide ("değil", "eğer")
+_ _: _!      sp     pauses (``sil`` at the ends of the utterance)
+===========  =====  =========================================================
+
+Stress marks (``'``, ``,``) and the length mark ``:`` are dropped. ğ after a vowel is
+mostly not realised as a phone of its own: espeak lengthens the vowel ("dağ", "sığ") or
+merges a vowel–ğ–vowel run into one vowel ("ağabey"), or drops it ("soğuk", "öğle").
+All espeak phones of the utterance are aligned (edit distance) to all its letters; a
+letter that got no espeak phone (a ğ, one half of a geminate "hatta", a merged "ağa")
+shares the interval of the neighbouring phone, split evenly, so the sequence is one phone
+per letter. A genuine substitution would keep espeak's phone (the audio has it; none was
+seen over the sentence list); an espeak phone without a letter is merged into the phone
+it touches. Numbers have no letters and keep espeak's phones (it spells them out).
+
+Timing convention: a phone starts at its phoneme event, except that a consonant starts
+where its *prepause* starts. libespeak-ng writes the prepause (a stop's closure, 40-60 ms;
+the silence before some fricatives) before it sends the consonant's event, so taken
+literally the events would give a stop's closure to the vowel before it; the silence before
+a consonant's event (below ``PREPAUSE_LEVEL``, or ``PREPAUSE_BELOW_DB`` under the phone
+before it, for breathy voices) is therefore moved into the consonant.
+Not corrected (no event marks it, and libespeak-ng exports nothing that would): after a liquid
+or nasal espeak sends a vowel's event only after the vowel's start frames (``synthesize.c``,
+``Generate``: "for vowels following a liquid or nasal, do the phoneme event after the
+vowel-start"), so those vowels start 10-20 ms late. The aligner's boundary calibration
+(:mod:`pipeline.speech.boundary_calibration`) learns such conventions from labelled utterances.
+"""
+from __future__ import annotations
+
+import ctypes
+import functools
+import html
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from pipeline.speech.sentences import letters_to_phones
+from pipeline.core.errors import FacelabError
+from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, VOWELS
+
+SAMPLE_RATE = 22050
+#: Silence added before and after the speech (s), so every utterance starts and ends silent.
+EDGE_SILENCE_S = 0.2
+#: espeak's own silence after the speech is cut to this (s); its last ~0.15 s still fade.
+MAX_TRAILING_S = 0.3
+#: Shorter espeak pauses between words are given to the phone before them (s).
+MIN_PAUSE_S = 0.02
+#: Phones espeak gives less time (a coda liquid before a consonant) borrow up to this (s).
+MIN_PHONE_S = 0.015
+#: Silence at least this long (s) just before a consonant's event is its prepause (a stop
+#: closure), and part of the consonant.
+MIN_PREPAUSE_S = 0.002
+#: The level (RMS, of full scale; -50 dBFS) below which audio counts as a pause's silence.
+PREPAUSE_LEVEL = 10 ** (-50 / 20)
+#: A stop's closure is also a pause when it is this far (dB) below the loudest 10 ms of the
+#: phone before it (the breathy variants' closures hold breath noise above -50 dBFS).
+PREPAUSE_BELOW_DB = 20.0
+
+ESPEAK_TO_TR29: dict[str, str] = {
+    "a": "a", "e": "e", "E": "e", "&": "e", "i": "i", "I": "i", "@": "I1",
+    "o": "o", "O": "o", "u": "u", "U": "u", "y": "U1", "Y": "U1", "W": "O1",
+    "b": "b", "d": "d", "f": "f", "h": "h", "m": "m", "n": "n", "p": "p", "s": "s",
+    "t": "t", "v": "v", "z": "z", "k": "k", "c": "k", "g": "g", "J": "g",
+    "l": "l", "L": "l", "R": "r", "*": "r", "r": "r", "S": "S1", "tS": "C1",
+    "dZ": "c", "Z": "j", "j": "y",
+}
+#: Letters an espeak phone may stand for besides its own label.
+_ALSO = {"y": {"G1"}}
+
+
+@dataclass(frozen=True)
+class VoiceSpec:
+    """One simulated speaker: an espeak Turkish variant with rate and pitch settings."""
+
+    name: str
+    variant: str = ""
+    rate_wpm: int = 160
+    pitch: int = 50
+    pitch_range: int = 50
+
+
+@dataclass(frozen=True)
+class PhoneTiming:
+    """One tr29 phone interval; ``word_index`` is -1 for ``sil`` and ``sp``."""
+
+    label: str
+    start_s: float
+    end_s: float
+    word_index: int
+
+
+@dataclass(frozen=True)
+class WordTiming:
+    """One input word and the interval its phones cover (s)."""
+
+    text: str
+    start_s: float
+    end_s: float
+
+
+@dataclass(frozen=True)
+class Speech:
+    """A synthesized utterance.
+
+    Attributes
+    ----------
+    audio
+        (n,) float32 samples in [-1, 1] at ``sample_rate``.
+    sample_rate
+        Hz (22050).
+    phones
+        tr29 labels with ``sil`` first and last and ``sp`` at pauses, tiling
+        [0, n / sample_rate] without gaps.
+    words
+        One per input word, in order.
+    espeak_phones
+        The raw (mnemonic, start_s) phoneme events, on the same clock as ``audio``.
+    """
+
+    audio: np.ndarray
+    sample_rate: int
+    phones: tuple[PhoneTiming, ...]
+    words: tuple[WordTiming, ...]
+    espeak_phones: tuple[tuple[str, float], ...]
+
+    @property
+    def duration_s(self) -> float:
+        """Length of ``audio`` in seconds."""
+        return self.audio.shape[0] / self.sample_rate
+
+
+def espeak_to_tr29(mnemonic: str) -> str | None:
+    """The tr29 label of an espeak Turkish phoneme mnemonic.
+
+    Stress marks (``'`` ``,``) and the length mark ``:`` are ignored; pauses (``_``,
+    ``_:``, ``_!``) give ``"sp"``. Returns ``None`` for anything that is not a phone.
+    """
+    if mnemonic.startswith("_"):
+        return SHORT_PAUSE
+    core = mnemonic.strip("',:;")
+    return ESPEAK_TO_TR29.get(core)
+
+
+# --- the engine ------------------------------------------------------------------------
+
+class _EventId(ctypes.Union):
+    _fields_ = [("number", ctypes.c_int), ("name", ctypes.c_char_p),
+                ("string", ctypes.c_char * 8)]
+
+
+class _Event(ctypes.Structure):
+    _fields_ = [("type", ctypes.c_int), ("unique_identifier", ctypes.c_uint),
+                ("text_position", ctypes.c_int), ("length", ctypes.c_int),
+                ("audio_position", ctypes.c_int), ("sample", ctypes.c_int),
+                ("user_data", ctypes.c_void_p), ("id", _EventId)]
+
+
+_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_short), ctypes.c_int,
+                             ctypes.POINTER(_Event))
+_EVENT_WORD, _EVENT_PHONEME = 1, 7
+_AUDIO_OUTPUT_SYNCHRONOUS = 2
+_INIT_PHONEME_EVENTS, _INIT_DONT_EXIT = 0x0001, 0x8000
+_CHARS_UTF8, _SSML = 0x1, 0x10
+_RAND_SEED = 20070
+_RATE, _VOLUME, _PITCH, _RANGE, _PUNCTUATION, _CAPITALS, _WORDGAP = 1, 2, 3, 4, 5, 6, 7
+
+
+class _Engine:
+    """libespeak-ng, loaded afresh for each utterance; ``synth`` holds a lock while it runs.
+
+    libespeak-ng keeps wave-generator state in function-local statics that no API call
+    resets, not even ``espeak_Terminate`` + ``espeak_Initialize`` (measured, 1.52):
+    ``Flutter_ix`` (the pitch-flutter phase, ``AdvanceParameters``) and ``cycle_count``
+    (the pitch-cycle counter of the roughness modulation, ``Wavegen``). As a frame ends
+    only at a pitch-cycle boundary, a different flutter phase moves phone boundaries by
+    up to ~15 ms, not just the samples. So each utterance gets a fresh copy of the
+    library's data: load, initialise, speak, terminate and unload (``dlclose``; about
+    1.5 ms more per utterance, 5.5 -> 7 ms for a sentence). Each synthesis then equals the
+    first one of a fresh process.
+    """
+
+    def __init__(self) -> None:
+        import espeakng_loader
+
+        self.path = espeakng_loader.get_library_path()
+        self.data = espeakng_loader.get_data_path().encode()
+        self._chunks: list[np.ndarray] = []
+        self._events: list[tuple[int, int, int, str]] = []
+        self._callback = _CALLBACK(self._on_synth)  # referenced for the process's life
+        self.lock = threading.Lock()
+
+    def _load(self):
+        """A freshly loaded and initialised libespeak-ng (the caller holds the lock)."""
+        lib = ctypes.CDLL(self.path)
+        lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p,
+                                          ctypes.c_int]
+        lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
+        lib.espeak_SetParameter.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int]
+        lib.espeak_ng_SetRandSeed.argtypes = [ctypes.c_long]
+        lib.espeak_Synth.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint,
+                                     ctypes.c_int, ctypes.c_uint, ctypes.c_uint,
+                                     ctypes.c_void_p, ctypes.c_void_p]
+        rate = lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, self.data,
+                                     _INIT_PHONEME_EVENTS | _INIT_DONT_EXIT)
+        if rate != SAMPLE_RATE:
+            _unload(lib, initialised=rate > 0)
+            raise FacelabError(f"libespeak-ng did not start (espeak_Initialize gave {rate})",
+                               path=self.data.decode())
+        lib.espeak_SetSynthCallback(self._callback)
+        return lib
+
+    def _on_synth(self, wav, n, events) -> int:
+        if n > 0:
+            self._chunks.append(np.ctypeslib.as_array(wav, (n,)).copy())
+        i = 0
+        while events[i].type != 0:
+            e = events[i]
+            if e.type in (_EVENT_WORD, _EVENT_PHONEME):
+                name = e.id.string.decode("utf-8", "replace") if e.type == _EVENT_PHONEME else ""
+                self._events.append((e.type, e.text_position, e.sample, name))
+            i += 1
+        return 0
+
+    def synth(self, ssml: str, voice: VoiceSpec, rate_wpm: int):
+        """Speak ``ssml``; return (int16 samples, [(type, text_position, sample, name)])."""
+        name = "tr" + (f"+{voice.variant}" if voice.variant else "")
+        with self.lock:
+            lib = self._load()
+            try:
+                if lib.espeak_SetVoiceByName(name.encode()) != 0:
+                    raise FacelabError(f"espeak has no voice '{name}' (variants are m1..m8, "
+                                       "f1..f5)", field=f"voice '{voice.name}'")
+                for parameter, value in ((_RATE, rate_wpm), (_PITCH, voice.pitch),
+                                         (_RANGE, voice.pitch_range), (_VOLUME, 100),
+                                         (_PUNCTUATION, 0), (_CAPITALS, 0), (_WORDGAP, 0)):
+                    lib.espeak_SetParameter(parameter, value, 0)
+                lib.espeak_ng_SetRandSeed(_RAND_SEED)   # breathy variants use noise
+                self._chunks, self._events = [], []
+                data = ssml.encode("utf-8")
+                status = lib.espeak_Synth(data, len(data) + 1, 0, 1, 0, _CHARS_UTF8 | _SSML,
+                                          None, None)
+                lib.espeak_Synchronize()
+                chunks, events = self._chunks, self._events
+                self._chunks, self._events = [], []
+            finally:
+                _unload(lib)
+        if status != 0:
+            raise FacelabError(f"espeak_Synth failed with status {status}", field=ssml[:60])
+        audio = np.concatenate(chunks) if chunks else np.zeros(0, np.int16)
+        return audio, events
+
+
+def _unload(lib, *, initialised: bool = True) -> None:
+    """Terminate ``lib`` (joining its threads) and unload it, so that its statics go too."""
+    import _ctypes
+
+    if initialised:
+        lib.espeak_Terminate()
+    close = getattr(_ctypes, "dlclose", None) or getattr(_ctypes, "FreeLibrary")
+    close(lib._handle)
+
+
+_engine: _Engine | None = None
+_engine_lock = threading.Lock()
+
+
+def _get_engine() -> _Engine:
+    global _engine
+    with _engine_lock:
+        if _engine is None:
+            _engine = _Engine()
+        return _engine
+
+
+# --- text in, events out ---------------------------------------------------------------
+
+def _prosody(factor: float) -> tuple[str, str]:
+    """SSML opening and closing tags that realise an emphasis ``factor`` (1.0 = none)."""
+    if abs(factor - 1.0) < 1e-3:
+        return "", ""
+    rate = round(100.0 / factor)                  # 1.4 -> 71 % of the rate: slower
+    pitch = round(60.0 * (factor - 1.0))          # 1.4 -> +24 %: higher
+    volume = round(120.0 * (factor - 1.0))        # 1.4 -> +48 %: louder
+    return (f'<prosody rate="{rate}%" pitch="{pitch:+d}%" volume="{volume:+d}%">',
+            "</prosody>")
+
+
+def _ssml(words: Sequence[str], emphasis: Sequence[float]) -> tuple[str, list[tuple[int, int]]]:
+    """The SSML text and each word's [start, end) character span in it (0-based).
+
+    Factors are rounded to 0.05 and neighbouring words with the same factor share one
+    ``<prosody>`` element, as each element costs room in espeak's clause buffer.
+    """
+    factors = [round(f * 20) / 20 for f in emphasis]
+    text, spans = "<speak>", []
+    for i, (word, factor) in enumerate(zip(words, factors)):
+        opening, closing = _prosody(factor)
+        spoken = html.escape(word.replace("'", "").replace("’", ""), quote=False)
+        if i and factors[i - 1] == factor:
+            opening = ""
+        if i + 1 < len(words) and factors[i + 1] == factor:
+            closing = ""
+        text += (" " if i else "") + opening
+        spans.append((len(text), len(text) + len(spoken)))
+        text += spoken + closing
+    return text + ".</speak>", spans
+
+
+def _all_spoken(events, spans, n_letters: int) -> bool:
+    """False when espeak skipped words: it drops the start of a clause whose SSML controls
+    overflow its clause buffer (seen with ~5 or more ``<prosody>`` elements). A single
+    word without its own event (a clitic: "ister misin") is normal."""
+    starts = np.array([s for s, _ in spans])
+    seen = {int(np.searchsorted(starts, e[1] - 1, side="right")) - 1
+            for e in events if e[0] == _EVENT_WORD}
+    missing = sorted(set(range(len(spans))) - seen)
+    phones = sum(e[0] == _EVENT_PHONEME and not e[3].startswith("_") for e in events)
+    return 0 in seen and not (np.diff(missing) == 1).any() and phones >= 0.7 * n_letters
+
+
+def _fewer_emphases(emphasis: Sequence[float]):
+    """The emphasis patterns to try in turn: as asked, then fewer and fewer marked words."""
+    yield list(emphasis)
+    order = sorted(range(len(emphasis)), key=lambda i: -abs(emphasis[i] - 1.0))
+    for keep in (4, 2, 1, 0):
+        if keep < sum(abs(f - 1.0) >= 0.025 for f in emphasis):
+            yield [emphasis[i] if i in order[:keep] else 1.0 for i in range(len(emphasis))]
+
+
+def _prepause_start(samples: np.ndarray, start: int, floor: int) -> int:
+    """Where the (near-)silence that ends at sample ``start`` begins, not before ``floor``.
+
+    Walks back from ``start`` in 1 ms blocks while a block's RMS stays below the pause level:
+    ``PREPAUSE_LEVEL``, or ``PREPAUSE_BELOW_DB`` under the loudest 10 ms of the phone before,
+    whichever is higher — a pause is exact zeros, but the breathy variants fill a stop's
+    closure with breath noise at -40 to -55 dBFS, which only a level relative to the vowel
+    tells from the vowel itself. Returns ``start`` itself when the silence is shorter than
+    ``MIN_PREPAUSE_S``.
+    """
+    block = SAMPLE_RATE // 1000
+    before = samples[max(floor, 0):start].astype(float)
+    level = PREPAUSE_LEVEL * 32768.0
+    if before.shape[0] >= 10 * block:
+        power = np.convolve(before * before, np.ones(10 * block) / (10 * block), mode="valid")
+        level = max(level, float(np.sqrt(power.max())) * 10 ** (-PREPAUSE_BELOW_DB / 20))
+    first = start
+    while first - block >= floor and first <= samples.shape[0]:
+        chunk = samples[first - block:first].astype(float)
+        if np.sqrt(np.mean(chunk * chunk)) >= level:
+            break
+        first -= block
+    return first if start - first >= MIN_PREPAUSE_S * SAMPLE_RATE else start
+
+
+def _espeak_phones(events, spans, samples: np.ndarray):
+    """Raw phones as [mnemonic, start, end, word] (samples) from the event list.
+
+    A word's first phone starts at the word event (so a stop's closure is its own) unless
+    the event comes with the previous word's last phone (espeak syllabifies a coda
+    consonant into the next word: "bizim eve"). Inside a word a consonant starts where
+    its *prepause* starts: libespeak-ng (synthesize.c, ``Generate``) writes a phone's
+    prepause (``DoPause(p->prepause)``: the closure of a stop, 40-60 ms, or the silence
+    before some fricatives) *before* it sends the phone's event, so the event marks the
+    burst and the closure, exact zeros in the audio, would otherwise count as the end of
+    the phone before. Each phone ends where the next starts, and the last ends at the end
+    of the audio.
+    """
+    starts = np.array([s for s, _ in spans])
+    phones: list[list] = []
+    word, word_start = -1, None
+    for kind, position, sample, name in events:
+        if kind == _EVENT_WORD:
+            index = int(np.searchsorted(starts, position - 1, side="right")) - 1
+            if index > word:                      # one word may give several events
+                word, word_start = index, sample
+        elif name:
+            start = sample
+            if word_start is not None and (not phones or word_start > phones[-1][1]):
+                start = min(sample, word_start)   # else espeak joined a coda to this word
+            elif phones and not phones[-1][0].startswith("_") and not name.startswith("_") \
+                    and espeak_to_tr29(name) not in VOWELS:
+                start = _prepause_start(samples, sample, phones[-1][1] + 1)
+            phones.append([name, start, None, word])
+            word_start = None
+    for this, following in zip(phones, phones[1:]):
+        this[2] = following[1]
+    if phones:
+        phones[-1][2] = max(samples.shape[0], phones[-1][1])
+    return phones
+
+
+# --- espeak phones -> tr29, one phone per letter ------------------------------------
+
+def _same(letter: str, label: str | None) -> bool:
+    return label is not None and (letter == label or letter in _ALSO.get(label, ()))
+
+
+def _align(letters: Sequence[str], labels: Sequence[str | None]) -> list[tuple]:
+    """Edit-distance alignment of letter phones to espeak's labels.
+
+    Returns (letter index or None, espeak index or None) pairs in order. Leaving out a
+    ğ costs less than leaving out another letter, as espeak mostly does not voice it.
+    """
+    n, m = len(letters), len(labels)
+    sub = np.array([[0.0 if _same(x, y) else (9.0 if y is None else 1.0) for y in labels]
+                    for x in letters]).reshape(n, m)
+    dele = np.array([0.6 if x == "G1" else 1.0 for x in letters])
+    cost = np.zeros((n + 1, m + 1))
+    cost[1:, 0] = np.cumsum(dele)
+    cost[0, 1:] = np.arange(1, m + 1)
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            cost[i, j] = min(cost[i - 1, j - 1] + sub[i - 1, j - 1],
+                             cost[i - 1, j] + dele[i - 1], cost[i, j - 1] + 1.0)
+    pairs, i, j = [], n, m
+    while i or j:
+        if i and j and cost[i, j] == cost[i - 1, j - 1] + sub[i - 1, j - 1]:
+            pairs.append((i - 1, j - 1))
+            i, j = i - 1, j - 1
+        elif i and cost[i, j] == cost[i - 1, j] + dele[i - 1]:
+            pairs.append((i - 1, None))
+            i -= 1
+        else:
+            pairs.append((None, j - 1))
+            j -= 1
+    return pairs[::-1]
+
+
+def _group_phones(letters: Sequence[tuple[str, int]], raw: Sequence[Sequence]):
+    """tr29 phones of words from the espeak phones espeak gave for them.
+
+    Parameters
+    ----------
+    letters
+        (tr29 label, word index) per letter of the words; empty for a number.
+    raw
+        (mnemonic, start, end, word index) espeak phones (samples), pauses left out; the
+        word index (from espeak's word events) is used for phones without a letter.
+
+    Returns
+    -------
+    phones
+        [label, start, end, word index] in time order.
+    counts
+        How many espeak phones were "substituted", "inserted" or "deleted" relative to
+        the letters, and how many letters were "dropped" from the result.
+    """
+    labels = [espeak_to_tr29(p[0]) for p in raw]
+    counts = dict(substituted=0, inserted=0, deleted=0, dropped=0)
+    pairs = _align([x for x, _ in letters], labels) if letters else \
+        [(None, j) for j in range(len(raw))]
+    items: list[list] = []
+    for i, j in pairs:
+        if i is not None and j is not None:
+            same = _same(letters[i][0], labels[j])
+            counts["substituted"] += not same
+            label = letters[i][0] if same else labels[j]
+            items.append(["phone", label, raw[j][1], raw[j][2], letters[i][1]])
+        elif j is not None:
+            counts["inserted"] += bool(letters)
+            kind = "phone" if not letters and labels[j] is not None else "ins"
+            items.append([kind, labels[j], raw[j][1], raw[j][2], max(raw[j][3], 0)])
+        else:
+            counts["deleted"] += 1
+            items.append(["del", letters[i][0], None, None, letters[i][1]])
+    return _split_deletions(_merge_insertions(items), counts), counts
+
+
+def _merge_insertions(items: list[list]) -> list[list]:
+    """Give each espeak phone without a letter to the phone it touches, before or after."""
+    out: list[list] = []
+    pending: list[list] = []
+    for item in items:
+        last = next((it for it in reversed(out) if it[0] == "phone"), None)
+        if item[0] == "ins" and last is not None and last[3] == item[2]:
+            last[3] = item[3]
+        elif item[0] == "ins":
+            pending.append(item)
+        else:
+            if item[0] == "phone":
+                alone = []
+                for ins in reversed(pending):
+                    if ins[3] == item[2]:
+                        item[2] = ins[2]
+                    else:                         # touches nothing: keep espeak's label
+                        alone.insert(0, _alone(ins))
+                out.extend(alone)
+                pending = []
+            out.append(item)
+    return out + [_alone(ins) for ins in pending]
+
+
+def _alone(ins: list) -> list:
+    return ["phone", ins[1], ins[2], ins[3], ins[4]] if ins[1] else \
+        ["phone", SHORT_PAUSE, ins[2], ins[3], -1]
+
+
+def _fit(letter: list, donor: list | None) -> float:
+    """How well a left-out letter fits inside ``donor``'s interval (0: no donor)."""
+    if donor is None:
+        return 0.0
+    if letter[1] == donor[1] or (letter[1] == "G1" and donor[1] in VOWELS):
+        return 3.0                                # the same sound, or ğ lengthening a vowel
+    return 2.0 if letter[4] == donor[4] else 1.0  # prefer a phone of the same word
+
+
+def _split_deletions(items: list[list], counts: dict) -> list[list]:
+    """Share a neighbour's interval with the letters espeak left out.
+
+    A left-out letter shares the interval of the phone before or after it, preferring one
+    with its label (geminates "gitti", merged vowels "ağa"), a vowel for ğ (the
+    lengthening), then a phone of its own word. espeak leaves out only those, except that
+    after a ``<prosody>`` change it now and then loses a phoneme event (the sound is in the
+    audio, inside the next phone). A letter is dropped only when espeak gave no phone.
+    """
+    phones = [it for it in items if it[0] == "phone"]
+    runs: list[list] = [[] for _ in range(len(phones) + 1)]
+    k = 0
+    for it in items:
+        if it[0] == "phone":
+            k += 1
+        else:
+            runs[k].append(it)
+    before: list[list] = [[] for _ in phones]    # letters that go before phone k
+    after: list[list] = [[] for _ in phones]
+    for k, run in enumerate(runs):
+        prev = phones[k - 1] if k > 0 else None
+        nxt = phones[k] if k < len(phones) else None
+        score = [sum(_fit(d, prev) for d in run[:s]) + sum(_fit(d, nxt) for d in run[s:])
+                 for s in range(len(run) + 1)]
+        s = max(range(len(run) + 1), key=lambda s: (score[s], s))
+        counts["dropped"] += sum(_fit(d, prev if i < s else nxt) == 0 for i, d in enumerate(run))
+        if prev is not None:
+            after[k - 1] += run[:s]
+        if nxt is not None:
+            before[k] += run[s:]
+    result: list[list] = []
+    for phone, first, last in zip(phones, before, after):
+        parts = [*first, phone, *last]
+        edges = np.linspace(phone[2], phone[3], len(parts) + 1).round().astype(int)
+        result += [[d[1], int(a), int(b), d[4]] for d, a, b in zip(parts, edges, edges[1:])]
+    return result
+
+
+def _widen_short(timeline: list[list], min_samples: int) -> None:
+    """Give phones shorter than ``min_samples`` time from their longer neighbour, in place."""
+    for k, phone in enumerate(timeline):
+        need = min_samples - (phone[2] - phone[1])
+        if need <= 0:
+            continue
+        prev = timeline[k - 1] if k > 0 and timeline[k - 1][2] == phone[1] else None
+        nxt = timeline[k + 1] if k + 1 < len(timeline) and timeline[k + 1][1] == phone[2] \
+            else None
+        length = [(p[2] - p[1]) if p is not None else -1 for p in (prev, nxt)]
+        if max(length) < 3 * min_samples:
+            continue
+        if length[0] >= length[1]:
+            prev[2] = phone[1] = phone[1] - need
+        else:
+            nxt[1] = phone[2] = phone[2] + need
+
+
+# --- the stage -------------------------------------------------------------------------
+
+def _check(words: Sequence[str], voice: VoiceSpec, emphasis, rate_factor: float) -> list[float]:
+    if isinstance(words, str) or len(words) == 0:
+        raise FacelabError(f"needs a non-empty list of words, got {words!r}", field="words")
+    for i, word in enumerate(words):
+        if not isinstance(word, str) or not word.strip() or any(c.isspace() for c in word):
+            raise FacelabError(f"is {word!r}; a word must be text without spaces",
+                               field=f"word {i}")
+    emphasis = [1.0] * len(words) if emphasis is None else [float(f) for f in emphasis]
+    if len(emphasis) != len(words):
+        raise FacelabError(f"has {len(emphasis)} factors for {len(words)} words",
+                           field="emphasis")
+    bad = [f for f in emphasis if not 0.5 <= f <= 2.0]
+    if bad:
+        raise FacelabError(f"factor {bad[0]} is outside [0.5, 2.0]", field="emphasis")
+    rate = voice.rate_wpm * rate_factor
+    if not (np.isfinite(rate) and 80 <= rate <= 450):
+        raise FacelabError(f"rate {voice.rate_wpm} wpm x rate_factor {rate_factor} = {rate} "
+                           "wpm is outside espeak's 80-450", field=f"voice '{voice.name}'")
+    for field in ("pitch", "pitch_range"):
+        if not 0 <= getattr(voice, field) <= 100:
+            raise FacelabError(f"{field} is {getattr(voice, field)}, outside 0-100",
+                               field=f"voice '{voice.name}'")
+    if voice.variant and voice.variant not in available_variants():
+        raise FacelabError(f"variant {voice.variant!r} is not an espeak voice variant "
+                           "(m1..m8, f1..f5, ...)", field=f"voice '{voice.name}'")
+    return emphasis
+
+
+@functools.cache
+def available_variants() -> tuple[str, ...]:
+    """Names of the espeak voice variants shipped with ``espeakng-loader`` (``m1``, ``f2``...)."""
+    import espeakng_loader
+
+    folder = Path(espeakng_loader.get_data_path()) / "voices" / "!v"
+    return tuple(sorted(p.name for p in folder.iterdir()
+                        if p.is_file() and p.name.replace("_", "").isalnum()))
+
+
+def synthesize(words: Sequence[str], voice: VoiceSpec, *,
+               emphasis: Sequence[float] | None = None, rate_factor: float = 1.0) -> Speech:
+    """Speak ``words`` with ``voice`` and return the audio with tr29 phone timings.
+
+    Parameters
+    ----------
+    words
+        The utterance, one Turkish word per item (punctuation already stripped; numbers
+        are spelled out by espeak and keep espeak's phones).
+    voice
+        The simulated speaker.
+    emphasis
+        One factor per word, 1.0 neutral (typical 0.8-1.4, allowed 0.5-2.0). A factor
+        ``f`` wraps the word in SSML ``<prosody>`` with rate ``100/f`` %, pitch
+        ``+60(f-1)`` % and volume ``+120(f-1)`` %: emphasised words are slower, higher
+        and louder (factors rounded to 0.05). espeak skips words when a clause holds too
+        many ``<prosody>`` elements; then only the most emphasised 4, 2 or 1 words (or
+        none) keep their factor.
+    rate_factor
+        Scales the speaking rate of the whole utterance (``voice.rate_wpm * rate_factor``
+        must lie in 80-450 wpm).
+
+    Returns
+    -------
+    Speech
+        Audio (n,) float32 at 22050 Hz with ``EDGE_SILENCE_S`` of silence before and
+        ``EDGE_SILENCE_S``-``MAX_TRAILING_S`` after the speech; phones tile [0, n / 22050] s.
+
+    Notes
+    -----
+    The result depends only on the arguments: libespeak-ng keeps wave-generator state
+    from one utterance to the next (the pitch-flutter phase), so each call loads the
+    library afresh (about 1.5 ms) and gives what the first call of a fresh process
+    gives. Calls are serialised by a lock (the library is global).
+    """
+    emphasis = _check(words, voice, emphasis, rate_factor)
+    for pattern in _fewer_emphases(emphasis):
+        ssml, spans = _ssml(words, pattern)
+        samples, events = _get_engine().synth(ssml, voice, round(voice.rate_wpm * rate_factor))
+        if _all_spoken(events, spans, sum(len(letters_to_phones(w)) for w in words)):
+            break
+    raw = _espeak_phones(events, spans, samples)
+    speech_idx = [k for k, p in enumerate(raw) if not p[0].startswith("_")]
+    if not speech_idx:
+        raise FacelabError("espeak produced no phones", field=" ".join(words))
+    first, last = raw[speech_idx[0]][1], raw[speech_idx[-1]][2]
+    timeline: list[list] = []
+    for k in range(speech_idx[0], speech_idx[-1] + 1):   # pauses between words
+        name, start, end, _ = raw[k]
+        if not name.startswith("_") or end <= start:
+            continue
+        if end - start >= MIN_PAUSE_S * SAMPLE_RATE:
+            timeline.append([SHORT_PAUSE, start, end, -1])
+        else:                                     # too short: the phone before keeps it
+            raw[k - 1][2] = end
+    # espeak's word events are not reliable word boundaries (none for the clitic "mi" in
+    # "ister misin", a coda or onset may sit on the wrong side), so all phones are aligned
+    # to all letters at once; only words without letters (numbers) keep espeak's phones.
+    spoken = [p for p in raw if not p[0].startswith("_")]
+    letterless = {w for w, word in enumerate(words) if not letters_to_phones(word)}
+    for w in letterless:
+        timeline += _group_phones([], [p for p in spoken if p[3] == w])[0]
+    letters = [(x, w) for w, word in enumerate(words) for x in letters_to_phones(word)]
+    timeline += _group_phones(letters, [p for p in spoken if p[3] not in letterless])[0]
+    timeline.sort(key=lambda t: t[1])
+    _widen_short(timeline, round(MIN_PHONE_S * SAMPLE_RATE))
+    return _assemble(samples, timeline, first, last, words, events)
+
+
+def _assemble(samples, timeline, first: int, last: int, words, events) -> Speech:
+    """Pad the audio with silence and turn the sample timeline into a tiling in seconds."""
+    lead = round(EDGE_SILENCE_S * SAMPLE_RATE)
+    trailing = min(max(samples.shape[0] - last, lead), round(MAX_TRAILING_S * SAMPLE_RATE))
+    speech = samples[:last + trailing].astype(np.float32) / 32768.0
+    audio = np.concatenate([np.zeros(lead, np.float32), speech,
+                            np.zeros(last + trailing - speech.shape[0], np.float32)])
+    total = audio.shape[0]
+    edges = [lead + first] + [lead + t[2] for t in timeline]
+    edges[-1] = lead + last
+    phones = [PhoneTiming(SILENCE, 0.0, edges[0] / SAMPLE_RATE, -1)]
+    for (label, _, _, w), start, end in zip(timeline, edges, edges[1:]):
+        if end > start:                           # the tiling closes any gap
+            phones.append(PhoneTiming(label, start / SAMPLE_RATE, end / SAMPLE_RATE, w))
+    phones.append(PhoneTiming(SILENCE, edges[-1] / SAMPLE_RATE, total / SAMPLE_RATE, -1))
+    word_timings, cursor = [], phones[1].start_s
+    for w, word in enumerate(words):
+        mine = [p for p in phones if p.word_index == w]
+        start = mine[0].start_s if mine else cursor
+        cursor = mine[-1].end_s if mine else cursor
+        word_timings.append(WordTiming(word, start, cursor))
+    raw = tuple((name, (lead + sample) / SAMPLE_RATE) for kind, _, sample, name in events
+                if kind == _EVENT_PHONEME)
+    return Speech(audio, SAMPLE_RATE, tuple(phones), tuple(word_timings), raw)

@@ -1,0 +1,204 @@
+"""A study folder: what a lab session holds, and a summary of it for the overview tab.
+
+Layout (written by ``facelab demo``, and by hand in a real lab)::
+
+    study/
+      study.toml                 format = "facelab-study/1", name, created, [demo] seed etc.
+      markers.toml               the marker layout (FORMATS.md §2)
+      rig/calibration.yaml       stereo calibration (FORMATS.md §1)
+      rig/board/left_NNN.png, right_NNN.png   calibration board views; rig/board/board.toml
+      recordings/<take>/         recording folders (FORMATS.md §3) of the audio-visual speaker
+      audio_only/<speaker>/<utt>.wav + <utt>.txt   other voices reading the same sentences
+      corpus/                    training corpus (FORMATS.md §6), once built
+      truth/                     demo ground truth only (never read by the pipeline stages)
+      results/                   products of later stages (tracking, models, reports)
+
+Consumes a folder path; produces :class:`StudySummary` (:func:`summarize_study`), and
+creates new study folders (:func:`create_study`).
+
+What counts as computed (``StudySummary.computed``), by what exists:
+``calibration``: rig/calibration.yaml; ``tracking``: a ``.c3d`` in a recording folder or under
+results/tracking/; ``corpus``: corpus/corpus.toml; ``alignment``: a ``.TextGrid`` in corpus/ or
+under results/alignment/; ``model``: a file under results/model/; ``evaluation``: a JSON
+report of format facelab-eval under results/.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+
+import tomli_w
+
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.errors import FacelabError
+from pipeline.formats import recording as recording_format
+from pipeline.formats.common import check_audio_file, format_string, load_toml, parse_format
+
+STUDY_FILE = "study.toml"
+KIND = "study"
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    name: str                    # folder name of the take
+    speaker: str
+    n_frames: int
+    fps: float
+    duration_s: float            # length of audio.wav
+    n_utterances: int
+    complete: bool
+
+
+@dataclass(frozen=True)
+class SpeakerSummary:
+    speaker: str
+    kind: str                    # "audio-visual" or "audio-only"
+    n_utterances: int
+    duration_s: float            # total audio
+
+
+@dataclass(frozen=True)
+class StudySummary:
+    path: Path
+    name: str
+    recordings: tuple[RecordingSummary, ...]
+    speakers: tuple[SpeakerSummary, ...]
+    n_utterances: int            # distinct utterance ids (sentences)
+    total_audio_s: float
+    computed: dict[str, bool]    # e.g. {"calibration": True, "tracking": False, "corpus": False, ...}
+    problems: tuple[str, ...]    # every message `facelab validate` gives for the study
+    has_truth: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+def is_study(path: str | PathLike) -> bool:
+    """True when ``path`` is a folder whose ``study.toml`` says ``format = "facelab-study/…"``."""
+    path = Path(path)
+    try:
+        data = load_toml(path / STUDY_FILE)
+    except FacelabError:
+        return False
+    return (parse_format(data.get("format")) or ("",))[0] == KIND
+
+
+def create_study(path: str | PathLike, name: str) -> Path:
+    """Create a study folder with its ``study.toml`` (``recordings/`` and ``audio_only/`` empty).
+
+    An existing study is left as it is. Refuses a non-empty folder that is not a study, a
+    file, or an empty name. Returns the study path.
+    """
+    path = Path(path)
+    if not name.strip():
+        raise FacelabError("a study needs a name", path=path, field="name")
+    if path.exists() and not path.is_dir():
+        raise FacelabError("is a file; a study is a folder", path=path)
+    if path.is_dir() and any(path.iterdir()):
+        if is_study(path):
+            return path
+        raise FacelabError("is not empty and is not a study (no study.toml); choose an empty or "
+                           "new folder", path=path)
+    for sub in ("recordings", "audio_only"):
+        (path / sub).mkdir(parents=True, exist_ok=True)
+    created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    write_text_atomic(path / STUDY_FILE, tomli_w.dumps({"format": format_string(KIND),
+                                                        "name": name, "created": created}))
+    return path
+
+
+def _audio_s(path: Path) -> float:
+    try:
+        rate, n = check_audio_file(path)
+    except FacelabError:
+        return 0.0
+    return n / rate
+
+
+def _summarize_recording(folder: Path) -> tuple[RecordingSummary, tuple[str, ...]]:
+    """A take's summary and its utterance ids; whatever is readable of a broken take."""
+    rec, _ = recording_format.check_recording(folder)
+    if rec is not None:
+        ids = tuple(u.id for u in rec.utterances)
+        return RecordingSummary(name=folder.name, speaker=rec.manifest.speaker, n_frames=rec.n_frames,
+                                fps=rec.manifest.fps, duration_s=rec.duration_s,
+                                n_utterances=len(ids), complete=rec.manifest.complete), ids
+    try:
+        manifest = recording_format.read_manifest(folder)
+    except FacelabError:
+        manifest = None
+    try:
+        n_frames = len(recording_format.read_frames_csv(folder / "frames.csv"))
+    except FacelabError:
+        n_frames = 0
+    try:
+        ids = tuple(u.id for u in recording_format.read_utterances_csv(folder / "utterances.csv"))
+    except FacelabError:
+        ids = (folder.name,)
+    return RecordingSummary(name=folder.name, speaker=manifest.speaker if manifest else "",
+                            n_frames=n_frames, fps=manifest.fps if manifest else float("nan"),
+                            duration_s=_audio_s(folder / recording_format.AUDIO_NAME),
+                            n_utterances=len(ids), complete=False), ids
+
+
+def _is_eval_report(path: Path) -> bool:
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(obj, dict) and (parse_format(obj.get("format")) or ("",))[0] == "eval"
+
+
+def _computed(path: Path) -> dict[str, bool]:
+    results = path / "results"
+    return {
+        "calibration": (path / "rig" / "calibration.yaml").is_file(),
+        "tracking": any(path.glob("recordings/*/*.c3d")) or any((results / "tracking").rglob("*.c3d")),
+        "corpus": (path / "corpus" / "corpus.toml").is_file(),
+        "alignment": any((path / "corpus").rglob("*.TextGrid"))
+        or any((results / "alignment").rglob("*.TextGrid")),
+        "model": any(p.is_file() for p in (results / "model").rglob("*")),
+        "evaluation": any(_is_eval_report(p) for p in results.rglob("*.json")),
+    }
+
+
+def summarize_study(path: str | PathLike, *, progress=None, cancel=None) -> StudySummary:
+    """Summarise a study folder for the overview: takes, speakers, durations, what is computed,
+    and every problem ``facelab validate`` finds.
+
+    Raises
+    ------
+    FacelabError
+        When ``path`` is not a study folder.
+    """
+    from pipeline.study.validate import validate_path   # validate knows every format; import late
+
+    path = Path(path)
+    if not (path / STUDY_FILE).is_file():
+        raise FacelabError("is not a study folder (no study.toml)", path=path)
+    try:
+        meta = load_toml(path / STUDY_FILE, kind=KIND)
+    except FacelabError:
+        meta = {}
+    takes = sorted(p for p in (path / "recordings").glob("*") if p.is_dir())
+    recordings, sentence_ids, speakers = [], set(), {}
+    for take in takes:
+        summary, ids = _summarize_recording(take)
+        recordings.append(summary)
+        sentence_ids.update(ids)
+        n, d = speakers.get((summary.speaker, "audio-visual"), (0, 0.0))
+        speakers[(summary.speaker, "audio-visual")] = (n + summary.n_utterances, d + summary.duration_s)
+    for folder in sorted(p for p in (path / "audio_only").glob("*") if p.is_dir()):
+        wavs = sorted(folder.glob("*.wav"))
+        sentence_ids.update(w.stem for w in wavs)
+        speakers[(folder.name, "audio-only")] = (len(wavs), sum(_audio_s(w) for w in wavs))
+    speaker_summaries = tuple(SpeakerSummary(speaker=s, kind=k, n_utterances=n, duration_s=d)
+                              for (s, k), (n, d) in speakers.items())
+    problems = validate_path(path, progress=progress, cancel=cancel)
+    return StudySummary(
+        path=path, name=str(meta.get("name", path.name)), recordings=tuple(recordings),
+        speakers=speaker_summaries, n_utterances=len(sentence_ids),
+        total_audio_s=sum(s.duration_s for s in speaker_summaries), computed=_computed(path),
+        problems=tuple(str(p) for p in problems), has_truth=(path / "truth").is_dir(),
+        extra={k: v for k, v in meta.items() if k not in ("format", "name")})
