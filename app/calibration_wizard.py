@@ -20,13 +20,28 @@ import cv2
 import numpy as np
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import (QAbstractItemView, QDialog, QFileDialog, QHBoxLayout, QHeaderView,
-                               QLabel, QProgressBar, QPushButton, QTableWidget, QTableWidgetItem,
-                               QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QDialog,
+    QFileDialog,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QProgressBar,
+    QPushButton,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.jobs import JobRunner
-from pipeline.capture.stereo_calibration import (CalibrationBoard, calibrate_stereo_images, find_image_pairs,
-                                  read_board)
+from pipeline.capture.stereo_calibration import (
+    CalibrationBoard,
+    calibrate_stereo_images,
+    find_image_pairs,
+    read_board,
+)
 from pipeline.core.errors import FacelabError
 
 log = logging.getLogger(__name__)

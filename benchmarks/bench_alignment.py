@@ -29,8 +29,8 @@ CALIBRATION_SENTENCES = 10
 def _speech(n_sentences: int, n_voices: int):
     from pipeline.core.audio import Audio, resample
     from pipeline.demo.build import AV_SPEAKER, draw_prosody, other_voices
-    from pipeline.speech.sentences import load_sentences
     from pipeline.speech.espeak import synthesize
+    from pipeline.speech.sentences import load_sentences
 
     rng = np.random.default_rng(SEED)
     texts = load_sentences()[:n_sentences]
@@ -67,7 +67,7 @@ def _align(items, hmm, phones_of, *, calibrate: bool = True):
 
 
 def _score(items, alignments, keep=None):
-    from pipeline.speech.alignment import boundary_errors, summarize_errors
+    from pipeline.speech.alignment_eval import boundary_errors, summarize_errors
     errors = [boundary_errors(_truth(speech), got)[0]
               for k, ((_, speech, _), got) in enumerate(zip(items, alignments))
               if keep is None or keep(k)]
@@ -75,8 +75,8 @@ def _score(items, alignments, keep=None):
 
 
 def run(quick: bool) -> list[Row]:
-    from pipeline.speech.alignment import FEATURES, transcript_phones
     from pipeline.formats.phoneset import PAUSES
+    from pipeline.speech.alignment import FEATURES, transcript_phones
     from pipeline.speech.hmm import TrainingUtterance, train_hmm
     from pipeline.speech.mfcc import mfcc_features
 

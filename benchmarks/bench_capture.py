@@ -39,7 +39,8 @@ def run(quick: bool = False) -> list[Row]:
     with tempfile.TemporaryDirectory() as tmp:
         study = build_demo(tmp + "/study", utterances=6, voices=0, seed=SEED)
         code = _CHILD.format(study=str(study))
-        import subprocess, sys
+        import subprocess
+        import sys
         wall, peak = run_child(code)
         proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
         rows = json.loads(proc.stdout.strip().splitlines()[-1])

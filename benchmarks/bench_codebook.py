@@ -44,11 +44,12 @@ def _best(fn, repeats: int) -> tuple[float, object]:
 
 
 def run(quick: bool) -> list[Row]:
+    from pipeline.codebook.model import train_model
+    from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.core.audio import load_audio
+    from pipeline.evaluation.sweep import sweep
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.textgrid import read_textgrid
-    from pipeline.codebook.model import synthesize_utterance, train_model
-    from pipeline.evaluation.sweep import sweep
 
     corpus_dir = _corpus(quick)
     corpus = read_corpus(corpus_dir)

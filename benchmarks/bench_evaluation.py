@@ -30,8 +30,8 @@ def _corpus() -> Path | None:
 
 
 def run(quick: bool) -> list[Row]:
-    from pipeline.evaluation.report import evaluate_corpus
     from pipeline.codebook.model import train_model
+    from pipeline.evaluation.report import evaluate_corpus
     from pipeline.evaluation.sweep import sweep
 
     corpus = _corpus()

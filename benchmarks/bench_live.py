@@ -67,10 +67,10 @@ def pm_comparison(corpus_dir, model, hmm, *, bigram=None, ids=None, streaming: b
                   live_options: dict | None = None) -> dict[str, float]:
     """PM of aligned / recognised-offline / streaming synthesis, raw and smoothed, on ``ids``
     (default the test split) of the corpus's audio-visual speaker."""
+    from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.evaluation.report import CorrelationPool, load_measured
     from pipeline.formats.corpus import read_corpus
     from pipeline.live.streaming import frames_to_arrays, synthesize_streaming, synthesize_transcript_free
-    from pipeline.codebook.synthesis import synthesize_utterance
 
     corpus = read_corpus(corpus_dir)
     kinds = ["aligned", "recognised"] + (["streaming"] if streaming else [])
@@ -128,8 +128,8 @@ def loopback_releases(model, hmm, wav_path, alignment, *, bigram=None, layout=No
     """Latencies (s) from each bilabial release's acoustic onset to the emission of the first
     frame whose lip opening rose (module docstring), for one recording."""
     from pipeline.formats.phoneset import VOWELS
-    from pipeline.live.streaming import LiveSynthesizer
     from pipeline.live.session import VirtualInput
+    from pipeline.live.streaming import LiveSynthesizer
 
     synth = LiveSynthesizer(model, hmm, bigram=bigram, layout=layout, lookahead_s=lookahead_s,
                             fps=fps)
@@ -169,10 +169,10 @@ def loopback_releases(model, hmm, wav_path, alignment, *, bigram=None, layout=No
 
 
 def run(quick: bool) -> list[Row]:
+    from pipeline.codebook.model import load_model
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.textgrid import read_textgrid
     from pipeline.speech.hmm import load_hmm
-    from pipeline.codebook.model import load_model
     from pipeline.speech.phone_recognition import train_bigram
 
     study = _study(quick)

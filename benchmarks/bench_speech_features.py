@@ -24,8 +24,8 @@ SEED = 5
 def _speech(seconds: float) -> np.ndarray:
     from scipy.signal import resample_poly
 
-    from pipeline.speech.sentences import load_sentences, words_of
     from pipeline.speech.espeak import VoiceSpec, synthesize
+    from pipeline.speech.sentences import load_sentences, words_of
 
     voices = [VoiceSpec("m", variant="m3", pitch=35), VoiceSpec("f", variant="f2", pitch=70)]
     parts, total = [], 0.0

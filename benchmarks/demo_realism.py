@@ -23,8 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.demo.articulation import (SpeakerStyle, phones_from_text,  # noqa: E402
-                                        simulate_articulation)
+from pipeline.demo.articulation import SpeakerStyle, phones_from_text, simulate_articulation  # noqa: E402
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout  # noqa: E402
 
 WORDS = ("bugün hava çok güzel ama biraz soğuk olabilir yarın sabah erken kalkıp işe gideceğim "

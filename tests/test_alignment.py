@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from pipeline.speech.alignment import (align_corpus, align_features, align_utterance, boundary_errors,
-                                evaluate_alignments, summarize_errors, viterbi, words_of_alignment)
 from pipeline.core.audio import Audio, resample
-from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
-from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import write_corpus_manifest
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
+from pipeline.speech.alignment import align_corpus, align_features, align_utterance, viterbi, words_of_alignment
+from pipeline.speech.alignment_eval import boundary_errors, evaluate_alignments, summarize_errors
+from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.speech.hmm import TrainingUtterance, flat_start, save_hmm, train_hmm
 from pipeline.speech.mfcc import mfcc_features
+from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
 from resources import resource_path
 
 VOICES = (VoiceSpec("v1", "f2", 150, 58, 55), VoiceSpec("v2", "m1", 170, 35, 50),

@@ -7,9 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.demo.articulation import (PARAM_NAMES, ScriptedPhone, SpeakerStyle,
-                                        phones_from_text, simulate_articulation)
 from pipeline.core.errors import FacelabError
+from pipeline.demo.articulation import (
+    PARAM_NAMES,
+    ScriptedPhone,
+    SpeakerStyle,
+    phones_from_text,
+    simulate_articulation,
+)
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout
 
 LAYOUT_PATH = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"

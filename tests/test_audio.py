@@ -6,8 +6,7 @@ import pytest
 import soundfile
 from scipy.signal import resample_poly
 
-from pipeline.core.audio import (CLIP_WARN_FRACTION, Audio, ClippingWarning, Features, load_audio,
-                            resample)
+from pipeline.core.audio import CLIP_WARN_FRACTION, Audio, ClippingWarning, Features, load_audio, resample
 from pipeline.core.errors import FacelabError
 
 

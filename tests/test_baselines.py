@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.evaluation.baselines import fit_phone_means, frame_positions, predict
 from pipeline.core.errors import FacelabError
+from pipeline.evaluation.baselines import fit_phone_means, frame_positions, predict
 from pipeline.formats.textgrid import Interval
 
 FPS = 30.0

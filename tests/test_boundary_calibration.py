@@ -7,11 +7,16 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.speech.alignment_eval import boundary_errors
-from pipeline.speech.boundary_calibration import (MANNER, BoundaryCalibration, apply_calibration,
-                                           boundary_keys, learn_calibration)
 from pipeline.core.errors import FacelabError
 from pipeline.formats.textgrid import Alignment, Interval
+from pipeline.speech.alignment_eval import boundary_errors
+from pipeline.speech.boundary_calibration import (
+    MANNER,
+    BoundaryCalibration,
+    apply_calibration,
+    boundary_keys,
+    learn_calibration,
+)
 
 PHONES = ("a", "e", "i", "o", "m", "n", "l", "r", "t", "k", "s", "S1", "b", "y")
 #: The convention the synthetic "aligner" differs from the labels by (aligner − labels, s).
@@ -131,8 +136,9 @@ def test_keys_use_the_manner_classes():
 
 
 def test_model_file_keeps_the_calibration(tmp_path):
-    from pipeline.speech.hmm import MODELS, flat_start, load_hmm, save_hmm, TrainingUtterance
     from dataclasses import replace
+
+    from pipeline.speech.hmm import MODELS, TrainingUtterance, flat_start, load_hmm, save_hmm
     rng = np.random.default_rng(3)
     utt = TrainingUtterance(rng.normal(size=(200, 6)), (("a", "m", "a"),), np.arange(200) * 0.01)
     hmm = flat_start([utt])

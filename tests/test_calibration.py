@@ -16,8 +16,8 @@ import pytest
 
 from app.cli import main as cli_main
 from pipeline.capture import stereo_calibration as C
-from pipeline.demo import rig
 from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.demo import rig
 from pipeline.formats.calibration import read_calibration
 from tests.conftest import SEED
 

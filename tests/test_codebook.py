@@ -4,9 +4,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.codebook.context_codebook import (MAX_CONTEXT, PHONES, SILENCE_INDEX, assemble_codebook, av_entries,
-                               context_windows, interpolate_frames, location_times, match_phones,
-                               phone_indices, speaker_vectors)
+from pipeline.codebook.context_codebook import (
+    MAX_CONTEXT,
+    PHONES,
+    SILENCE_INDEX,
+    assemble_codebook,
+    av_entries,
+    context_windows,
+    interpolate_frames,
+    location_times,
+    match_phones,
+    phone_indices,
+    speaker_vectors,
+)
 from pipeline.core.errors import FacelabError
 from pipeline.formats.textgrid import Alignment, Interval
 

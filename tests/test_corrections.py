@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.tracking import corrections as C
 from pipeline.core.errors import FacelabError
+from pipeline.tracking import corrections as C
 from pipeline.tracking.track_store import SOURCES, Tracks2D
 
 N, M = 12, 5

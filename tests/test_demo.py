@@ -14,8 +14,8 @@ import soundfile as sf
 from praatio import textgrid as praat_textgrid
 from scipy.spatial.transform import Rotation
 
-from pipeline.demo.build import build_demo
 from pipeline.core.errors import FacelabError
+from pipeline.demo.build import build_demo
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording

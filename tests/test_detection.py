@@ -13,13 +13,13 @@ import cv2
 import numpy as np
 import pytest
 
+from pipeline.core.errors import FacelabError
 from pipeline.demo import rig
 from pipeline.demo.articulation import SpeakerStyle, phones_from_text, simulate_articulation
 from pipeline.demo.head_motion import base_pose
 from pipeline.demo.render import StereoRenderer
-from pipeline.tracking.detection import Candidates, DetectionParams, detect_candidates, face_mask
-from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import ColorClass, MarkerLayout, read_markers
+from pipeline.tracking.detection import Candidates, DetectionParams, detect_candidates, face_mask
 from tests.conftest import SEED
 
 LAYOUT_PATH = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"

@@ -9,9 +9,15 @@ import pytest
 from scipy import stats
 
 from pipeline.core.errors import FacelabError
-from pipeline.evaluation.report import (CorrelationPool, FACE_POINTS, correlation_columns,
-                                 face_point_columns, performance_measure, rmse_accumulate,
-                                 speech_mask)
+from pipeline.evaluation.report import (
+    FACE_POINTS,
+    CorrelationPool,
+    correlation_columns,
+    face_point_columns,
+    performance_measure,
+    rmse_accumulate,
+    speech_mask,
+)
 from pipeline.formats.markers import read_markers
 from pipeline.formats.textgrid import Interval
 
@@ -144,7 +150,7 @@ def test_motion_stats_measure_spread_and_white_jitter(rng):
     """A slow sinusoid plus white noise: std is numpy's over the speech frames, about each
     utterance's own mean; the jitter bound recovers the noise's std (a 0.3 Hz sine at 30 fps has
     negligible curvature)."""
-    from pipeline.evaluation.report import MotionStats
+    from pipeline.evaluation.diagnostics import MotionStats
 
     stats = MotionStats()
     pieces = []

@@ -22,10 +22,10 @@ pytest.importorskip("pytestqt")
 
 from app.tabs import face_live  # noqa: E402
 from app.tabs.face import FaceTab  # noqa: E402
-from pipeline.core.errors import FacelabError  # noqa: E402
-from pipeline.live.streaming import LiveFrame  # noqa: E402
-from pipeline.live.session import InputStatus  # noqa: E402
 from pipeline.codebook.model import save_model, train_model  # noqa: E402
+from pipeline.core.errors import FacelabError  # noqa: E402
+from pipeline.live.session import InputStatus  # noqa: E402
+from pipeline.live.streaming import LiveFrame  # noqa: E402
 from pipeline.study.summary import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
@@ -257,10 +257,10 @@ def test_live_needs_a_trained_model_and_aligner(qtbot, tab_context, tmp_path):
 def test_real_synthesizer_in_the_tab_matches_pushing_directly(make_tab, qtbot, monkeypatch,
                                                                study, tmp_path):
     pytest.importorskip("espeakng_loader")
-    from pipeline.core.audio import load_audio
-    from pipeline.speech.hmm import load_hmm
-    from pipeline.live.streaming import LiveSynthesizer
     from pipeline.codebook.model import load_model
+    from pipeline.core.audio import load_audio
+    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.speech.hmm import load_hmm
     from pipeline.speech.tts import speak, write_wav
 
     speech = speak("Bu bir deneme")
@@ -287,12 +287,13 @@ def test_real_synthesizer_in_the_tab_matches_pushing_directly(make_tab, qtbot, m
 
 
 def test_save_as_take_writes_the_session(make_tab, qtbot, monkeypatch, study, tmp_path):
+    import soundfile
+
+    from pipeline.codebook.model import load_model
     from pipeline.formats.fap import read_fap
     from pipeline.formats.trajectories import read_c3d
-    from pipeline.speech.hmm import load_hmm
     from pipeline.live.streaming import LiveSynthesizer
-    from pipeline.codebook.model import load_model
-    import soundfile
+    from pipeline.speech.hmm import load_hmm
 
     model = load_model(study / "results" / "model" / "codebook")
     wav = sorted((study / "corpus" / "spk01").glob("u*.wav"))[0]
@@ -345,9 +346,10 @@ def test_default_synthesizer_uses_the_bigram_beside_the_model(qtbot, tab_context
     """Without a factory the tab builds LiveSynthesizer(model, hmm) itself, with
     results/model/phone_bigram.json when it is there; an unreadable one is reported."""
     import soundfile
-    from pipeline.speech.hmm import load_hmm
-    from pipeline.live.streaming import LiveSynthesizer
+
     from pipeline.codebook.model import load_model
+    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.speech.hmm import load_hmm
     from pipeline.speech.phone_recognition import BIGRAM_FILE, load_bigram, save_bigram, train_bigram
 
     model = load_model(study / "results" / "model" / "codebook")

@@ -105,9 +105,9 @@ def test_obj_and_ply_read_the_same_mesh(tmp_path, rng):
                    + "".join("f " + " ".join(f"{i + 1}/{i + 1}/1" for i in q) + "\n" for q in quads))
     ascii_ply = tmp_path / "a.ply"
     ascii_ply.write_text(
-        f"ply\nformat ascii 1.0\nelement vertex 6\nproperty float x\nproperty float y\n"
-        f"property float z\nproperty uchar red\nelement face 2\nproperty list uchar int "
-        f"vertex_indices\nend_header\n"
+        "ply\nformat ascii 1.0\nelement vertex 6\nproperty float x\nproperty float y\n"
+        "property float z\nproperty uchar red\nelement face 2\nproperty list uchar int "
+        "vertex_indices\nend_header\n"
         + "".join(f"{a:.17g} {b:.17g} {c:.17g} 7\n" for a, b, c in v)
         + "".join("4 " + " ".join(map(str, q)) + "\n" for q in quads))
     binary_ply = tmp_path / "b.ply"

@@ -50,9 +50,9 @@ def take_of(study: Path) -> Path:
 
 
 def test_take_loads_measured_and_synthesized_and_matches_the_decoder(tab, study):
-    from pipeline.mpeg4.fap_encoder import encode_faps
     from pipeline.formats.markers import read_markers
     from pipeline.formats.trajectories import read_c3d
+    from pipeline.mpeg4.fap_encoder import encode_faps
 
     take = take_of(study)
     tab.open_path(take)

@@ -15,7 +15,7 @@ pytest.importorskip("pytestqt")
 
 from pipeline.mpeg4.face_model import load_mike, triangle_colors_rgb  # noqa: E402
 from pipeline.mpeg4.fap_decoder import FapDecoder  # noqa: E402
-from pipeline.mpeg4.video_export import _colors, render_frame  # noqa: E402
+from pipeline.mpeg4.video_export import vertex_colors, render_frame  # noqa: E402
 from widgets.face_view import FaceView, VertexNormals  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -79,7 +79,7 @@ def test_draws_only_when_the_vertices_change(view, face, open_mouth):
 
 def test_colours_are_the_export_colours(view, face):
     rgb = triangle_colors_rgb(face)
-    np.testing.assert_array_equal(_colors(face), rgb[:, ::-1])      # the export: BGR
+    np.testing.assert_array_equal(vertex_colors(face), rgb[:, ::-1])      # the export: BGR
     if view.available:
         np.testing.assert_array_equal(np.asarray(view.mesh.cell_data["rgb"]), rgb)
 

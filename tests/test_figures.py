@@ -17,10 +17,10 @@ from tests.test_sweep import FPS, LAYOUT, _utterance, _write
 def build_tiny_study(root: Path, *, n_utterances: int = 8) -> Path:
     """A study with a corpus (spk01 audio-visual, spk02 audio-only with visual truth, 6 train /
     2 test) and a trained model in ``results/model/codebook``; seeded."""
+    from pipeline.codebook.model import save_model, train_model
     from pipeline.formats.corpus import write_corpus_manifest, write_split
     from pipeline.formats.markers import read_markers
     from pipeline.formats.trajectories import Trajectories, write_c3d
-    from pipeline.codebook.model import save_model, train_model
     from pipeline.study.summary import create_study
 
     study = create_study(root / "study", "tiny")
@@ -70,11 +70,11 @@ def report(study, model):
 
 
 def test_utterance_trajectories_match_synthesis_and_c3d(study, model):
+    from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.core.audio import load_audio
     from pipeline.evaluation.figures import channel_series, figure10_channels, utterance_trajectories
     from pipeline.formats.textgrid import read_textgrid
     from pipeline.formats.trajectories import read_c3d
-    from pipeline.codebook.synthesis import synthesize_utterance
 
     corpus = study / "corpus"
     fractions = []

@@ -15,9 +15,17 @@ from hypothesis import strategies as st
 from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.markers import write_markers
-from pipeline.formats.recording import (RecordingManifest, Utterance, check_recording, read_frames_csv,
-                                        read_recording, video_frame_count, write_frames_csv,
-                                        write_manifest, write_utterances_csv)
+from pipeline.formats.recording import (
+    RecordingManifest,
+    Utterance,
+    check_recording,
+    read_frames_csv,
+    read_recording,
+    video_frame_count,
+    write_frames_csv,
+    write_manifest,
+    write_utterances_csv,
+)
 from tests.test_formats_calibration import sample_calibration
 from tests.test_formats_markers import sample_layout
 

@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
-from pipeline.formats.trajectories import (Quality, Trajectories, read_c3d, read_quality_csv, write_c3d,
-                                           write_quality_csv)
+from pipeline.formats.trajectories import (
+    Quality,
+    Trajectories,
+    read_c3d,
+    read_quality_csv,
+    write_c3d,
+    write_quality_csv,
+)
 
 LABELS = ("forehead_left", "forehead_right", "nose_bridge", "lip_upper_mid")
 

@@ -10,7 +10,7 @@ pytest.importorskip("pytestqt")
 
 from PySide6.QtGui import QPixmap  # noqa: E402
 
-from widgets.frame_view import FrameView, _PointItem, bgr_to_qimage  # noqa: E402
+from widgets.frame_view import FrameView, PointItem, bgr_to_qimage  # noqa: E402
 
 pytestmark = pytest.mark.gui
 
@@ -56,7 +56,7 @@ def test_points_follow_each_set_and_hidden_rows_keep_their_index(qtbot):
     xy = np.array([[10.0, 20.0], [np.nan, np.nan], [50.5, 60.25]])
     view.set_points(xy, colors=["#ff0000", "#00ff00", "#0000ff"], labels=["a", "b", "c"],
                     styles=["tracked", "manual", "candidate"])
-    items = [i for i in view.scene().items() if isinstance(i, _PointItem)]
+    items = [i for i in view.scene().items() if isinstance(i, PointItem)]
     by_index = {i.index: i for i in items}
     assert by_index[0].isVisible() and not by_index[1].isVisible() and by_index[2].isVisible()
     assert (by_index[2].pos().x(), by_index[2].pos().y()) == (50.5, 60.25)

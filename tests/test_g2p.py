@@ -11,12 +11,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.speech.sentences import load_sentences, words_of
-from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import LETTER_TO_PHONE, PAUSES, SHORT_PAUSE, SILENCE, TR29_PHONES
-from pipeline.speech.g2p import (DEFAULT_LEXICON, Transcription, cardinal_words, load_lexicon,
-                          ordinal_words, phone_sequence, transcribe)
+from pipeline.speech.espeak import VoiceSpec, synthesize
+from pipeline.speech.g2p import (
+    DEFAULT_LEXICON,
+    Transcription,
+    cardinal_words,
+    load_lexicon,
+    ordinal_words,
+    phone_sequence,
+    transcribe,
+)
+from pipeline.speech.sentences import load_sentences, words_of
 
 ENGINE = VoiceSpec("t")
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.demo.head_motion import HeadPose, base_pose, simulate_head_pose
 from pipeline.core.errors import FacelabError
+from pipeline.demo.head_motion import HeadPose, base_pose, simulate_head_pose
 
 
 @pytest.fixture

@@ -12,11 +12,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.demo.head_motion import simulate_head_pose
 from pipeline.core.errors import FacelabError
+from pipeline.demo.head_motion import simulate_head_pose
 from pipeline.formats.markers import read_markers
-from pipeline.tracking.head_motion_removal import (HEAD_POSE_HEADER, read_head_pose_csv, remove_head_motion,
-                                  rigid_fit, write_head_pose_csv)
+from pipeline.tracking.head_motion_removal import (
+    HEAD_POSE_HEADER,
+    read_head_pose_csv,
+    remove_head_motion,
+    rigid_fit,
+    write_head_pose_csv,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,9 +9,20 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
-from pipeline.speech.hmm import (MODEL_FORMAT, MODELS, TrainingUtterance, build_network, flat_start,
-                          forward_backward, forward_backward_log, load_hmm, network_matrix, save_hmm, split_mixtures,
-                          train_hmm)
+from pipeline.speech.hmm import (
+    MODEL_FORMAT,
+    MODELS,
+    TrainingUtterance,
+    build_network,
+    flat_start,
+    forward_backward,
+    forward_backward_log,
+    load_hmm,
+    network_matrix,
+    save_hmm,
+    split_mixtures,
+    train_hmm,
+)
 
 
 def _random_chain(rng, n: int = 4) -> np.ndarray:

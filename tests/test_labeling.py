@@ -11,11 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.demo import head_surface
-from pipeline.tracking.detection import Candidates, detect_candidates
 from pipeline.core.errors import FacelabError
+from pipeline.demo import head_surface
 from pipeline.formats.markers import Marker
 from pipeline.tracking.auto_labeling import LabelingParams, fit_similarity, label_markers, stereo_pairs
+from pipeline.tracking.detection import Candidates, detect_candidates
 from tests.conftest import SEED
 from tests.test_detection import make_scene, seen_whole
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.tracking import labels_store as L
 from pipeline.core.errors import FacelabError
+from pipeline.tracking import labels_store as L
 
 NAMES = ("a", "b", "c", "d")
 

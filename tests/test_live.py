@@ -8,21 +8,20 @@ import numpy as np
 import pytest
 import soundfile
 
+from pipeline.codebook.synthesis import frame_phones, synthesize_utterance
 from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError
 from pipeline.evaluation.report import CorrelationPool, load_measured, performance_measure
-from pipeline.mpeg4.fap_encoder import encode_positions
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.fap import read_fap
 from pipeline.formats.textgrid import read_textgrid
 from pipeline.formats.trajectories import read_c3d
-from pipeline.live.streaming import (LiveSynthesizer, StreamingMfcc, causal_context_scores,
-                           frames_to_arrays, level_db,
-                           synthesize_streaming, synthesize_transcript_free)
 from pipeline.live.session import InputStatus, LiveSession, VirtualInput, open_input, save_live_take
+from pipeline.live.streaming import LiveSynthesizer, causal_context_scores, frames_to_arrays, synthesize_streaming, synthesize_transcript_free
+from pipeline.live.features import StreamingMfcc, level_db
+from pipeline.mpeg4.fap_encoder import encode_positions
 from pipeline.speech.lsf import preemphasize
 from pipeline.speech.phone_recognition import labels_to_alignment
-from pipeline.codebook.synthesis import frame_phones, synthesize_utterance
 from tests.test_phone_recognition import features_of, small_setup
 
 

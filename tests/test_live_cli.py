@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from app.cli import main as cli
+from pipeline.codebook.model import save_model
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.textgrid import check_alignment, read_textgrid
 from pipeline.formats.trajectories import read_c3d
 from pipeline.speech.hmm import save_hmm
-from pipeline.codebook.model import save_model
 from tests.test_phone_recognition import small_setup
 
 

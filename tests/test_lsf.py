@@ -19,10 +19,10 @@ from scipy.signal import get_window, lfilter, resample_poly
 
 from app.cli import main as cli_main
 from pipeline.core.audio import Audio, load_audio
-from pipeline.speech.sentences import load_sentences, words_of
-from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.speech.lsf import lpc, lpc_to_lsf, lsf_features, lsf_to_lpc
+from pipeline.speech.sentences import load_sentences, words_of
 
 RATE = 16000
 ORDER = 18

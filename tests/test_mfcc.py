@@ -6,8 +6,7 @@ import pytest
 
 from pipeline.core.audio import Audio
 from pipeline.core.errors import FacelabError
-from pipeline.speech.mfcc import (delta_coefficients, hz_from_mel, mel_filterbank, mel_from_hz,
-                           mfcc_features)
+from pipeline.speech.mfcc import delta_coefficients, hz_from_mel, mel_filterbank, mel_from_hz, mfcc_features
 
 
 def _reference_mfcc(x: np.ndarray, rate: int, n_mels: int = 26, n_ceps: int = 13) -> np.ndarray:

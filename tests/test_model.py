@@ -17,13 +17,13 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.signal import lfilter
 
 from app.cli import main as cli
+from pipeline.codebook.model import MODEL_FORMAT, load_model, save_model, train_model
 from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import write_corpus_manifest, write_split
 from pipeline.formats.markers import read_markers
 from pipeline.formats.phoneset import TR29_PHONES
 from pipeline.formats.textgrid import Alignment, Interval, write_textgrid
 from pipeline.formats.trajectories import Trajectories, read_c3d, write_c3d
-from pipeline.codebook.model import MODEL_FORMAT, load_model, save_model, train_model
 
 MARKERS = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
 RATE = 16000
@@ -200,10 +200,10 @@ def test_knot_spacing_is_stored_and_used_by_synthesis(corpus):
     aside), here checked on a speech run far from silence."""
     from scipy.interpolate import make_lsq_spline
 
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.formats.textgrid import read_textgrid
     from pipeline.codebook.smoothing import speech_regions
     from pipeline.codebook.synthesis import synthesize_utterance
+    from pipeline.formats.corpus import read_corpus
+    from pipeline.formats.textgrid import read_textgrid
 
     model = train_model(corpus, speakers="av", utterance_ids=["u001", "u002"], knot_factor_m=4)
     assert model.params["knot_factor_m"] == 4

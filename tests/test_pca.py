@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.core.errors import FacelabError
 from pipeline.codebook.pca import displacements_of, fit_pca, from_pcs, positions_of, to_pcs
+from pipeline.core.errors import FacelabError
 
 
 def _data(rng, n=400, d=87, rank=6):

@@ -7,18 +7,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.speech.alignment import FEATURES, viterbi, words_of_alignment
+from pipeline.codebook.synthesis import frame_phones
 from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.phoneset import TR29_LABELS
 from pipeline.formats.textgrid import check_alignment, read_textgrid
+from pipeline.speech.alignment import FEATURES, viterbi, words_of_alignment
 from pipeline.speech.hmm import TrainingUtterance, state_log_likelihoods, train_hmm
 from pipeline.speech.mfcc import mfcc_features
-from pipeline.speech.phone_recognition import (BIGRAM_FORMAT, StreamingRecogniser, bigram_from_sequences,
-                                        labels_to_alignment, load_bigram, loop_network,
-                                        recognise_phones, save_bigram, train_bigram, unit_labels)
-from pipeline.codebook.synthesis import frame_phones
+from pipeline.speech.phone_recognition import (
+    BIGRAM_FORMAT,
+    StreamingRecogniser,
+    bigram_from_sequences,
+    labels_to_alignment,
+    load_bigram,
+    loop_network,
+    recognise_phones,
+    save_bigram,
+    train_bigram,
+    unit_labels,
+)
 from tests.test_model import make_corpus
 
 

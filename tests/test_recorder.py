@@ -20,9 +20,9 @@ from pipeline.capture import recorder as recorder_module
 from pipeline.capture.recorder import AudioClock, Recorder, VideoPairWriter
 from pipeline.capture.sources import SoundDeviceMicrophone, VirtualTake, describe_devices, list_devices
 from pipeline.core.errors import FacelabError
+from pipeline.demo.rig import true_rig
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.recording import read_manifest, read_recording
-from pipeline.demo.rig import true_rig
 
 N_FRAMES, FPS, RATE = 30, 30.0, 16000
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
+from pipeline.core.errors import FacelabError
 from pipeline.demo import head_surface, rig
 from pipeline.demo.head_motion import base_pose
 from pipeline.demo.render import StereoRenderer
-from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import read_markers
 from tests.conftest import SEED
 

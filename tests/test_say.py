@@ -17,13 +17,20 @@ import soundfile
 pytest.importorskip("espeakng_loader")
 
 from app.cli import main  # noqa: E402
+from pipeline.codebook.model import load_model, save_model, train_model  # noqa: E402
 from pipeline.core.errors import CancelledError, FacelabError  # noqa: E402
 from pipeline.formats.fap import read_fap  # noqa: E402
 from pipeline.formats.textgrid import read_textgrid  # noqa: E402
 from pipeline.speech.g2p import transcribe  # noqa: E402
-from pipeline.codebook.model import load_model, save_model, train_model  # noqa: E402
-from pipeline.speech.tts import (animation_from_speech, make_voice, say, speak, text_words,  # noqa: E402
-                          voice_names, write_say)
+from pipeline.speech.tts import (  # noqa: E402
+    animation_from_speech,
+    make_voice,
+    say,
+    speak,
+    text_words,
+    voice_names,
+    write_say,
+)
 from tests.test_model import make_corpus  # noqa: E402
 
 TEXT = "Merhaba, bugün 3 kitap okudum."

@@ -5,12 +5,19 @@ import re
 from collections import Counter
 
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
-from pipeline.speech.sentences import (DEFAULT_SENTENCES, letters_to_phones, load_sentences,
-                                     phone_coverage, turkish_lower, words_of)
 from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import LETTER_TO_PHONE, TR29_PHONES
+from pipeline.speech.sentences import (
+    DEFAULT_SENTENCES,
+    letters_to_phones,
+    load_sentences,
+    phone_coverage,
+    turkish_lower,
+    words_of,
+)
 
 TURKISH_LETTERS = "abcçdefgğhıijklmnoöprsştuüvyz"
 

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from pipeline.codebook.context_codebook import PHONES, SILENCE_INDEX, assemble_codebook, av_entries
-from pipeline.demo.articulation import phones_from_text, simulate_articulation
-from pipeline.speech.sentences import load_sentences
-from pipeline.formats.markers import read_markers
-from pipeline.formats.textgrid import Alignment, Interval
 from pipeline.codebook.pca import fit_pca, to_pcs
 from pipeline.codebook.similarity import similarity_matrix, visual_similarity
+from pipeline.demo.articulation import phones_from_text, simulate_articulation
+from pipeline.formats.markers import read_markers
+from pipeline.formats.textgrid import Alignment, Interval
+from pipeline.speech.sentences import load_sentences
 from tests.test_model import MARKERS
 
 

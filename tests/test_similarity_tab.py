@@ -14,12 +14,16 @@ pytest.importorskip("pytestqt")
 from scipy.cluster.hierarchy import dendrogram  # noqa: E402
 
 from app.tabs.similarity import SimilarityTab  # noqa: E402
-from pipeline.core.errors import FacelabError  # noqa: E402
-from pipeline.formats.phoneset import TR29_LABELS  # noqa: E402
 from pipeline.codebook.model import save_model, train_model  # noqa: E402
 from pipeline.codebook.similarity import pc_scales, similarity_matrix, visual_similarity  # noqa: E402
-from pipeline.codebook.similarity_analysis import (cluster_phones, nearest_phones,  # noqa: E402
-                                      normalised_distances, similarity_at)
+from pipeline.codebook.similarity_analysis import (  # noqa: E402
+    cluster_phones,
+    nearest_phones,
+    normalised_distances,
+    similarity_at,
+)
+from pipeline.core.errors import FacelabError  # noqa: E402
+from pipeline.formats.phoneset import TR29_LABELS  # noqa: E402
 from pipeline.study.summary import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.interpolate import LSQUnivariateSpline
 
-from pipeline.core.errors import FacelabError
 from pipeline.codebook.smoothing import fit_speech_spline, half_hamming, smooth_pcs, speech_regions
+from pipeline.core.errors import FacelabError
 
 
 def test_spline_matches_scipy_lsq_univariate(rng):

@@ -5,8 +5,8 @@ import dataclasses
 
 import numpy as np
 
-from pipeline.tracking import corrections as C
 from pipeline.formats.markers import read_markers
+from pipeline.tracking import corrections as C
 from pipeline.tracking.suspects import find_suspects
 from tests.test_corrections import make_tracks, truth_tracks
 

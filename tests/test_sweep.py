@@ -114,11 +114,11 @@ def test_evaluate_corpus_report_validates_and_makes_sense(tiny_corpus, model, tm
 
 
 def test_sweep_matches_per_n_synthesis_and_has_figure9_shape(tiny_corpus, model):
+    from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.core.audio import load_audio
     from pipeline.evaluation.report import load_measured
-    from pipeline.formats.corpus import read_corpus
     from pipeline.evaluation.sweep import sweep, synthesize_tops, validate_sweep
-    from pipeline.codebook.synthesis import synthesize_utterance
+    from pipeline.formats.corpus import read_corpus
 
     corpus = read_corpus(tiny_corpus)
     measured = load_measured(corpus, "spk01", corpus.test_ids[0], model)
@@ -144,8 +144,8 @@ def test_sweep_matches_per_n_synthesis_and_has_figure9_shape(tiny_corpus, model)
 
 
 def test_cli_evaluate_and_sweep(tiny_corpus, model, tmp_path, capsys):
-    from app.commands.sweep import parse_levels
     from app.cli import main
+    from app.commands.sweep import parse_levels
     from pipeline.codebook.model import save_model
 
     assert parse_levels("1..12") == tuple(range(1, 13))
@@ -169,12 +169,13 @@ def test_knot_spacing_is_a_parameter_of_evaluate_and_sweep(tiny_corpus, model):
     """m reaches the synthesis and the report; the re-smoothing table agrees with a run at that
     m; smoothing the measured PCs themselves keeps them (nearly) intact at fine knots and removes
     more of them as the knots get sparser."""
-    from pipeline.core.audio import load_audio
-    from pipeline.evaluation.report import KNOT_FACTORS, evaluate_corpus, load_measured
-    from pipeline.formats.corpus import read_corpus
     from pipeline.codebook.smoothing import smooth_pcs
-    from pipeline.evaluation.sweep import synthesize_tops
     from pipeline.codebook.synthesis import synthesize_utterance
+    from pipeline.core.audio import load_audio
+    from pipeline.evaluation.report import evaluate_corpus, load_measured
+    from pipeline.evaluation.diagnostics import KNOT_FACTORS
+    from pipeline.evaluation.sweep import synthesize_tops
+    from pipeline.formats.corpus import read_corpus
 
     report = evaluate_corpus(tiny_corpus, model=model, knot_factor_m=6)
     validate_evaluation(report)

@@ -6,12 +6,19 @@ import pytest
 
 from app.cli import main as cli
 from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES, phone_indices
-from pipeline.formats.textgrid import read_textgrid
-from pipeline.formats.trajectories import read_c3d
 from pipeline.codebook.model import load_model, train_model
 from pipeline.codebook.pca import displacements_of, to_pcs
-from pipeline.codebook.synthesis import (GAMMAS, context_scores, gamma_search, perceptual_weights,
-                                synthesize_utterance, top_entries, weighted_distances)
+from pipeline.codebook.synthesis import (
+    GAMMAS,
+    context_scores,
+    gamma_search,
+    perceptual_weights,
+    synthesize_utterance,
+    top_entries,
+    weighted_distances,
+)
+from pipeline.formats.textgrid import read_textgrid
+from pipeline.formats.trajectories import read_c3d
 from tests.test_model import make_corpus
 
 

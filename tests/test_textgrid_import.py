@@ -13,8 +13,13 @@ from app.cli import main as cli_main
 from pipeline.core.errors import CancelledError, FacelabError
 from pipeline.formats.phoneset import TR29_LABELS, TR29_PHONES
 from pipeline.formats.textgrid import read_textgrid, write_textgrid
-from pipeline.speech.textgrid_import import (DEFAULT_MAPPING, import_textgrid, import_textgrids,
-                                      load_mapping, read_praat_textgrid)
+from pipeline.speech.textgrid_import import (
+    DEFAULT_MAPPING,
+    import_textgrid,
+    import_textgrids,
+    load_mapping,
+    read_praat_textgrid,
+)
 
 #: (start, end, label) of a tr29 "phones" tier: "sil ç a y sp d a ğ sil".
 TR29_PHONES_TIER = [(0.0, 0.21, "sil"), (0.21, 0.3, "C1"), (0.3, 0.45, "a"), (0.45, 0.52, "y"),

@@ -15,8 +15,9 @@ import pytest
 
 from pipeline.core.errors import CancelledError, FacelabError
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout, read_markers
-from pipeline.tracking.camera_tracker import _class_images_all, _membership_luts
-from pipeline.tracking.stereo_tracker import TrackingParams, TrackResult, track_recording
+from pipeline.tracking.camera_tracker import class_images, membership_luts
+from pipeline.tracking.params import TrackingParams
+from pipeline.tracking.stereo_tracker import TrackResult, track_recording
 from resources import resource_path
 
 BUILD_SEED = 913
@@ -270,8 +271,8 @@ def test_membership_agrees_with_colour_class():
     hsv = np.stack([hue / 360 * 255.999, np.full_like(hue, 220), np.full_like(hue, 200)], -1)
     bgr = cv2.cvtColor(hsv.astype(np.uint8).reshape(40, 100, 3), cv2.COLOR_HSV2BGR_FULL)
     measured_hue = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV_FULL)[..., 0].ravel() * 360.0 / 256.0
-    luts = [_membership_luts(c, params) for c in layout.colors.values()]
-    for (member, _), colour in zip(_class_images_all(bgr, luts, 1.0), layout.colors.values()):
+    luts = [membership_luts(c, params) for c in layout.colors.values()]
+    for (member, _), colour in zip(class_images(bgr, luts, 1.0), layout.colors.values()):
         member = member.ravel()
         inside = colour.contains_hue(measured_hue)
         far = ~colour.contains_hue(measured_hue - params.hue_margin_deg) & \

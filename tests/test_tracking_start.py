@@ -13,7 +13,6 @@
 """
 from __future__ import annotations
 
-
 import cv2
 import numpy as np
 import pytest
@@ -23,9 +22,9 @@ import pipeline.tracking.stereo_tracker as tracking
 import pipeline.tracking.streams as tracking_streams
 from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import read_markers
-from pipeline.tracking.stereo_tracker import TrackingParams, track_recording
+from pipeline.tracking.params import TrackingParams
+from pipeline.tracking.stereo_tracker import track_recording
 from tests.test_tracking import _disc_frames, _disc_layout, _read_truth, _write_video
-
 
 START = 40
 SEED = 5150
@@ -209,7 +208,7 @@ def test_blobs_match_opencv_moments():
     pad = 13
     stack = np.zeros((2, 60 + 2 * pad, 80 + 2 * pad), np.float32)
     stack[:, pad:-pad, pad:-pad] = member
-    x, y, area = camera_tracker._blobs(stack, pad, cls, cx, cy, 6, 0.3)
+    x, y, area = camera_tracker.blob_centroids(stack, pad, cls, cx, cy, 6, 0.3)
     for i in range(k):
         ref = _blob_reference(member[cls[i]], int(cx[i]), int(cy[i]), 6, 0.3)
         np.testing.assert_allclose([x[i], y[i], area[i]], ref, rtol=1e-9, atol=1e-9)
@@ -269,7 +268,7 @@ def test_coverage_centroids_match_the_per_sticker_reference():
     x = np.concatenate([centres[0, :20, 0], centres[0, 20:, 0]]) + rng.normal(0, 0.3, 40)
     y = np.concatenate([centres[0, :20, 1], centres[0, 20:, 1]]) + rng.normal(0, 0.3, 40)
     area = rng.uniform(25, 60, 40)
-    bx, by = camera_tracker._coverage_centroids(image, x, y, area)
+    bx, by = camera_tracker.coverage_centroids(image, x, y, area)
     ref = np.array([_coverage_reference(image, x[i], y[i], area[i]) for i in range(40)])
     np.testing.assert_array_equal(np.isfinite(bx), np.isfinite(ref[:, 0]))
     assert np.isfinite(bx).sum() >= 8
@@ -298,8 +297,8 @@ def test_moved_names_stay_importable_from_tracking():
 
 def test_label_frame_and_track_take_from_frame_k(demo_study, take, tmp_path):
     from pipeline.formats.calibration import read_calibration
-    from pipeline.formats.trajectories import read_c3d
     from pipeline.formats.recording import read_recording
+    from pipeline.formats.trajectories import read_c3d
     from pipeline.tracking.take_tracking import label_first_frame, label_frame, track_take
 
     folder, layout, points, visible, _ = take
@@ -341,11 +340,11 @@ def _decoded_from_start(path, frames):
 @pytest.mark.parametrize("pyav", [True, False], ids=["pyav", "opencv"])
 def test_label_frame_reads_frame_k_exactly(demo_study, take, monkeypatch, pyav):
     import pipeline.core.video_frames as video_frames
-    from pipeline.tracking.detection import detect_candidates
     from pipeline.formats.calibration import read_calibration
     from pipeline.formats.recording import read_recording
     from pipeline.tracking.auto_labeling import label_markers
-    from pipeline.tracking.take_tracking import _frames_at, label_frame
+    from pipeline.tracking.detection import detect_candidates
+    from pipeline.tracking.take_tracking import frames_at, label_frame
 
     if not pyav:
         monkeypatch.setattr(video_frames, "pyav_available", lambda: False)
@@ -355,7 +354,7 @@ def test_label_frame_reads_frame_k_exactly(demo_study, take, monkeypatch, pyav):
     wanted = sorted({0, 1, START, n // 2 + 3, n - 1})
     refs = [_decoded_from_start(path, wanted) for path in (rec.left_path, rec.right_path)]
     for k in wanted:
-        left, right = _frames_at(rec, k)
+        left, right = frames_at(rec, k)
         np.testing.assert_array_equal(left, refs[0][k], err_msg=f"left frame {k}")
         np.testing.assert_array_equal(right, refs[1][k], err_msg=f"right frame {k}")
     calibration = read_calibration(rec.calibration_path)
@@ -367,4 +366,4 @@ def test_label_frame_reads_frame_k_exactly(demo_study, take, monkeypatch, pyav):
     np.testing.assert_array_equal(got.right_px, expected.right_px)
     np.testing.assert_array_equal(got.confidence, expected.confidence)
     with pytest.raises(FacelabError, match="frame"):
-        _frames_at(rec, n)
+        frames_at(rec, n)

@@ -36,10 +36,10 @@ def tab(qtbot, study, tmp_path, tab_context):
 
 
 def _truth(study, speaker, uid, model):
+    from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.core.audio import load_audio
     from pipeline.formats.textgrid import read_textgrid
     from pipeline.formats.trajectories import read_c3d
-    from pipeline.codebook.synthesis import synthesize_utterance
 
     base = study / "corpus" / speaker / uid
     traj = read_c3d(base.with_suffix(".c3d"))

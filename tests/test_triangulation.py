@@ -5,11 +5,16 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.demo.rig import true_rig
 from pipeline.core.errors import FacelabError
+from pipeline.demo.rig import true_rig
 from pipeline.formats.calibration import StereoCalibration
-from pipeline.tracking.triangulation import (METHODS, correct_matches, fundamental_matrix, triangulate,
-                                    undistort_pixels)
+from pipeline.tracking.triangulation import (
+    METHODS,
+    correct_matches,
+    fundamental_matrix,
+    triangulate,
+    undistort_pixels,
+)
 
 
 def _ideal_rig() -> StereoCalibration:

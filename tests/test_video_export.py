@@ -19,8 +19,14 @@ import pytest
 from pipeline.core.errors import CancelledError, FacelabError
 from pipeline.mpeg4.face_model import REGION_RGB, SKIN_RGB, load_mike, triangle_colors_rgb
 from pipeline.mpeg4.fapu import N_FAPS, FapSequence
-from pipeline.mpeg4.video_export import (FaceAnimation, export_video, ffmpeg_exe, frames_between,
-                                   render_frame, render_view)
+from pipeline.mpeg4.video_export import (
+    FaceAnimation,
+    export_video,
+    ffmpeg_exe,
+    frames_between,
+    render_frame,
+    render_view,
+)
 
 RATE = 22050
 

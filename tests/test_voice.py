@@ -10,11 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
-from pipeline.speech.espeak import (ESPEAK_TO_TR29, SAMPLE_RATE, Speech, VoiceSpec,
-                                 available_variants, espeak_to_tr29, synthesize)
 from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import PAUSES, TR29_LABELS, TR29_PHONES
+from pipeline.speech.espeak import (
+    ESPEAK_TO_TR29,
+    SAMPLE_RATE,
+    Speech,
+    VoiceSpec,
+    available_variants,
+    espeak_to_tr29,
+    synthesize,
+)
+from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
 
 PLAIN = VoiceSpec("spk01")
 ROOT = Path(__file__).resolve().parents[1]

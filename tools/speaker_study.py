@@ -57,17 +57,17 @@ def build_truth_corpus(out: str | Path, *, utterances: int = 200, voices: int = 
     import soundfile as sf
 
     from pipeline.core.atomic import atomic_folder, atomic_path, write_text_atomic
-    from pipeline.demo import takes as take_sim
-    from pipeline.demo.build import (AV_SPEAKER, UTTERANCES_PER_TAKE, draw_prosody, other_voices)
-    from pipeline.demo.rig import true_rig
-    from pipeline.speech.sentences import load_sentences
-    from pipeline.demo.truth import _alignment
-    from pipeline.speech.espeak import synthesize
     from pipeline.core.errors import FacelabError, check_cancel
+    from pipeline.demo import takes as take_sim
+    from pipeline.demo.build import AV_SPEAKER, UTTERANCES_PER_TAKE, draw_prosody, other_voices
+    from pipeline.demo.rig import true_rig
+    from pipeline.demo.truth import truth_alignment
     from pipeline.formats.corpus import default_split, write_corpus_manifest, write_split
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import write_textgrid
     from pipeline.formats.trajectories import Trajectories, write_c3d
+    from pipeline.speech.espeak import synthesize
+    from pipeline.speech.sentences import load_sentences
     from resources import resource_path
 
     report = progress or (lambda f, m="": None)
@@ -93,7 +93,7 @@ def build_truth_corpus(out: str | Path, *, utterances: int = 200, voices: int = 
         wav(folder / f"{uid}.wav", audio, rate)
         write_text_atomic(folder / f"{uid}.txt", text + "\n")
         duration = len(audio) / rate
-        write_textgrid(_alignment(speech.phones, speech.words, duration), folder / f"{uid}.TextGrid")
+        write_textgrid(truth_alignment(speech.phones, speech.words, duration), folder / f"{uid}.TextGrid")
         write_c3d(Trajectories(layout.names, positions, 30.0), folder / f"{uid}.c3d")
 
     with atomic_folder(out) as work:
@@ -163,8 +163,8 @@ def build_in_fresh_process(out: str | Path, *, utterances: int, voices: int, see
 # ----------------------------------------------------------------------------- the study
 def held_out_pm(model, corpus, speaker: str) -> dict:
     """PM (raw and smoothed) of ``model`` on ``speaker``'s test utterances against its truth."""
-    from pipeline.evaluation.report import CorrelationPool, load_measured, performance_measure
     from pipeline.codebook.synthesis import synthesize_utterance
+    from pipeline.evaluation.report import CorrelationPool, load_measured, performance_measure
 
     raw, smooth = CorrelationPool(), CorrelationPool()
     for uid in corpus.test_ids:
@@ -184,9 +184,9 @@ def held_out_pm(model, corpus, speaker: str) -> dict:
 
 def corpus_study(corpus_dir: str | Path, *, progress=None, cancel=None) -> dict:
     """Hold out each audio-only voice with visual truth in turn; see the module docstring."""
+    from pipeline.codebook.model import train_model
     from pipeline.core.errors import FacelabError, check_cancel
     from pipeline.formats.corpus import read_corpus
-    from pipeline.codebook.model import train_model
 
     report = progress or (lambda f, m="": None)
     corpus = read_corpus(corpus_dir)

@@ -20,10 +20,27 @@ from __future__ import annotations
 
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
-from PySide6.QtGui import (QBrush, QColor, QFont, QImage, QKeyEvent, QMouseEvent, QPainter,
-                           QPainterPath, QPen, QPixmap, QWheelEvent)
-from PySide6.QtWidgets import (QGraphicsItem, QGraphicsPixmapItem, QGraphicsScene,
-                               QGraphicsSimpleTextItem, QGraphicsView, QWidget)
+from PySide6.QtGui import (
+    QBrush,
+    QColor,
+    QFont,
+    QImage,
+    QKeyEvent,
+    QMouseEvent,
+    QPainter,
+    QPainterPath,
+    QPen,
+    QPixmap,
+    QWheelEvent,
+)
+from PySide6.QtWidgets import (
+    QGraphicsItem,
+    QGraphicsPixmapItem,
+    QGraphicsScene,
+    QGraphicsSimpleTextItem,
+    QGraphicsView,
+    QWidget,
+)
 
 #: point styles: tracked = filled disc, manual = diamond, interpolated = dashed ring,
 #: missing = cross (drawn where a position is known, e.g. the last one), candidate = square.
@@ -54,7 +71,7 @@ def bgr_to_qimage(image: np.ndarray) -> QImage:
     return _borrowed_qimage(_checked(image)).copy()   # copy: owns its pixels
 
 
-class _PointItem(QGraphicsItem):
+class PointItem(QGraphicsItem):
     """One overlay point: a marker shape of constant screen size, with an optional label."""
 
     def __init__(self, index: int) -> None:
@@ -154,7 +171,7 @@ class FrameView(QGraphicsView):
         self._title.setBrush(QBrush(QColor("white")))
         self._title.setZValue(20)
         self.scene().addItem(self._title)
-        self._items: list[_PointItem] = []
+        self._items: list[PointItem] = []
         self._xy = np.zeros((0, 2))
         self._draggable = np.zeros(0, bool)
         self._selected: list[int] = []
@@ -197,7 +214,7 @@ class FrameView(QGraphicsView):
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         k = len(xy)
         while len(self._items) < k:
-            item = _PointItem(len(self._items))
+            item = PointItem(len(self._items))
             self.scene().addItem(item)
             self._items.append(item)
         for item in self._items[k:]:
@@ -251,7 +268,7 @@ class FrameView(QGraphicsView):
     def point_at(self, view_pos) -> int | None:
         """Index of the visible point under the viewport position ``view_pos``, or None."""
         for item in self.items(view_pos.toPoint() if hasattr(view_pos, "toPoint") else view_pos):
-            if isinstance(item, _PointItem) and item.isVisible():
+            if isinstance(item, PointItem) and item.isVisible():
                 return item.index
         return None
 

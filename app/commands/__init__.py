@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 #: Modules whose ``register(subparsers)`` adds a subcommand, in the order ``--help`` lists them.
 COMMAND_MODULES = (

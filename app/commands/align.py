@@ -55,7 +55,7 @@ def calibration_report(calibration, top: int = 6) -> str:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    from pipeline.speech.alignment import evaluate_alignments
+    from pipeline.speech.alignment_eval import evaluate_alignments
 
     exclude = ()
     if args.exclude_calibrated is not None:

@@ -34,8 +34,8 @@ def format_result(result, *, max_rms_px: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.core.atomic import write_text_atomic
     from pipeline.capture.stereo_calibration import calibrate_stereo
+    from pipeline.core.atomic import write_text_atomic
     from pipeline.formats.calibration import write_calibration
 
     with progress_bar("detecting board") as progress:

@@ -8,8 +8,8 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.tracking.corpus_builder import build_corpus
     from pipeline.formats.corpus import read_corpus
+    from pipeline.tracking.corpus_builder import build_corpus
 
     with progress_bar("corpus") as progress:
         out = build_corpus(args.recordings, args.out, tracks_dir=args.tracks,

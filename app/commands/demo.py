@@ -9,7 +9,6 @@ from app.commands import progress_bar
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.demo.build import build_demo, describe_demo
-
     from pipeline.study.workflow import run_all_stages
 
     with progress_bar("demo lab") as progress:

@@ -7,10 +7,14 @@ from pathlib import Path
 
 def run(args: argparse.Namespace) -> int:
     from app.commands import progress_bar
-    from pipeline.core.errors import FacelabError
     from pipeline.codebook.model import load_model
-    from pipeline.mpeg4.video_export import (animation_from_audio, animation_from_result,
-                                       animation_from_take, export_video)
+    from pipeline.core.errors import FacelabError
+    from pipeline.mpeg4.video_export import (
+        animation_from_audio,
+        animation_from_result,
+        animation_from_take,
+        export_video,
+    )
 
     source = Path(args.source)
     model = load_model(args.model) if args.model else None

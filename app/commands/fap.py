@@ -26,11 +26,11 @@ def corpus_layout_path(c3d: Path) -> Path:
 
 def run_fap(args: argparse.Namespace) -> int:
     from app.commands import progress_bar
-    from pipeline.mpeg4.fap_encoder import encode_faps, neutral_positions
-    from pipeline.mpeg4.fapu import compute_fapu
     from pipeline.formats.fap import write_fap
     from pipeline.formats.markers import read_markers
     from pipeline.formats.trajectories import read_c3d
+    from pipeline.mpeg4.fap_encoder import encode_faps, neutral_positions
+    from pipeline.mpeg4.fapu import compute_fapu
 
     layout = read_markers(args.markers or corpus_layout_path(args.trajectories))
     trajectories = read_c3d(args.trajectories)

@@ -69,9 +69,9 @@ def status_line(frame) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.live.streaming import LiveSynthesizer
-    from pipeline.live.session import LiveSession, save_live_take
     from pipeline.codebook.model import load_model
+    from pipeline.live.session import LiveSession, save_live_take
+    from pipeline.live.streaming import LiveSynthesizer
 
     model_path = default_model(args.model)
     model = load_model(model_path)

@@ -37,9 +37,9 @@ def _alignment(args: argparse.Namespace, audio):
 
 def _write_fap(args: argparse.Namespace, model, result) -> None:
     """--fap: the synthesized positions as MPEG-4 FAPs (FAPU of the model's neutral face)."""
-    from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
     from pipeline.formats.fap import write_fap
     from pipeline.formats.markers import read_markers
+    from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
     from resources import resource_path
 
     layout = read_markers(args.markers or resource_path("markers.toml"))
@@ -72,10 +72,11 @@ def _transcript_free(args: argparse.Namespace, model, audio, out: Path):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from pipeline.codebook.model import load_model
+    from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.core.atomic import write_text_atomic
     from pipeline.core.audio import load_audio
     from pipeline.formats.trajectories import Trajectories, write_c3d
-    from pipeline.codebook.model import load_model, synthesize_utterance
 
     model = load_model(args.model)
     audio = load_audio(args.audio)

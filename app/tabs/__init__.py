@@ -32,14 +32,14 @@ class TabContext:
 
 def tab_classes() -> tuple[type, ...]:
     """The tab classes, in tab-bar order."""
+    from app.tabs.evaluation import EvaluationTab
+    from app.tabs.face import FaceTab
     from app.tabs.labeling import LabelingTab
     from app.tabs.overview import OverviewTab
     from app.tabs.record import RecordTab
     from app.tabs.review import ReviewTab
     from app.tabs.similarity import SimilarityTab
     from app.tabs.training import TrainingTab
-    from app.tabs.evaluation import EvaluationTab
     from app.tabs.trajectories import TrajectoriesTab
-    from app.tabs.face import FaceTab
     return (OverviewTab, RecordTab, LabelingTab, ReviewTab, TrainingTab, SimilarityTab, TrajectoriesTab,
             EvaluationTab, FaceTab)

@@ -14,13 +14,24 @@ from pathlib import Path
 
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import (QFileDialog, QGroupBox, QHBoxLayout, QHeaderView, QLabel,
-                               QLineEdit, QPushButton, QSplitter, QTableWidget,
-                               QTableWidgetItem, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QFileDialog,
+    QGroupBox,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QLineEdit,
+    QPushButton,
+    QSplitter,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.tabs import TabContext
-from pipeline.evaluation import figures
 from pipeline.core.errors import FacelabError
+from pipeline.evaluation import figures
 from widgets.trajectory_plot import export_scene
 
 log = logging.getLogger(__name__)
@@ -171,8 +182,8 @@ class EvaluationTab(QWidget):
     # --- data -----------------------------------------------------------------------------
     def reload(self) -> None:
         """Read the study's ``results/evaluation.json`` and ``results/sweep.json`` if present."""
-        from pipeline.formats.evaluation import read_evaluation
         from pipeline.evaluation.sweep import validate_sweep
+        from pipeline.formats.evaluation import read_evaluation
 
         self.report = self.sweep_report = None
         study = self.model.path

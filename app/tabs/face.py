@@ -24,16 +24,35 @@ from pathlib import Path
 
 import numpy as np
 from PySide6.QtCore import Qt, QTimer
-from PySide6.QtWidgets import (QCheckBox, QComboBox, QDoubleSpinBox, QFileDialog, QHBoxLayout,
-                               QLabel, QLineEdit, QPushButton, QSlider, QSpinBox, QStackedWidget,
-                               QTabBar, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QDoubleSpinBox,
+    QFileDialog,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QPushButton,
+    QSlider,
+    QSpinBox,
+    QStackedWidget,
+    QTabBar,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.tabs import TabContext
 from app.tabs.face_live import LiveMode
 from pipeline.mpeg4.playback import PlaybackClock
-from pipeline.mpeg4.video_export import (FaceAnimation, animation_from_audio, animation_from_result,
-                                   animation_from_take, export_video, face_vertices,
-                                   frames_between)
+from pipeline.mpeg4.video_export import (
+    FaceAnimation,
+    animation_from_audio,
+    animation_from_result,
+    animation_from_take,
+    export_video,
+    face_vertices,
+    frames_between,
+)
 
 log = logging.getLogger(__name__)
 
@@ -153,8 +172,13 @@ class FaceTab(QWidget):
         return row
 
     def _text_row(self) -> QWidget:
-        from pipeline.speech.tts import (DEFAULT_PITCH, DEFAULT_RATE_WPM, MAIN_VOICES, PITCH_RANGE,
-                                  RATE_RANGE_WPM)
+        from pipeline.speech.tts import (
+            DEFAULT_PITCH,
+            DEFAULT_RATE_WPM,
+            MAIN_VOICES,
+            PITCH_RANGE,
+            RATE_RANGE_WPM,
+        )
         row = QWidget(self)
         self.text_edit = QLineEdit(row)
         self.text_edit.setPlaceholderText("Type Turkish text for Mike to say, e.g. "

@@ -27,14 +27,27 @@ from pathlib import Path
 import numpy as np
 from PySide6.QtCore import QEvent, Qt
 from PySide6.QtGui import QColor, QKeySequence, QUndoCommand
-from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QGridLayout, QHBoxLayout, QHeaderView,
-                               QLabel, QPushButton, QSlider, QSpinBox, QSplitter, QTableWidget,
-                               QTableWidgetItem, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QComboBox,
+    QGridLayout,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QPushButton,
+    QSlider,
+    QSpinBox,
+    QSplitter,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.tabs import TabContext
 from app.tabs.record import marker_colors
-from pipeline.tracking import labels_store as store
 from pipeline.core.errors import FacelabError
+from pipeline.tracking import labels_store as store
 from widgets.frame_view import FrameView
 
 log = logging.getLogger(__name__)
@@ -68,11 +81,11 @@ def read_frame_pair(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
 
 def detect_frame(recording_dir: str, frame: int, *, progress=None, cancel=None) -> FrameDetections:
     """Read frame ``frame`` of a take, detect its candidates and label them automatically."""
-    from pipeline.tracking.detection import detect_candidates
     from pipeline.formats.calibration import read_calibration
     from pipeline.formats.markers import read_markers
     from pipeline.formats.recording import read_recording
     from pipeline.tracking.auto_labeling import label_markers
+    from pipeline.tracking.detection import detect_candidates
 
     recording = read_recording(recording_dir)
     layout = read_markers(recording.markers_path)
@@ -89,7 +102,7 @@ def detect_frame(recording_dir: str, frame: int, *, progress=None, cancel=None) 
 class LabelCommand(QUndoCommand):
     """One label edit of one take on the undo stack (redo applies it, undo its inverse)."""
 
-    def __init__(self, tab: "LabelingTab", take: str, edit: store.LabelEdit) -> None:
+    def __init__(self, tab: LabelingTab, take: str, edit: store.LabelEdit) -> None:
         super().__init__(edit.text)
         self.tab, self.take, self.edit = tab, take, edit
 

@@ -19,24 +19,40 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from PySide6.QtCore import QThread, QTimer, Signal
 from PySide6.QtGui import QColor, QKeySequence, QShortcut
-from PySide6.QtWidgets import (QComboBox, QFileDialog, QFormLayout, QGridLayout, QGroupBox,
-                               QHBoxLayout, QLabel, QLineEdit, QPushButton, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QComboBox,
+    QFileDialog,
+    QFormLayout,
+    QGridLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QPushButton,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.tabs import TabContext
-from pipeline.capture.sources import (DeviceList, OpenCVCamera, SoundDeviceMicrophone, VirtualTake,
-                                      list_devices)
+from pipeline.capture.sources import (
+    DeviceList,
+    OpenCVCamera,
+    SoundDeviceMicrophone,
+    VirtualTake,
+    list_devices,
+)
 from pipeline.core.errors import FacelabError
+from resources import resource_path
 from widgets.frame_view import FrameView
 from widgets.level_meter import LevelMeter
 from widgets.sentence_prompt import SentencePrompt
-from resources import resource_path
 
 log = logging.getLogger(__name__)
 
@@ -405,8 +421,8 @@ class RecordTab(QWidget):
 
     # --- study ----------------------------------------------------------------------------
     def _load_study(self) -> None:
-        from pipeline.speech.sentences import load_sentences
         from pipeline.formats.markers import read_markers
+        from pipeline.speech.sentences import load_sentences
 
         study = self.model.path
         markers = study / "markers.toml" if study and (study / "markers.toml").is_file() else \

@@ -19,16 +19,25 @@ from pathlib import Path
 import numpy as np
 from PySide6.QtCore import Qt, QTimer
 from PySide6.QtGui import QKeySequence, QShortcut
-from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QListWidget, QListWidgetItem,
-                               QPushButton, QSplitter, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QComboBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSplitter,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.review_commands import CorrectionCommand, TakeEditor
 from app.tabs import TabContext
-from pipeline.tracking import corrections
 from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
+from pipeline.tracking import corrections
 from pipeline.tracking.suspects import find_suspects, review_metrics, update_metrics
 from pipeline.tracking.track_store import SOURCES
 from widgets.markers3d import Markers3DView

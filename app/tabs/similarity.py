@@ -13,13 +13,26 @@ import logging
 
 import numpy as np
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QListWidget, QSlider, QStackedWidget,
-                               QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QComboBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QSlider,
+    QStackedWidget,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.tabs import TabContext
-from pipeline.core.errors import FacelabError
 from pipeline.codebook.similarity import V_DEFAULT
-from pipeline.codebook.similarity_analysis import cluster_phones, nearest_phones, normalised_distances, similarity_at
+from pipeline.codebook.similarity_analysis import (
+    cluster_phones,
+    nearest_phones,
+    normalised_distances,
+    similarity_at,
+)
+from pipeline.core.errors import FacelabError
 from widgets.heatmap import HeatMap
 
 log = logging.getLogger(__name__)

@@ -19,19 +19,36 @@ from pathlib import Path
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import (QAbstractItemView, QComboBox, QFileDialog, QFormLayout, QGroupBox,
-                               QHBoxLayout, QHeaderView, QLabel, QLineEdit, QListWidget,
-                               QListWidgetItem, QPlainTextEdit, QProgressBar, QPushButton,
-                               QSpinBox, QSplitter, QTableWidget, QTableWidgetItem, QVBoxLayout,
-                               QWidget)
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QComboBox,
+    QFileDialog,
+    QFormLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QLineEdit,
+    QListWidget,
+    QListWidgetItem,
+    QPlainTextEdit,
+    QProgressBar,
+    QPushButton,
+    QSpinBox,
+    QSplitter,
+    QTableWidget,
+    QTableWidgetItem,
+    QVBoxLayout,
+    QWidget,
+)
 
 from app.jobs import JobRunner
 from app.tabs import TabContext
-from pipeline.speech.alignment import align_corpus
 from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
+from pipeline.codebook.model import load_model, save_model, train_model
 from pipeline.core.errors import CancelledError, FacelabError, check_cancel
 from pipeline.formats.corpus import read_corpus
-from pipeline.codebook.model import load_model, save_model, train_model
+from pipeline.speech.alignment import align_corpus
 from widgets.variance_plot import VariancePlot
 
 log = logging.getLogger(__name__)

@@ -20,17 +20,23 @@ import shutil
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
 from pipeline.capture.sources import AudioBlock, AudioSource, CameraSource
 from pipeline.core.errors import FacelabError
-from pipeline.formats.recording import (AUDIO_NAME, MANIFEST, VIDEO_NAMES, RecordingManifest,
-                                        write_frames_csv, write_manifest)
+from pipeline.formats.recording import (
+    AUDIO_NAME,
+    MANIFEST,
+    VIDEO_NAMES,
+    RecordingManifest,
+    write_frames_csv,
+    write_manifest,
+)
 
 IN_PROGRESS_NOTE = "the recorder did not finish (it was killed or crashed while recording)"
 _OWN_FILES = (MANIFEST, AUDIO_NAME, "frames.csv", "utterances.csv") + VIDEO_NAMES

@@ -24,10 +24,11 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -382,7 +383,7 @@ class VirtualTake:
                                    fail_after=fail_after[side])
                      for side, path in enumerate(self.video_paths))
 
-    def side_by_side_camera(self) -> "SideBySideCamera":
+    def side_by_side_camera(self) -> SideBySideCamera:
         """One camera whose frames hold the left and right images side by side."""
         return SideBySideCamera(*self.cameras())
 

@@ -24,14 +24,23 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.atomic import atomic_write, write_text_atomic
-from pipeline.codebook.context_codebook import (MAX_CONTEXT, N_LOCATIONS, PHONES, Codebook, EntryBlock,
-                               assemble_codebook, av_entries, check_context, speaker_vectors)
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.codebook.context_codebook import (
+    MAX_CONTEXT,
+    N_LOCATIONS,
+    PHONES,
+    Codebook,
+    EntryBlock,
+    assemble_codebook,
+    av_entries,
+    check_context,
+    speaker_vectors,
+)
 from pipeline.codebook.pca import PCAModel, displacements_of, fit_pca, to_pcs
 from pipeline.codebook.similarity import V_DEFAULT, visual_similarity
 from pipeline.codebook.smoothing import KNOT_FACTOR_M, TRANSITION_S
-from pipeline.codebook.synthesis import GAMMAS, W_DEFAULT, SynthesisResult, synthesize_utterance  # noqa: F401
+from pipeline.codebook.synthesis import GAMMAS, W_DEFAULT
+from pipeline.core.atomic import atomic_write, write_text_atomic
+from pipeline.core.errors import FacelabError, check_cancel
 
 MODEL_FORMAT = "facelab-model/1"
 _CODEBOOK_ARRAYS = ("contexts", "visual_pcs", "audio_lsf", "audio_entry", "audio_location",
@@ -165,10 +174,10 @@ def train_model(corpus_dir: str | PathLike, *, context: int = 3, top_n: int = 6,
         A bad parameter; the AV speaker without ``neutral.c3d`` or without any usable
         trajectories; ids the AV speaker does not have.
     """
+    from pipeline.core.audio import load_audio
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import read_textgrid
-    from pipeline.core.audio import load_audio
 
     report = progress or (lambda fraction, message="": None)
     context, top_n = check_context(context), _check_int(top_n, "top_n", 1)

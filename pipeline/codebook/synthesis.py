@@ -25,14 +25,20 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.codebook.context_codebook import (
+    MAX_CONTEXT,
+    SILENCE_INDEX,
+    alignment_arrays,
+    check_context,
+    context_windows,
+    phone_indices,
+)
+from pipeline.codebook.pca import from_pcs
+from pipeline.codebook.smoothing import smooth_pcs
 from pipeline.core.audio import Audio, load_audio
-from pipeline.codebook.context_codebook import MAX_CONTEXT, SILENCE_INDEX, alignment_arrays, check_context, \
-    context_windows, phone_indices
 from pipeline.core.errors import FacelabError
 from pipeline.formats.textgrid import Alignment
 from pipeline.speech.lsf import lsf_features
-from pipeline.codebook.pca import from_pcs
-from pipeline.codebook.smoothing import smooth_pcs
 
 #: The paper's weighting constant w of eq. 3.
 W_DEFAULT = 10.0

@@ -33,14 +33,14 @@ marker layout; produces :class:`Motion`. Vectorised numpy; a few milliseconds pe
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.signal import lfilter
 
-from pipeline.demo.head_surface import front_surface
 from pipeline.core.errors import FacelabError
+from pipeline.demo.head_surface import front_surface
 from pipeline.formats.markers import MarkerLayout
 from pipeline.formats.phoneset import LETTER_TO_PHONE, PAUSES, TR29_LABELS
 
@@ -126,7 +126,7 @@ class SpeakerStyle:
     micro_seed: int = 0
 
     @classmethod
-    def random(cls, rng: np.random.Generator) -> "SpeakerStyle":
+    def random(cls, rng: np.random.Generator) -> SpeakerStyle:
         """A plausible speaker drawn from ``rng``."""
         def g(sd: float) -> float:
             return float(np.exp(rng.normal(0.0, sd)))

@@ -17,8 +17,8 @@ import numpy as np
 from pipeline.core.atomic import atomic_folder
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.demo import takes as take_sim
-from pipeline.speech.sentences import load_sentences, words_of
 from pipeline.speech.espeak import VoiceSpec, synthesize
+from pipeline.speech.sentences import load_sentences, words_of
 from resources import resource_path
 
 #: The audio-visual speaker: a female voice, as in the paper.
@@ -180,7 +180,7 @@ def describe_demo(study: str | Path) -> str:
              f"  recordings: {len(summary.recordings)} takes, "
              f"{sum(r.n_frames for r in summary.recordings)} stereo frames, "
              f"{sum(r.n_utterances for r in summary.recordings)} utterances",
-             f"  speakers:   " + ", ".join(f"{s.speaker} ({s.kind}, {s.n_utterances} utt., "
+             "  speakers:   " + ", ".join(f"{s.speaker} ({s.kind}, {s.n_utterances} utt., "
                                            f"{s.duration_s:.0f} s)" for s in summary.speakers),
              f"  audio:      {summary.total_audio_s:.0f} s in all",
              f"  rig:        {summary.path / 'rig' / 'calibration.yaml'} and board views in rig/board/",

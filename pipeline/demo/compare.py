@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from pipeline.core.resample import resample_nearest, resample_positions
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import read_c3d
-from pipeline.core.resample import resample_nearest, resample_positions
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,8 @@ Rig frame = left camera (x right, y down, z forward, mm); head frame per FORMATS
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.core.errors import FacelabError
 from pipeline.demo import head_surface
 from pipeline.demo.rig import camera_poses, pixel_rays, rig_body_frame
-from pipeline.core.errors import FacelabError
 
 _LIGHT_RIG = np.array([-0.45, -0.55, -0.70])          # toward the key light, rig frame
 _LIGHT_RIG = _LIGHT_RIG / np.linalg.norm(_LIGHT_RIG)

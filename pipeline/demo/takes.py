@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.errors import CancelledError, check_cancel
+from pipeline.core.errors import CancelledError
 
 FPS = 30.0
 #: Camera latency: the first video frame is captured this long after the first audio sample.

@@ -18,8 +18,13 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.formats.calibration import write_calibration
-from pipeline.formats.recording import (RecordingManifest, Utterance, write_frames_csv,
-                                        write_manifest, write_utterances_csv)
+from pipeline.formats.recording import (
+    RecordingManifest,
+    Utterance,
+    write_frames_csv,
+    write_manifest,
+    write_utterances_csv,
+)
 from pipeline.formats.textgrid import Alignment, Interval, write_textgrid
 from pipeline.formats.trajectories import Trajectories, write_c3d
 from resources import resource_path
@@ -97,7 +102,7 @@ def _write_wav(path: Path, audio: np.ndarray, rate: int) -> None:
         sf.write(str(tmp), np.asarray(audio, dtype=np.float32), rate, subtype="PCM_16")
 
 
-def _alignment(phones, words, duration: float, offset: float = 0.0) -> Alignment:
+def truth_alignment(phones, words, duration: float, offset: float = 0.0) -> Alignment:
     """An Alignment from phone timings (and word timings) shifted by ``-offset``."""
     ph = []
     for p in phones:
@@ -139,7 +144,7 @@ def write_take_truth(study: Path, job, truth_2d, *, layout) -> None:
     duration = len(plan.audio) / plan.sample_rate
     words = [replace(w, start_s=w.start_s + u.start_s, end_s=w.end_s + u.start_s)
              for u in plan.utterances for w in u.speech.words]
-    write_textgrid(_alignment(job.phones, words, duration), folder / "phones.TextGrid")
+    write_textgrid(truth_alignment(job.phones, words, duration), folder / "phones.TextGrid")
     for u in plan.utterances:
         n = int(np.ceil((u.end_s - u.start_s) * 30.0))
         seg = job.markers_head_mm[u.start_frame:u.start_frame + n]
@@ -149,7 +154,7 @@ def write_take_truth(study: Path, job, truth_2d, *, layout) -> None:
 def _write_utterance_truth(study: Path, speaker: str, uid: str, speech, positions, labels):
     folder = study / "truth" / "speakers" / speaker
     duration = len(speech.audio) / speech.sample_rate
-    write_textgrid(_alignment(speech.phones, speech.words, duration), folder / f"{uid}.TextGrid")
+    write_textgrid(truth_alignment(speech.phones, speech.words, duration), folder / f"{uid}.TextGrid")
     write_c3d(Trajectories(labels, positions, 30.0), folder / f"{uid}.c3d")
 
 

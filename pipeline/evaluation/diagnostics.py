@@ -19,7 +19,6 @@ import numpy as np
 if TYPE_CHECKING:
     from pipeline.evaluation.report import CorrelationPool
 
-__all__ = ["KNOT_FACTORS", "MotionStats", "face_point_motion_report", "smoothing_knots_report"]
 
 #: Knot spacings (frames) at which the report also re-smooths the raw synthesis, to show what
 #: the paper's m = 3 removes (extra key ``smoothing_knots``, beyond FORMATS.md §9).
@@ -98,7 +97,7 @@ def _mean_cc(pool: CorrelationPool) -> float:
     return float(np.nanmean(cc)) if cc.size and np.any(np.isfinite(cc)) else float("nan")
 
 
-def _add_face_points(pools: dict, positions_mm: np.ndarray, measured, face_columns) -> None:
+def add_face_points(pools: dict, positions_mm: np.ndarray, measured, face_columns) -> None:
     for point, cols in face_columns.items():
         if cols:
             idx = np.array(cols)
@@ -106,7 +105,7 @@ def _add_face_points(pools: dict, positions_mm: np.ndarray, measured, face_colum
                              measured.positions_mm[:, idx[:, 0], idx[:, 1]], mask=measured.speech)
 
 
-def _fill_gaps(pcs: np.ndarray) -> np.ndarray:
+def fill_gaps(pcs: np.ndarray) -> np.ndarray:
     """(T, K) with NaN rows filled by linear interpolation (held at the ends); all-NaN: zeros."""
     good = np.all(np.isfinite(pcs), axis=1)
     if good.all() or not good.any():

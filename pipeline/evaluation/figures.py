@@ -106,14 +106,14 @@ def utterance_trajectories(corpus_dir: str | PathLike, speaker: str, uid: str, m
     FacelabError
         An unknown speaker or utterance, or one without a TextGrid.
     """
+    from pipeline.codebook.model import load_model
+    from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.core.audio import load_audio
     from pipeline.core.errors import check_cancel
     from pipeline.evaluation.report import load_measured
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import read_textgrid
-    from pipeline.codebook.model import load_model
-    from pipeline.codebook.synthesis import synthesize_utterance
 
     report = progress or (lambda fraction, message="": None)
     corpus = read_corpus(corpus_dir)

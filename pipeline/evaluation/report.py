@@ -29,9 +29,14 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.errors import FacelabError, check_cancel
-from pipeline.evaluation.diagnostics import (KNOT_FACTORS, MotionStats, _add_face_points,
-                                             _fill_gaps, face_point_motion_report,
-                                             smoothing_knots_report)
+from pipeline.evaluation.diagnostics import (
+    KNOT_FACTORS,
+    MotionStats,
+    add_face_points,
+    fill_gaps,
+    face_point_motion_report,
+    smoothing_knots_report,
+)
 from pipeline.formats.phoneset import SILENCE
 
 #: Labels that are not speech: as in synthesis, only ``sil`` (a short pause ``sp`` between words
@@ -276,9 +281,9 @@ def load_measured(corpus, speaker: str, uid: str, model) -> MeasuredUtterance:
     FacelabError
         No ``.c3d`` or no TextGrid, or a ``.c3d`` lacking one of the model's speech markers.
     """
+    from pipeline.codebook.pca import displacements_of, to_pcs
     from pipeline.formats.textgrid import read_textgrid
     from pipeline.formats.trajectories import read_c3d
-    from pipeline.codebook.pca import displacements_of, to_pcs
 
     paths = corpus.utterance_paths(speaker, uid)
     if not paths.has_c3d:
@@ -366,10 +371,10 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
         coordinates and the phone-mean baseline's test correlation, which tell a coordinate
         that barely moves with speech from a synthesis failure); ``frames`` (speech frames).
     """
+    from pipeline.codebook.synthesis import positions_from_pcs, synthesize_utterance
     from pipeline.evaluation.baselines import KINDS, fit_phone_means, predict
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.markers import read_markers
-    from pipeline.codebook.synthesis import positions_from_pcs, synthesize_utterance
 
     corpus = read_corpus(corpus_dir)
     trained_here = model is None
@@ -418,7 +423,7 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
                 knots[(split, m)].add(smoothed, measured.pcs, mask=measured.speech)
             if split == "test":
                 raw_pcs_test.add(synth.pcs_raw, measured.pcs, mask=measured.speech)
-                filled = _fill_gaps(measured.pcs)
+                filled = fill_gaps(measured.pcs)
                 for m in KNOT_FACTORS:
                     knots[("measured", m)].add(_smooth_m(model, filled, measured.speech, m),
                                                measured.pcs, mask=measured.speech)
@@ -441,7 +446,7 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
             smoothed = _smooth_m(model, predicted, m.speech, m_used)
             smooth.add(smoothed, m.pcs, mask=m.speech)
             if kind == "phone_mean":
-                _add_face_points(baseline_face, positions_from_pcs(model, smoothed), m, face_columns)
+                add_face_points(baseline_face, positions_from_pcs(model, smoothed), m, face_columns)
         baselines[kind] = {"test_raw": json_number(performance_measure(raw.mean(), eigenvalues)),
                            "test_smoothed": json_number(performance_measure(smooth.mean(), eigenvalues))}
     report_progress(1.0, "evaluated")

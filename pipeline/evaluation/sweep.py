@@ -25,8 +25,13 @@ import numpy as np
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError, check_cancel
-from pipeline.evaluation.report import (SPLITS, CorrelationPool, json_number, load_measured,
-                                 performance_measure)
+from pipeline.evaluation.report import (
+    SPLITS,
+    CorrelationPool,
+    json_number,
+    load_measured,
+    performance_measure,
+)
 
 FORMAT = "facelab-sweep/1"
 
@@ -65,11 +70,23 @@ def synthesize_tops(model, audio, alignment, *, context: int, tops, n_frames: in
     dict
         ``{N: (pcs_raw (T, K), pcs_smoothed (T, K))}``.
     """
-    from pipeline.codebook.context_codebook import SILENCE_INDEX, alignment_arrays, context_windows, phone_indices
-    from pipeline.speech.lsf import lsf_features
+    from pipeline.codebook.context_codebook import (
+        SILENCE_INDEX,
+        alignment_arrays,
+        context_windows,
+        phone_indices,
+    )
     from pipeline.codebook.smoothing import smooth_pcs
-    from pipeline.codebook.synthesis import (GAMMAS, W_DEFAULT, context_scores, frame_phones,
-                                    perceptual_weights, top_entries, weighted_distances)
+    from pipeline.codebook.synthesis import (
+        GAMMAS,
+        W_DEFAULT,
+        context_scores,
+        frame_phones,
+        perceptual_weights,
+        top_entries,
+        weighted_distances,
+    )
+    from pipeline.speech.lsf import lsf_features
 
     tops = tuple(tops)
     params, cb, fps = model.params, model.codebook, float(model.fps)
@@ -196,8 +213,8 @@ def choose_on_validation(corpus_dir: str | PathLike, *, contexts=(3,), tops=(6, 
         ("test" there is the validation part), "fit_ids": [...], "validation_ids": [...]}``;
         the best (C, N) by smoothed validation PM, ties to the smaller N and C.
     """
-    from pipeline.formats.corpus import read_corpus
     from pipeline.codebook.model import train_model
+    from pipeline.formats.corpus import read_corpus
 
     ids = sorted(read_corpus(corpus_dir).train_ids)
     n_val = int(round(len(ids) * validation_fraction))

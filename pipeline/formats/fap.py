@@ -29,7 +29,6 @@ from pipeline.core.atomic import atomic_write
 from pipeline.core.errors import FacelabError
 from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
 
-__all__ = ["FapFileInfo", "FapSequence", "read_fap", "write_fap", "fap_text"]
 
 VERSION = "2.1"
 #: Versions the reader accepts, with the factor its values are divided by.

@@ -18,8 +18,15 @@ import tomli_w
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
-from pipeline.formats.common import (check_audio_file, csv_text, format_string, get_field,
-                                     load_toml, read_csv_rows, require_file)
+from pipeline.formats.common import (
+    check_audio_file,
+    csv_text,
+    format_string,
+    get_field,
+    load_toml,
+    read_csv_rows,
+    require_file,
+)
 
 KIND = "recording"
 MANIFEST = "recording.toml"

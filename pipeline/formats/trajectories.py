@@ -110,7 +110,7 @@ def read_c3d(path: str | PathLike) -> Trajectories:
     path = require_file(path, what="C3D file")
     try:
         c3d = ezc3d.c3d(str(path))
-    except (RuntimeError, IOError, ValueError) as exc:
+    except (OSError, RuntimeError, ValueError) as exc:
         raise FacelabError(f"cannot be read as C3D: {exc}", path=path) from None
     point = c3d["parameters"]["POINT"]
     units = [str(u).strip() for u in point.get("UNITS", {}).get("value", [])]

@@ -152,4 +152,3 @@ class StreamingMfcc:
         return values
 
 
-__all__ = ["RATE_HZ", "StreamingMfcc", "level_db"]

@@ -23,10 +23,10 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -364,10 +364,10 @@ def save_live_take(session: LiveSession, out_dir: str | PathLike, model, *, name
     import tomli_w
 
     from pipeline.core.atomic import atomic_path, write_text_atomic
-    from pipeline.mpeg4.fapu import FapSequence
     from pipeline.formats.fap import write_fap
     from pipeline.formats.trajectories import Trajectories, write_c3d
     from pipeline.live.streaming import frames_to_arrays
+    from pipeline.mpeg4.fapu import FapSequence
 
     synth = session.synthesizer
     audio = session.audio

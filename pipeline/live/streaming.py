@@ -51,15 +51,27 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.codebook.context_codebook import MAX_CONTEXT, SILENCE_INDEX, check_context, phone_indices
+from pipeline.codebook.synthesis import (
+    W_DEFAULT,
+    SynthesisResult,
+    gamma_search,
+    positions_from_pcs,
+    synthesize_utterance,
+    top_entries,
+)
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import SILENCE
 from pipeline.live.features import RATE_HZ, StreamingMfcc, level_db
 from pipeline.speech.lsf import lpc, lpc_to_lsf
 from pipeline.speech.mfcc import PREEMPHASIS
-from pipeline.speech.phone_recognition import (INSERTION_PENALTY, LM_WEIGHT, LOOKAHEAD_S, PhoneBigram,
-                                        StreamingRecogniser, recognise_phones)
-from pipeline.codebook.synthesis import (W_DEFAULT, SynthesisResult, gamma_search, positions_from_pcs,
-                                synthesize_utterance, top_entries)
+from pipeline.speech.phone_recognition import (
+    INSERTION_PENALTY,
+    LM_WEIGHT,
+    LOOKAHEAD_S,
+    PhoneBigram,
+    StreamingRecogniser,
+    recognise_phones,
+)
 
 #: Default look-ahead of the live path, s. Measured on the 60-sentence demo's test split
 #: (benchmarks/bench_live.py): 10 ms gives a loopback latency (bilabial release → lip opening)
@@ -459,7 +471,4 @@ def frames_to_arrays(frames: list[LiveFrame]) -> dict[str, np.ndarray]:
             "level_db": np.array([f.level_db for f in frames])}
 
 
-__all__ = ["LiveFrame", "LiveSynthesizer", "causal_context_scores", "StreamingMfcc",
-           "TranscriptFreeResult", "frames_to_arrays", "level_db", "synthesize_streaming",
-           "synthesize_transcript_free"]
 

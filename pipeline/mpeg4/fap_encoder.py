@@ -22,13 +22,10 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.core.errors import FacelabError, check_cancel
-from pipeline.mpeg4.fapu import (FAP_MAX, FAP_MIN, FAPS, FAPU, N_FAPS, FapSequence, compute_fapu,
-                           neutral_frame)
-from pipeline.formats.trajectories import Trajectories
 from pipeline.core.resample import resample_positions
+from pipeline.formats.trajectories import Trajectories
+from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, FAPS, FAPU, N_FAPS, FapSequence, compute_fapu, neutral_frame
 
-__all__ = ["ENCODED_FAPS", "INNER_FROM_OUTER", "FAPU", "FapSequence", "encode_faps",
-           "encode_positions", "neutral_positions", "trajectories_from_synthesis"]
 
 #: FAP number → the feature point whose marker measures it.
 ENCODED_FAPS: dict[int, str] = {

@@ -70,8 +70,8 @@ def _read_wav(path: Path) -> tuple[np.ndarray | None, int]:
 
 def synthesized_faps(model, audio, alignment, *, layout=None, fps: float = 25.0) -> FapSequence:
     """FAPs of the model's synthesis for ``audio`` (an :class:`pipeline.core.audio.Audio`)."""
-    from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
     from pipeline.codebook.synthesis import synthesize_utterance
+    from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
     result = synthesize_utterance(model, audio, alignment)
     return encode_faps(trajectories_from_synthesis(result, model), model.neutral_mm,
                        layout or _layout(), fps=fps)
@@ -96,8 +96,8 @@ def animation_from_take(c3d_path: str | PathLike, *, model=None, fps: float = 25
     With a ``model`` and a ``uNNN.TextGrid`` beside the take, the model's synthesis for the
     take's audio is added as the ``synthesized`` track (measured and synthesized side by side).
     """
-    from pipeline.mpeg4.fap_encoder import encode_faps
     from pipeline.formats.trajectories import read_c3d
+    from pipeline.mpeg4.fap_encoder import encode_faps
     path = Path(c3d_path)
     neutral = path.parent / "neutral.c3d"
     if not neutral.is_file():
@@ -132,8 +132,8 @@ def animation_from_result(path: str | PathLike, *, model=None, audio_path=None,
         if model is None:
             raise FacelabError("a synthesized .c3d needs its model (for the neutral face)",
                                path=path)
-        from pipeline.mpeg4.fap_encoder import encode_faps
         from pipeline.formats.trajectories import read_c3d
+        from pipeline.mpeg4.fap_encoder import encode_faps
         seq = encode_faps(read_c3d(path), model.neutral_mm, _layout(), fps=fps)
     else:
         raise FacelabError(f"result format {path.suffix!r} is not .fap or .c3d", path=path)
@@ -212,7 +212,7 @@ def frames_between(frames: np.ndarray, fps: float, time_s: float,
 
 
 # --- rendering -----------------------------------------------------------------------------
-def _colors(face) -> np.ndarray:
+def vertex_colors(face) -> np.ndarray:
     """(F, 3) float BGR triangle colours: :func:`pipeline.mpeg4.face_model.triangle_colors_rgb`."""
     from pipeline.mpeg4.face_model import triangle_colors_rgb
     return triangle_colors_rgb(face)[:, ::-1].astype(float)
@@ -255,7 +255,7 @@ def render_frame(vertices_mm: np.ndarray, face, *, view: str = "front",
     light = to_viewer * 0.85 + np.array([0.0, 0.45, 0.0])
     light /= np.linalg.norm(light)
     shade = 0.25 + 0.75 * np.abs(normal @ light)
-    colors = _colors(face) if colors is None else np.asarray(colors, dtype=float)
+    colors = vertex_colors(face) if colors is None else np.asarray(colors, dtype=float)
     depth = p[:, :, 2 if view == "front" else 0].mean(axis=1)
     keep = normal @ to_viewer >= -0.05     # back faces: hidden, or behind the open back
     order = np.flatnonzero(keep)[np.argsort(depth[keep], kind="stable")]
@@ -405,7 +405,7 @@ def export_video(animation: FaceAnimation, out_path: str | PathLike, *, face=Non
     n = int(np.floor(animation.duration_s * fps + 1e-9)) + 1
     verts = {k: face_vertices(decoder, s, exaggeration=exaggeration)
              for k, s in animation.tracks.items()}
-    colors = _colors(face)
+    colors = vertex_colors(face)
     out = Path(out_path)
     with tempfile.TemporaryDirectory(prefix="facelab-video-") as tmp, atomic_path(out) as target:
         wav = None

@@ -23,20 +23,28 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Collection, Sequence
 
 import numpy as np
 
-from pipeline.speech.alignment_eval import (AlignEval, boundary_errors, evaluate_alignments,
-                                     summarize_errors)
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import PAUSES, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
-from pipeline.speech.hmm import (N_STATES, HMMSet, Network, TrainingUtterance, build_network, load_hmm,
-                          network_matrix, save_hmm, state_log_likelihoods, train_hmm)
+from pipeline.speech.hmm import (
+    N_STATES,
+    HMMSet,
+    Network,
+    TrainingUtterance,
+    build_network,
+    load_hmm,
+    network_matrix,
+    save_hmm,
+    state_log_likelihoods,
+    train_hmm,
+)
 
 RATE_HZ = 16000
 #: The front vowels e i ö ü; ğ between two of them is the glide [j] (:func:`split_lengthening`).
@@ -50,12 +58,6 @@ MIN_REFINED_PHONE_S = 0.01
 FEATURES = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13, "frame_s": 0.025,
             "hop_s": 0.010, "deltas": True, "cmn": True, "dither": 1.0 / 32768}
 
-__all__ = ["RATE_HZ", "FRONT_VOWELS", "REFINE_HOP_S", "REFINE_RADIUS_S", "MIN_REFINED_PHONE_S",
-           "FEATURES", "viterbi", "align_features", "fine_features", "refine_boundaries",
-           "split_lengthening", "transcript_phones", "words_of_alignment", "align_utterance",
-           "SkippedUtterance", "AlignSummary", "align_corpus",
-           # evaluation, from pipeline.speech.alignment_eval
-           "AlignEval", "boundary_errors", "evaluate_alignments", "summarize_errors"]
 
 
 # --- one utterance -------------------------------------------------------------------------
@@ -104,7 +106,7 @@ def viterbi(log_b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float]:
     return path, float(final[end])
 
 
-def _features(audio, hmm: HMMSet):
+def model_features(audio, hmm: HMMSet):
     from pipeline.speech.mfcc import mfcc_features
     settings = {k: v for k, v in (hmm.features or FEATURES).items() if k != "kind"}
     return mfcc_features(audio, **settings)
@@ -343,7 +345,7 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
         raise FacelabError("give either a transcript or phones_per_word", field="phones")
     if transcript is not None:
         words, phones_per_word = transcript_phones(transcript)
-    feats = _features(audio, hmm)
+    feats = model_features(audio, hmm)
     samples = getattr(audio, "samples", audio)
     return align_features(feats.times_s, feats.values, hmm, phones_per_word, words=words,
                           duration_s=len(samples) / getattr(audio, "rate_hz", RATE_HZ),

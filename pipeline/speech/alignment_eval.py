@@ -10,17 +10,16 @@ and 40 ms, median and mean absolute error in ms). Every name here is also import
 from __future__ import annotations
 
 import difflib
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Collection, Sequence
 
 import numpy as np
 
 from pipeline.core.errors import FacelabError
 from pipeline.formats.textgrid import Alignment, read_textgrid
 
-__all__ = ["AlignEval", "matched_boundaries", "boundary_errors", "evaluate_alignments", "summarize_errors"]
 
 def matched_boundaries(truth: Alignment, hypothesis: Alignment):
     """Yield ``(i, j)``: the boundary after truth phone i is the one after hypothesis phone j.

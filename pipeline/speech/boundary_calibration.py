@@ -27,15 +27,15 @@ known key, in time order, each phone keeping at least ``MIN_PHONE_S``.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
 
 import numpy as np
 
-from pipeline.speech.alignment_eval import matched_boundaries
 from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval
+from pipeline.speech.alignment_eval import matched_boundaries
 
 CALIBRATION_FORMAT = "facelab-boundary-calibration/1"
 SHRINK = 5.0
@@ -52,9 +52,6 @@ MANNER: dict[str, str] = {
     SILENCE: SILENCE, SHORT_PAUSE: SHORT_PAUSE,
 }
 
-__all__ = ["CALIBRATION_FORMAT", "SHRINK", "MIN_COUNT", "MAX_SHIFT_S", "MIN_PHONE_S", "MANNER",
-           "BoundaryCalibration", "boundary_keys", "matched_boundaries", "learn_calibration",
-           "apply_calibration"]
 
 
 def boundary_keys(left: str, right: str, *, first: bool, last: bool) -> tuple[str, str, str]:
@@ -101,7 +98,7 @@ class BoundaryCalibration:
                 "counts": {k: int(v) for k, v in sorted(self.counts.items())}}
 
     @classmethod
-    def from_json(cls, data: dict | None, *, where: str = "calibration") -> "BoundaryCalibration":
+    def from_json(cls, data: dict | None, *, where: str = "calibration") -> BoundaryCalibration:
         """Read :meth:`to_json`'s dict (None or {}: no calibration).
 
         Raises

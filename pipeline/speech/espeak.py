@@ -58,15 +58,15 @@ import ctypes
 import functools
 import html
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-from pipeline.speech.sentences import letters_to_phones
 from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, VOWELS
+from pipeline.speech.sentences import letters_to_phones
 
 SAMPLE_RATE = 22050
 #: Silence added before and after the speech (s), so every utterance starts and ends silent.
@@ -286,7 +286,7 @@ def _unload(lib, *, initialised: bool = True) -> None:
 
     if initialised:
         lib.espeak_Terminate()
-    close = getattr(_ctypes, "dlclose", None) or getattr(_ctypes, "FreeLibrary")
+    close = getattr(_ctypes, "dlclose", None) or _ctypes.FreeLibrary
     close(lib._handle)
 
 

@@ -34,10 +34,10 @@ from __future__ import annotations
 import functools
 import re
 import unicodedata
+from collections.abc import Mapping
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Mapping
 
 from pipeline.core.errors import FacelabError
 from pipeline.formats.common import read_text_file

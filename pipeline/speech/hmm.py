@@ -35,10 +35,10 @@ boundary offsets learned from labelled utterances (:mod:`pipeline.speech.boundar
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from os import PathLike
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from scipy.special import logsumexp

@@ -495,9 +495,9 @@ def recognise_phones(audio, hmm: HMMSet, *, bigram: PhoneBigram | None = None,
     Alignment
         A ``phones`` tier covering the audio (tr29 phones, ``sil``, ``sp``), no ``words``.
     """
-    from pipeline.speech.alignment import RATE_HZ, _features
+    from pipeline.speech.alignment import RATE_HZ, model_features
 
-    feats = _features(audio, hmm)
+    feats = model_features(audio, hmm)
     samples = getattr(audio, "samples", audio)
     duration = len(samples) / getattr(audio, "rate_hz", RATE_HZ)
     decoder = StreamingRecogniser(hmm, bigram=bigram, lookahead_s=lookahead_s,

@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import re
 import unicodedata
+from collections.abc import Mapping
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Mapping, Union
+from typing import Union
 
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_LABELS, is_tr29

@@ -102,7 +102,7 @@ def create_study(path: str | PathLike, name: str) -> Path:
                            "new folder", path=path)
     for sub in ("recordings", "audio_only"):
         (path / sub).mkdir(parents=True, exist_ok=True)
-    created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     write_text_atomic(path / STUDY_FILE, tomli_w.dumps({"format": format_string(KIND),
                                                         "name": name, "created": created}))
     return path
@@ -172,7 +172,7 @@ def summarize_study(path: str | PathLike, *, progress=None, cancel=None) -> Stud
     FacelabError
         When ``path`` is not a study folder.
     """
-    from pipeline.study.validate import validate_path   # validate knows every format; import late
+    from pipeline.study.validate import validate_path  # validate knows every format; import late
 
     path = Path(path)
     if not (path / STUDY_FILE).is_file():

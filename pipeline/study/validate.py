@@ -19,7 +19,6 @@ from pipeline.formats.common import check_audio_file, load_toml, parse_format
 from pipeline.study.summary import STUDY_FILE
 
 
-
 @dataclass(frozen=True)
 class Problem:
     """One problem: the file or folder, the key / row / item within it (or None), what is wrong."""
@@ -31,7 +30,7 @@ class Problem:
         return ": ".join(p for p in (self.path, self.field, self.message) if p)
 
     @classmethod
-    def from_error(cls, error: FacelabError, *, path: Path | None = None) -> "Problem":
+    def from_error(cls, error: FacelabError, *, path: Path | None = None) -> Problem:
         return cls(path=error.path or str(path or ""), field=error.field, message=error.message)
 
 

@@ -85,14 +85,14 @@ def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> Workflow
 
 def mpeg4_study(study: Path, corpus: Path, *, progress=None, cancel=None):
     """FAP files of the test utterances (measured and synthesized) and a video of Mike."""
+    from pipeline.codebook.model import load_model
     from pipeline.core.audio import load_audio
-    from pipeline.mpeg4.fap_encoder import encode_faps
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.fap import write_fap
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import read_textgrid
     from pipeline.formats.trajectories import read_c3d
-    from pipeline.codebook.model import load_model
+    from pipeline.mpeg4.fap_encoder import encode_faps
     from pipeline.mpeg4.video_export import animation_from_take, export_video, synthesized_faps
 
     report = progress or (lambda f, m="": None)
@@ -125,10 +125,10 @@ def mpeg4_study(study: Path, corpus: Path, *, progress=None, cancel=None):
 
 def codebook_study(study: Path, corpus: Path, *, progress=None, cancel=None):
     """Train the codebook on the train split, evaluate it and run the Figure 9 sweep."""
-    from pipeline.evaluation.report import evaluate_corpus
-    from pipeline.formats.evaluation import write_evaluation
     from pipeline.codebook.model import save_model, train_model
+    from pipeline.evaluation.report import evaluate_corpus
     from pipeline.evaluation.sweep import sweep, write_sweep
+    from pipeline.formats.evaluation import write_evaluation
 
     report = progress or (lambda f, m="": None)
     model = train_model(corpus, cancel=cancel, progress=lambda f, m="": report(0.2 * f, m))
@@ -178,9 +178,10 @@ def align_study(study: Path, corpus: Path, *, progress=None, cancel=None):
     import json
     from dataclasses import asdict
 
-    from pipeline.speech.alignment import align_corpus, evaluate_alignments
     from pipeline.core.atomic import write_text_atomic
     from pipeline.formats.corpus import read_corpus
+    from pipeline.speech.alignment import align_corpus
+    from pipeline.speech.alignment_eval import evaluate_alignments
     from pipeline.speech.hmm import load_hmm
     from pipeline.speech.phone_recognition import BIGRAM_FILE, save_bigram, train_bigram
 

@@ -36,10 +36,10 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from pipeline.tracking.detection import Candidates
 from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import StereoCalibration
 from pipeline.formats.markers import MarkerLayout
+from pipeline.tracking.detection import Candidates
 
 _FACING = np.diag([1.0, -1.0, -1.0])          # head frame -> rig frame, face toward the rig
 _BIG = 1e12

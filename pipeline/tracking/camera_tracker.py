@@ -2,35 +2,32 @@
 
 Consumes the frames of one camera's video, one at a time (BGR uint8 (H, W, 3)), the markers'
 initial positions in the first of them (distorted pixels, NaN: not seen), each marker's colour
-class with its membership lookup tables (:func:`_membership_luts`) and the
-:class:`pipeline.tracking.stereo_tracker.TrackingParams`; produces, per frame, every marker's sub-pixel
+class with its membership lookup tables (:func:`membership_luts`) and the
+:class:`pipeline.tracking.params.TrackingParams`; produces, per frame, every marker's sub-pixel
 position (NaN where rejected or lost), its NCC score and a lost flag
-(:meth:`_CameraTracker.step`).
+(:meth:`CameraTracker.step`).
 
 The building blocks, each vectorised across markers: colour-membership and edge-enhanced
-search images of the region around the markers (:func:`_class_images_all`), membership-weighted
-blob centroids (:func:`_blobs`), coverage centroids linear in a sticker's sub-pixel position
-(:func:`_coverage_centroids`) and NaN-aware medians. Only ``cv2.matchTemplate`` runs once per
+search images of the region around the markers (:func:`class_images`), membership-weighted
+blob centroids (:func:`blob_centroids`), coverage centroids linear in a sticker's sub-pixel position
+(:func:`coverage_centroids`) and NaN-aware medians. Only ``cv2.matchTemplate`` runs once per
 marker. Reading the videos, the two cameras' processes and the whole-take passes (forward and
 backward from a labelled frame) are in :mod:`pipeline.tracking.stereo_tracker` and
 :mod:`pipeline.tracking.streams`.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import cv2
 import numpy as np
 
 from pipeline.formats.markers import ColorClass
 
-if TYPE_CHECKING:                       # pipeline.tracking.stereo_tracker imports this module
-    from pipeline.tracking.stereo_tracker import TrackingParams
+from pipeline.tracking.params import TrackingParams
 
 
 # ------------------------------------------------------------------------------ colour
 
-def _membership_luts(color: ColorClass, params: TrackingParams) -> tuple[np.ndarray, ...]:
+def membership_luts(color: ColorClass, params: TrackingParams) -> tuple[np.ndarray, ...]:
     """Lookup tables (256,) float32 for full-range OpenCV HSV (H 0–255 for 0–360°, S, V)."""
     hue = np.arange(256) * (360.0 / 256.0)
     lo, hi = color.hue_deg
@@ -45,7 +42,7 @@ def _membership_luts(color: ColorClass, params: TrackingParams) -> tuple[np.ndar
     return tuple(np.ascontiguousarray(t, dtype=np.float32) for t in (lut_h, lut_s, lut_v))
 
 
-def _class_images_all(bgr_roi: np.ndarray, lut_list, edge_gain: float) -> list:
+def class_images(bgr_roi: np.ndarray, lut_list, edge_gain: float) -> list:
     """Per colour class: membership (h, w) float32 0–1 and its edge-enhanced search image.
 
     Membership = hue closeness × saturation ramp × brightness ramp (full-range HSV of the
@@ -80,7 +77,7 @@ def _masked_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(n > 0, median, np.nan)
 
 
-def _blobs(stack: np.ndarray, pad: int, cls: np.ndarray, cx: np.ndarray, cy: np.ndarray,
+def blob_centroids(stack: np.ndarray, pad: int, cls: np.ndarray, cx: np.ndarray, cy: np.ndarray,
            radius: int, threshold: float):
     """Membership-weighted centroids (x, y) and areas of the thresholded blobs at (cx, cy).
 
@@ -126,7 +123,7 @@ def _plane_fit(design: np.ndarray, values: np.ndarray, mask: np.ndarray) -> np.n
     return np.linalg.solve(weighted @ design + 1e-9 * np.eye(3), weighted @ values)
 
 
-def _coverage_centroids(bgr: np.ndarray, x: np.ndarray, y: np.ndarray, area: np.ndarray, *,
+def coverage_centroids(bgr: np.ndarray, x: np.ndarray, y: np.ndarray, area: np.ndarray, *,
                         iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel centres of K stickers near (x, y), linear in how much of each pixel they cover.
 
@@ -171,7 +168,7 @@ def _coverage_centroids(bgr: np.ndarray, x: np.ndarray, y: np.ndarray, area: np.
 
 
 def _coverage_step(bgr, x, y, cx, cy, r_blob, big):
-    """One re-centring of :func:`_coverage_centroids`; returns new (x, y) and which succeeded."""
+    """One re-centring of :func:`coverage_centroids`; returns new (x, y) and which succeeded."""
     offs = np.arange(-big, big + 1)
     k, s = len(x), len(offs)
     rows, cols = cy[:, None] + offs, cx[:, None] + offs                      # (K, S)
@@ -233,7 +230,7 @@ def _nan_median_rows(values: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ one camera
 
-class _CameraTracker:
+class CameraTracker:
     """Tracking state of all markers in one camera (positions relative to the full image).
 
     Per-marker work is vectorised across markers; only the template match itself
@@ -283,7 +280,7 @@ class _CameraTracker:
         else:
             x0 = y0 = x1 = y1 = 0
         self.bgr = roi = frame[y0:max(y1, y0), x0:max(x1, x0)]
-        images = _class_images_all(roi, self.luts, self.p.edge_gain) if roi.size else \
+        images = class_images(roi, self.luts, self.p.edge_gain) if roi.size else \
             [(np.zeros(roi.shape[:2], np.float32),) * 2 for _ in self.luts]
         q = self.pad
         self.members = np.zeros((len(images), roi.shape[0] + 2 * q, roi.shape[1] + 2 * q),
@@ -295,13 +292,13 @@ class _CameraTracker:
 
     def _centroids(self, ms: np.ndarray, cx: np.ndarray, cy: np.ndarray):
         """Blob centroids of markers ``ms`` at integer (cx, cy), coverage-refined where asked."""
-        x, y, area = _blobs(self.members, self.pad, self.cls[ms], cx, cy,
+        x, y, area = blob_centroids(self.members, self.pad, self.cls[ms], cx, cy,
                             self.p.centroid_radius_px, self.p.membership_threshold)
         if not self.p.coverage_centroid:
             return x, y, area
         sel = np.flatnonzero(self.refine[ms] & np.isfinite(x))
         if sel.size:
-            xc, yc = _coverage_centroids(self.bgr, x[sel], y[sel], area[sel])
+            xc, yc = coverage_centroids(self.bgr, x[sel], y[sel], area[sel])
             with np.errstate(invalid="ignore"):
                 good = np.hypot(xc - x[sel], yc - y[sel]) <= 0.5   # else not a plain sticker
             x[sel[good]], y[sel[good]] = xc[good], yc[good]

@@ -35,8 +35,8 @@ import numpy as np
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.video_frames import read_frame
 from pipeline.tracking.track_store import SOURCES, Tracks2D
-from pipeline.core.video_frames import StereoFrames, read_frame  # noqa: F401 - StereoFrames re-exported
 
 KIND = "facelab-corrections/1"
 TRACKED, MANUAL, INTERPOLATED, MISSING = (SOURCES.index(s) for s in SOURCES)
@@ -268,7 +268,8 @@ def retrack(tracks: Tracks2D, layout, *, from_frame: int, cameras=(0, 1), marker
         ``progress(fraction, message)``, ``cancel() -> bool``.
     """
     from pipeline.formats.recording import read_recording
-    from pipeline.tracking.stereo_tracker import TrackingParams, _CameraTracker, _membership_luts
+    from pipeline.tracking.camera_tracker import CameraTracker, membership_luts
+    from pipeline.tracking.params import TrackingParams
 
     params = params or TrackingParams()
     n, m = tracks.n_frames, tracks.px.shape[2]
@@ -281,14 +282,14 @@ def retrack(tracks: Tracks2D, layout, *, from_frame: int, cameras=(0, 1), marker
         recording = read_recording(tracks.recording)
         video_paths = (recording.left_path, recording.right_path)
     names = list(layout.colors)
-    luts = [_membership_luts(layout.colors[c], params) for c in names]
+    luts = [membership_luts(layout.colors[c], params) for c in names]
     cls = np.array([names.index(mk.color) for mk in layout.markers], dtype=int)
     frames = tuple(range(from_frame + 1, last + 1))
     block = _block(tracks, tuple(cameras), frames, markers)
     px, score, source = block.px.copy(), block.score.copy(), block.source.copy()
     stops = []
     for i, cam in enumerate(cameras):
-        tracker = _CameraTracker(tracks.px[cam, from_frame], cls, luts, params)
+        tracker = CameraTracker(tracks.px[cam, from_frame], cls, luts, params)
         capture = cv2.VideoCapture(str(video_paths[cam]))
         try:
             tracker.step(read_frame(capture, from_frame, video_paths[cam]))

@@ -95,7 +95,7 @@ class Candidates:
         return np.flatnonzero(self.color == name)
 
     @classmethod
-    def empty(cls) -> "Candidates":
+    def empty(cls) -> Candidates:
         return cls(np.zeros((0, 2)), np.zeros(0, dtype="<U1"), np.zeros(0), np.zeros(0))
 
 

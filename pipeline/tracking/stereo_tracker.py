@@ -41,92 +41,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-# _class_images_all, _blobs and _coverage_centroids are re-exported for older imports.
-from pipeline.tracking.camera_tracker import (_blobs, _CameraTracker, _class_images_all,  # noqa: F401
-                                     _coverage_centroids, _membership_luts)
-from pipeline.core.errors import CancelledError, FacelabError, check_cancel
+from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.markers import MarkerLayout
-from pipeline.tracking.streams import (_Collector, _FrameReader, _backward_frames, _forward_frames,
-                                       _open_video, _pack, _track_in_parallel)
 
-
-@dataclass(frozen=True)
-class TrackingParams:
-    """Parameters of :func:`track_recording` (pixels unless named otherwise).
-
-    Attributes
-    ----------
-    search_radius_px : the match is searched within ± this of the prediction.
-    lost_search_radius_px : likewise, for a lost marker being looked for.
-    template_radius_px : templates are ``2 r + 1`` pixels square.
-    centroid_radius_px : the centroid is taken within ± this of the match.
-    membership_threshold : membership (0–1) below which a pixel does not count ("reliable pixels").
-    hue_margin_deg : membership falls from 1 to 0 over this many degrees outside a class's hue range.
-    saturation_ramp : membership rises from 0 to 1 between ``saturation_min`` and this above it.
-    value_range : brightness (0–255) over which membership rises from 0 to 1 (dark hue is noise).
-    edge_gain : unsharp-mask gain of the search images (0: plain membership).
-    min_score : NCC below which a tracked sample is rejected.
-    reacquire_score : NCC a lost marker needs to be found again.
-    area_tolerance, area_slack_px : a blob's area (pixels above the threshold) may differ from
-        the median of the marker's recent areas (sums of membership) by ``max(area_tolerance × median, area_slack_px)``.
-    template_score : the template is renewed from a sample only when its score reaches this and
-        its area is within half the area tolerance (a partly hidden sticker makes a bad template).
-    max_jump_px : largest difference between a marker's motion and its neighbours' median motion.
-    min_separation_px : a (re)found marker closer than this to another of its colour is rejected.
-    neighbours : number of nearest markers whose motion guides a marker.
-    area_memory : number of recent good frames whose median area is the reference.
-    queue_size : decoded frames buffered per camera.
-    coverage_centroid : the final position is the centroid of the sticker's coverage of each
-        pixel (:func:`pipeline.tracking.camera_tracker._coverage_centroids`, linear in sub-pixel
-        position) rather than the membership-weighted centroid of the thresholded blob, whose
-        membership is not linear in coverage and so is biased by up to ~0.1 px depending on
-        the sticker's sub-pixel phase.
-    coverage_rigid_only : use the coverage centroid for the layout's rigid markers only (they
-        fix the head pose, where the bias matters most); it is the costliest step per marker.
-    """
-    search_radius_px: int = 8
-    lost_search_radius_px: int = 10
-    template_radius_px: int = 6
-    centroid_radius_px: int = 6
-    membership_threshold: float = 0.3
-    hue_margin_deg: float = 12.0
-    saturation_ramp: float = 0.2
-    value_range: tuple[float, float] = (30.0, 70.0)
-    edge_gain: float = 1.0
-    min_score: float = 0.6
-    reacquire_score: float = 0.75
-    area_tolerance: float = 0.35
-    area_slack_px: float = 3.0
-    template_score: float = 0.8
-    max_jump_px: float = 6.0
-    min_separation_px: float = 8.0
-    neighbours: int = 4
-    area_memory: int = 9
-    queue_size: int = 4
-    coverage_centroid: bool = True
-    coverage_rigid_only: bool = True
-
-    def check(self) -> None:
-        """Raise :class:`FacelabError` naming the first parameter that is out of range."""
-        ints = {"search_radius_px": 1, "lost_search_radius_px": 1, "template_radius_px": 2,
-                "centroid_radius_px": 1, "neighbours": 1, "area_memory": 1, "queue_size": 1}
-        for name, low in ints.items():
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < low:
-                raise FacelabError(f"is {value!r}; expected an integer ≥ {low}",
-                                   field=f"tracking.{name}")
-        for name in ("membership_threshold", "min_score", "reacquire_score"):
-            value = getattr(self, name)
-            if not 0.0 < value < 1.0:
-                raise FacelabError(f"is {value!r}; expected 0 < value < 1", field=f"tracking.{name}")
-        if not 0.0 < self.area_tolerance < 1.0 or self.area_slack_px < 0:
-            raise FacelabError(f"area_tolerance {self.area_tolerance!r} must be in (0, 1) and "
-                               f"area_slack_px {self.area_slack_px!r} ≥ 0",
-                               field="tracking.area_tolerance")
-        v0, v1 = self.value_range
-        if not 0.0 <= v0 < v1 <= 255.0:
-            raise FacelabError(f"is {self.value_range!r}; expected 0 ≤ low < high ≤ 255",
-                               field="tracking.value_range")
+from pipeline.tracking.camera_tracker import CameraTracker, membership_luts
+from pipeline.tracking.params import TrackingParams
+from pipeline.tracking.streams import (
+    backward_frames,
+    SampleCollector,
+    forward_frames,
+    FrameReader,
+    open_video,
+    pack_samples,
+    track_in_parallel,
+)
 
 
 @dataclass(frozen=True)
@@ -182,7 +110,7 @@ def _run_pass(job: _CameraJob, frames, first: int, direction: int, emit, cancel)
     ``direction`` −1 the first frame (the labelled one) only starts the tracker. Returns
     (number of frames, a copy of the first frame).
     """
-    tracker = _CameraTracker(job.initial_px, job.class_index, job.lut_list, job.params, job.refine)
+    tracker = CameraTracker(job.initial_px, job.class_index, job.lut_list, job.params, job.refine)
     batch, count, head = [], 0, None
     for frame in frames:
         check_cancel(cancel)
@@ -207,7 +135,7 @@ def _track_camera(job: _CameraJob, emit, cancel) -> int:
     """
     k = job.start_frame
     fingerprints: list = []
-    reader = _FrameReader(_forward_frames(job.path, k, fingerprints), job.params.queue_size,
+    reader = FrameReader(forward_frames(job.path, k, fingerprints), job.params.queue_size,
                           job.path.name)
     reader.start()
     try:
@@ -220,7 +148,7 @@ def _track_camera(job: _CameraJob, emit, cancel) -> int:
         raise FacelabError(f"has {len(fingerprints)} frames; cannot start tracking at frame {k}",
                            path=job.path, field="start_frame")
     if k > 0:
-        back = _FrameReader(_backward_frames(job.path, k - 1, fingerprints,
+        back = FrameReader(backward_frames(job.path, k - 1, fingerprints,
                                              BACKWARD_CHUNK_FRAMES), 2, job.path.name)
         back.start()
         try:
@@ -252,7 +180,7 @@ def _frame_count(paths) -> int:
     for path in paths:
         if not path.is_file():
             raise FacelabError("does not exist or is not a file", path=path)
-        capture = _open_video(path)
+        capture = open_video(path)
         counts.append(max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0), 0))
         capture.release()
     return counts[0]
@@ -308,24 +236,22 @@ def track_recording(left_video: str | PathLike, right_video: str | PathLike,
     paths = [Path(left_video), Path(right_video)]
     expected = _frame_count(paths)
     names = list(layout.colors)
-    lut_list = [_membership_luts(layout.colors[n], params) for n in names]
+    lut_list = [membership_luts(layout.colors[n], params) for n in names]
     class_index = np.array([names.index(m.color) for m in layout.markers], dtype=int)
     refine = np.array([marker.rigid for marker in layout.markers], dtype=bool) \
         if params.coverage_rigid_only else None
     jobs = [_CameraJob(path, init, class_index, lut_list, params, refine, int(start_frame))
             for path, init in zip(paths, (left0, right0))]
     work = expected + int(start_frame)
-    collector = _Collector(work, progress)
+    collector = SampleCollector(work, progress)
     if parallel:
-        _track_in_parallel(_track_camera, jobs, collector, cancel)
+        track_in_parallel(_track_camera, jobs, collector, cancel)
     else:
         for camera, job in enumerate(jobs):
             collector.counts[camera] = _track_camera(
-                job, lambda *batch, c=camera: collector.add(c, _pack(*batch)), cancel)
+                job, lambda *batch, c=camera: collector.add(c, pack_samples(*batch)), cancel)
     (lp, ls, ll), (rp, rs, rl) = collector.result(len(layout.names), paths)
     return TrackResult(names=layout.names, left_px=lp, right_px=rp, score_left=ls,
                        score_right=rs, lost_left=ll, lost_right=rl)
 
 
-__all__ = ["TrackingParams", "TrackResult", "track_recording", "BACKWARD_CHUNK_FRAMES",
-           "CancelledError"]

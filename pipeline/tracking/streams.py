@@ -28,15 +28,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.core.errors import CancelledError, FacelabError, check_cancel
 import pipeline
+from pipeline.core.errors import CancelledError, FacelabError, check_cancel
 
 _END = object()
 
 
 # ------------------------------------------------------------------------------ decoding
 
-def _open_video(path: Path) -> cv2.VideoCapture:
+def open_video(path: Path) -> cv2.VideoCapture:
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         capture.release()
@@ -49,9 +49,9 @@ def _fingerprint(frame: np.ndarray) -> int:
     return zlib.crc32(np.ascontiguousarray(frame[::7, ::9]).data)
 
 
-def _forward_frames(path: Path, start: int, fingerprints: list):
+def forward_frames(path: Path, start: int, fingerprints: list):
     """Frames ``start``, ``start + 1``, … to the end; the fingerprints of the skipped ones."""
-    capture = _open_video(path)
+    capture = open_video(path)
     try:
         while True:
             ok, frame = capture.read()
@@ -65,13 +65,13 @@ def _forward_frames(path: Path, start: int, fingerprints: list):
         capture.release()
 
 
-def _backward_frames(path: Path, last: int, fingerprints: list, chunk: int):
+def backward_frames(path: Path, last: int, fingerprints: list, chunk: int):
     """Frames ``last``, ``last − 1``, … 0, decoded ``chunk`` at a time after a seek.
 
     Every frame is checked against the fingerprint of the forward reading; where a seek is
     not frame-exact (some codecs), the chunk is read again from the start of the video.
     """
-    capture = _open_video(path)
+    capture = open_video(path)
     exact_seek = True
     try:
         end = last
@@ -106,7 +106,7 @@ def _read_range(capture, path: Path, begin: int, end: int, fingerprints, seek: b
     return frames
 
 
-class _FrameReader(threading.Thread):
+class FrameReader(threading.Thread):
     """Runs a frame generator into a bounded queue (frames, then ``_END`` or the exception)."""
 
     def __init__(self, frames, size: int, name: str) -> None:
@@ -175,7 +175,7 @@ def _camera_worker_main() -> None:
         out.flush()
 
     try:
-        send(("done", track(job, lambda *batch: send(("batch", _pack(*batch))), stop.is_set)))
+        send(("done", track(job, lambda *batch: send(("batch", pack_samples(*batch))), stop.is_set)))
     except CancelledError:
         send(("cancelled",))
     except FacelabError as error:
@@ -186,7 +186,7 @@ def _camera_worker_main() -> None:
         out.close()
 
 
-def _pack(first: int, direction: int, samples) -> tuple:
+def pack_samples(first: int, direction: int, samples) -> tuple:
     """(frame indices (B,), then one stacked array per field of the B samples)."""
     frames = first + direction * np.arange(len(samples))
     return (frames, *(np.array(column) for column in zip(*samples)))
@@ -251,7 +251,7 @@ class _Worker:
 
 # ------------------------------------------------------------------------------ both cameras
 
-class _Collector:
+class SampleCollector:
     """Gathers both cameras' batches (one camera may run in a worker process)."""
 
     def __init__(self, expected: int, progress, connection=None) -> None:
@@ -316,14 +316,14 @@ class _Collector:
         return tuple(out)
 
 
-def _track_in_parallel(track, jobs, collector: _Collector, cancel) -> None:
+def track_in_parallel(track, jobs, collector: SampleCollector, cancel) -> None:
     """``track`` the left camera's job here and the right one's in a worker process, both
     streamed into ``collector`` (its ``result`` then gives the arrays)."""
     worker = _Worker(track, jobs[1])
     collector.connection = worker
 
     def emit(*batch):
-        collector.add(0, _pack(*batch))
+        collector.add(0, pack_samples(*batch))
         collector.poll()
 
     try:

@@ -19,11 +19,11 @@ import numpy as np
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.video_frames import VideoFrames
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import Quality, Trajectories, write_c3d, write_quality_csv
-from pipeline.core.video_frames import VideoFrames
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class TakeTracking:
                 "pose": stem.with_suffix(".head_pose.csv"), "audio": stem.with_suffix(".wav")}
 
 
-def _frames_at(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
+def frames_at(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
     """The left and right images (H, W, 3) BGR uint8 of frame ``frame``, exactly.
 
     :class:`pipeline.core.video_frames.VideoFrames` seeks to the frame (PyAV; OpenCV where PyAV is
@@ -84,12 +84,12 @@ def label_frame(recording, calibration, layout, *, frame: int = 0):
     FacelabError
         The frame cannot be read, or fewer than 3 rigid markers could be labeled in it.
     """
-    from pipeline.tracking.detection import detect_candidates
     from pipeline.tracking.auto_labeling import label_markers
+    from pipeline.tracking.detection import detect_candidates
 
     if not isinstance(frame, (int, np.integer)) or frame < 0:
         raise FacelabError(f"is {frame!r}; expected a frame number ≥ 0", field="frame")
-    left, right = _frames_at(recording, int(frame))
+    left, right = frames_at(recording, int(frame))
     labeling = label_markers(detect_candidates(left, layout), detect_candidates(right, layout),
                              calibration, layout)
     both = labeling.labeled.all(axis=0)
@@ -135,8 +135,8 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     progress, cancel
         ``progress(fraction, message)``, ``cancel() -> bool``.
     """
-    from pipeline.tracking.track_store import from_track_result, write_tracks
     from pipeline.tracking.stereo_tracker import track_recording
+    from pipeline.tracking.track_store import from_track_result, write_tracks
 
     report = progress or (lambda f, m="": None)
     recording = read_recording(recording_dir)
@@ -178,8 +178,8 @@ def write_products(recording, tracks, out_dir, *, calibration=None, layout=None,
 
     Used by :func:`track_take` and again after manual corrections (the review tab's export).
     """
-    from pipeline.tracking.head_motion_removal import remove_head_motion, write_head_pose_csv
     from pipeline.core.resample import resample_nearest, resample_positions
+    from pipeline.tracking.head_motion_removal import remove_head_motion, write_head_pose_csv
     from pipeline.tracking.triangulation import triangulate
 
     calibration = calibration or read_calibration(recording.calibration_path)
