@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.facelab-installed
 STUDY  ?= demo-study
 DEMO_ARGS ?=
 
-.PHONY: setup sysdeps demo test bench bench-studies clean
+.PHONY: setup sysdeps demo test lint bench bench-studies clean
 
 setup: sysdeps $(STAMP)
 
@@ -28,7 +28,13 @@ demo: setup
 	  echo "No display: the GUI was not opened. Open it later with: $(BIN)/facelab gui $(STUDY)"; \
 	fi
 
-test: setup
+# lint: ruff (rules in pyproject.toml), mypy on pipeline/, the import contracts
+lint: setup
+	$(BIN)/ruff check pipeline app widgets tests tools benchmarks resources
+	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
+
+test: lint
 	$(BIN)/python -m pytest -p no:cacheprovider $(PYTEST_ARGS)
 
 bench: setup

@@ -14,6 +14,7 @@ selected views, Ctrl+S save, Escape cancel the job or close.
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import cv2
@@ -22,6 +23,7 @@ from PySide6.QtCore import Qt
 from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import (
     QAbstractItemView,
+    QApplication,
     QDialog,
     QFileDialog,
     QHBoxLayout,
@@ -36,6 +38,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.jobs import JobRunner
+from pipeline.capture.live_sources import LiveSources
 from pipeline.capture.stereo_calibration import (
     CalibrationBoard,
     calibrate_stereo_images,
@@ -43,6 +46,7 @@ from pipeline.capture.stereo_calibration import (
     read_board,
 )
 from pipeline.core.errors import FacelabError
+from pipeline.formats.calibration import write_calibration
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +79,7 @@ class CalibrationWizard(QDialog):
     rig_dir
         Where ``calibration.yaml`` is saved; its ``board`` subfolder is loaded when present.
     choice
-        The Record tab's :class:`~app.tabs.record.CaptureChoice`, for capturing views from
+        The Record tab's :class:`~pipeline.capture.live_sources.CaptureChoice`, for capturing views from
         cameras; None or a virtual take: views come from a folder only.
     synchronous
         Run the calibration job on the calling thread (tests).
@@ -186,7 +190,6 @@ class CalibrationWizard(QDialog):
         """Grab a frame pair from the chosen cameras and add it as a view."""
         if not self.capture_button.isEnabled():
             return
-        from app.tabs.record import LiveSources
 
         try:
             if self._live is None:
@@ -307,7 +310,6 @@ class CalibrationWizard(QDialog):
 
     def save(self) -> Path | None:
         """Write ``RIG/calibration.yaml``; returns its path (None when there is nothing good)."""
-        from pipeline.formats.calibration import write_calibration
 
         if self.result is None:
             return None
@@ -328,9 +330,7 @@ class CalibrationWizard(QDialog):
 
 
 def _demo() -> None:  # python -m app.calibration_wizard RIG_DIR
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     wizard = CalibrationWizard(sys.argv[1] if len(sys.argv) > 1 else ".")

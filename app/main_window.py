@@ -32,13 +32,26 @@ from app.job_panel import JobPanel
 from app.jobs import JobRunner, accepts_keyword
 from app.log_panel import LogPanel
 from app.study_model import StudyModel
-from app.tabs import TabContext, tab_classes
+from app.tabs.context import TabContext
+from app.tabs.evaluation import EvaluationTab
+from app.tabs.face import FaceTab
+from app.tabs.labeling import LabelingTab
+from app.tabs.overview import OverviewTab
+from app.tabs.record import RecordTab
+from app.tabs.review import ReviewTab
+from app.tabs.similarity import SimilarityTab
+from app.tabs.training import TrainingTab
+from app.tabs.trajectories import TrajectoriesTab
 from pipeline.core.errors import FacelabError
+from widgets.gl_setup import share_gl_contexts
 
 log = logging.getLogger(__name__)
 
 #: seconds to wait for each running job to stop when the window closes
 SHUTDOWN_WAIT_S = 60.0
+#: The tabs, in tab-bar order.
+TABS = (OverviewTab, RecordTab, LabelingTab, ReviewTab, TrainingTab, SimilarityTab, TrajectoriesTab,
+        EvaluationTab, FaceTab)
 
 
 def make_icon() -> QIcon:
@@ -115,7 +128,7 @@ class MainWindow(QMainWindow):
         self.tabs.setDocumentMode(True)
         self.setCentralWidget(self.tabs)
         context = TabContext(model=self.model, run_job=self.run_job)
-        for tab_class in tab_classes():
+        for tab_class in TABS:
             self.tabs.addTab(tab_class(context), tab_class.title)
         self._build_menus()
         self.model.studyOpened.connect(self._update_title)
@@ -301,7 +314,6 @@ class MainWindow(QMainWindow):
 
 def run_gui(study: str | None = None, *, argv: list[str] | None = None) -> int:
     """Show the main window (opening ``study`` if given) and run until it closes; exit status."""
-    from widgets.gl_setup import share_gl_contexts
 
     share_gl_contexts()
     app = QApplication.instance() or QApplication(list(argv) if argv is not None else sys.argv[:1])

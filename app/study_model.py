@@ -17,6 +17,7 @@ from PySide6.QtGui import QUndoStack
 import pipeline.study.summary
 from app import preferences as prefs
 from pipeline.core.errors import FacelabError
+from pipeline.study import layout
 
 log = logging.getLogger(__name__)
 
@@ -105,12 +106,9 @@ class StudyModel(QObject):
         return path
 
     def create_study(self, path: str | os.PathLike, *, name: str | None = None) -> Path:
-        """Create a new study in ``path`` (through ``pipeline.study.summary.create_study``) and open it."""
+        """Create a new study in ``path`` (through ``pipeline.study.layout.create_study``) and open it."""
         path = Path(path).expanduser().resolve()
-        create = getattr(pipeline.study.summary, "create_study", None)
-        if create is None:
-            raise FacelabError("creating a study is not available in this version of facelab")
-        create(path, name or path.name)
+        layout.create_study(path, name or path.name)
         return self.open_study(path)
 
     def close_study(self) -> None:

@@ -94,7 +94,7 @@ def run(quick: bool) -> list[Row]:
 
     started = time.perf_counter()
     utts = []
-    for text, speech, audio in items:
+    for text, _speech, audio in items:
         f = mfcc_features(audio, **settings)
         utts.append(TrainingUtterance(f.values, transcript_phones(text)[1], f.times_s))
     hmm = train_hmm(utts, features=FEATURES)

@@ -28,7 +28,7 @@ from PySide6.QtWidgets import QApplication
 app = QApplication(sys.argv)
 from app.jobs import JobRunner
 from app.study_model import StudyModel
-from app.tabs import TabContext
+from app.tabs.context import TabContext
 from app.tabs.training import TrainingTab
 from pipeline.study.summary import create_study
 from tests.test_model import make_corpus

@@ -59,7 +59,7 @@ def _study(quick: bool) -> Path:
 
 
 def _pool_pm(pool, eigenvalues) -> float:
-    from pipeline.evaluation.report import performance_measure
+    from pipeline.evaluation.metrics import performance_measure
     return performance_measure(pool.mean(), eigenvalues)
 
 
@@ -68,7 +68,8 @@ def pm_comparison(corpus_dir, model, hmm, *, bigram=None, ids=None, streaming: b
     """PM of aligned / recognised-offline / streaming synthesis, raw and smoothed, on ``ids``
     (default the test split) of the corpus's audio-visual speaker."""
     from pipeline.codebook.synthesis import synthesize_utterance
-    from pipeline.evaluation.report import CorrelationPool, load_measured
+    from pipeline.evaluation.metrics import CorrelationPool
+    from pipeline.evaluation.report import load_measured
     from pipeline.formats.corpus import read_corpus
     from pipeline.live.streaming import frames_to_arrays, synthesize_streaming, synthesize_transcript_free
 

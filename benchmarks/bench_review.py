@@ -100,7 +100,7 @@ def run(quick: bool = False, study: Path | None = None) -> list[Row]:
     from PySide6.QtWidgets import QApplication
 
     from app.study_model import StudyModel
-    from app.tabs import TabContext
+    from app.tabs.context import TabContext
     from app.tabs.review import ReviewTab
 
     app = QApplication.instance() or QApplication([])

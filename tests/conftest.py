@@ -93,7 +93,7 @@ class SyncTabContext:
     def __init__(self, preferences_file) -> None:
         from app.jobs import JobRunner
         from app.study_model import StudyModel
-        from app.tabs import TabContext
+        from app.tabs.context import TabContext
 
         self.model = StudyModel(preferences_file=preferences_file)
         self.errors: list[str] = []

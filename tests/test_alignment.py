@@ -14,7 +14,13 @@ from pipeline.core.audio import Audio, resample
 from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import write_corpus_manifest
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
-from pipeline.speech.alignment import align_corpus, align_features, align_utterance, viterbi, words_of_alignment
+from pipeline.speech.alignment import (
+    align_corpus,
+    align_features,
+    align_utterance,
+    viterbi,
+    words_of_alignment,
+)
 from pipeline.speech.alignment_eval import boundary_errors, evaluate_alignments, summarize_errors
 from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.speech.hmm import TrainingUtterance, flat_start, save_hmm, train_hmm

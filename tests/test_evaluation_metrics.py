@@ -9,7 +9,7 @@ import pytest
 from scipy import stats
 
 from pipeline.core.errors import FacelabError
-from pipeline.evaluation.report import (
+from pipeline.evaluation.metrics import (
     FACE_POINTS,
     CorrelationPool,
     correlation_columns,

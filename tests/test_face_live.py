@@ -26,7 +26,7 @@ from pipeline.codebook.model import save_model, train_model  # noqa: E402
 from pipeline.core.errors import FacelabError  # noqa: E402
 from pipeline.live.session import InputStatus  # noqa: E402
 from pipeline.live.streaming import LiveFrame  # noqa: E402
-from pipeline.study.summary import create_study  # noqa: E402
+from pipeline.study.layout import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui

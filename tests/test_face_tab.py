@@ -5,7 +5,7 @@ the test's folder; docs/screenshots/face*.png are made on the 60-sentence demo s
 tools/screenshot_face.py).
 
 References: the FAP decoder's own vertices for the take's measured FAPs (pipeline.mpeg4.fap_encoder.encode_faps
-+ FapDecoder.deform), the clock's timer against the frames shown, and pipeline.speech.tts.say called
++ FapDecoder.deform), the clock's timer against the frames shown, and pipeline.mpeg4.text_to_face.say called
 directly with the same voice settings.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ pytest.importorskip("pytestqt")
 
 from app.tabs.face import FaceTab  # noqa: E402
 from pipeline.codebook.model import save_model, train_model  # noqa: E402
-from pipeline.study.summary import create_study  # noqa: E402
+from pipeline.study.layout import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -110,7 +110,7 @@ def test_typed_text_is_spoken_and_synthesized(tab, qtbot, tmp_path):
 
 def test_text_mode_voice_rate_and_pitch_reach_the_voice(tab, qtbot):
     pytest.importorskip("espeakng_loader")
-    from pipeline.speech.tts import say
+    from pipeline.mpeg4.text_to_face import say
     assert tab.voice_combo.count() >= 13 and tab.voice_combo.currentData() == "m1"
     tab.voice_combo.setCurrentIndex(tab.voice_combo.findData("f2"))
     durations = {}

@@ -15,7 +15,7 @@ pytest.importorskip("pytestqt")
 
 from pipeline.mpeg4.face_model import load_mike, triangle_colors_rgb  # noqa: E402
 from pipeline.mpeg4.fap_decoder import FapDecoder  # noqa: E402
-from pipeline.mpeg4.video_export import vertex_colors, render_frame  # noqa: E402
+from pipeline.mpeg4.video_export import render_frame, vertex_colors  # noqa: E402
 from widgets.face_view import FaceView, VertexNormals  # noqa: E402
 
 pytestmark = pytest.mark.gui

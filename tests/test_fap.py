@@ -6,19 +6,11 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.faps import FAP_MAX, FAPS, N_FAPS, FapSequence, fap_by_name
 from pipeline.formats.markers import read_markers
 from pipeline.formats.trajectories import Trajectories
 from pipeline.mpeg4.fap_encoder import ENCODED_FAPS, INNER_FROM_OUTER, encode_faps, encode_positions
-from pipeline.mpeg4.fapu import (
-    FAP_MAX,
-    FAPS,
-    FAPU,
-    N_FAPS,
-    FapSequence,
-    compute_fapu,
-    fap_by_name,
-    fapu_from_feature_points,
-)
+from pipeline.mpeg4.fapu import FAPU, compute_fapu, fapu_from_feature_points
 from resources import resource_path
 
 #: Independent reference, MPEG4.md §3 tables: FAP → (feature point, axis, sign, FAPU).

@@ -7,9 +7,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.faps import FAPS
 from pipeline.mpeg4.face_model import FaceModel, load_mike
 from pipeline.mpeg4.fap_decoder import FapDecoder
-from pipeline.mpeg4.fapu import FAPS
 
 #: The paper's 20 FAPs (MPEG4.md / issue 8).
 PAPER_FAPS = (3, 14, 16, 17, 39, 40, 41, 42, *range(51, 61), 61, 62)

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from pipeline.core.errors import FacelabError
 from pipeline.formats.fap import fap_text, read_fap, write_fap
-from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
+from pipeline.formats.faps import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.formats.fap import fap_text, read_fap, write_fap
-from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
+from pipeline.formats.faps import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
 
 INTEROP = Path(__file__).resolve().parents[2] / "shared" / "interop" / "fap"
 FILES = sorted(INTEROP.glob("*.fap")) if INTEROP.is_dir() else []

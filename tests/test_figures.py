@@ -21,7 +21,7 @@ def build_tiny_study(root: Path, *, n_utterances: int = 8) -> Path:
     from pipeline.formats.corpus import write_corpus_manifest, write_split
     from pipeline.formats.markers import read_markers
     from pipeline.formats.trajectories import Trajectories, write_c3d
-    from pipeline.study.summary import create_study
+    from pipeline.study.layout import create_study
 
     study = create_study(root / "study", "tiny")
     corpus = study / "corpus"

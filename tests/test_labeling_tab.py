@@ -13,8 +13,8 @@ from PySide6.QtCore import Qt
 pytest.importorskip("pytestqt")
 
 from app.tabs.labeling import LabelingTab  # noqa: E402
-from pipeline.tracking import labels_store as store  # noqa: E402
 from pipeline.formats.trajectories import read_c3d  # noqa: E402
+from pipeline.tracking import labels_store as store  # noqa: E402
 
 pytestmark = pytest.mark.gui
 

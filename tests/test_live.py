@@ -11,14 +11,21 @@ import soundfile
 from pipeline.codebook.synthesis import frame_phones, synthesize_utterance
 from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError
-from pipeline.evaluation.report import CorrelationPool, load_measured, performance_measure
+from pipeline.evaluation.metrics import CorrelationPool, performance_measure
+from pipeline.evaluation.report import load_measured
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.fap import read_fap
 from pipeline.formats.textgrid import read_textgrid
 from pipeline.formats.trajectories import read_c3d
-from pipeline.live.session import InputStatus, LiveSession, VirtualInput, open_input, save_live_take
-from pipeline.live.streaming import LiveSynthesizer, causal_context_scores, frames_to_arrays, synthesize_streaming, synthesize_transcript_free
 from pipeline.live.features import StreamingMfcc, level_db
+from pipeline.live.session import InputStatus, LiveSession, VirtualInput, open_input, save_live_take
+from pipeline.live.streaming import (
+    LiveSynthesizer,
+    causal_context_scores,
+    frames_to_arrays,
+    synthesize_streaming,
+    synthesize_transcript_free,
+)
 from pipeline.mpeg4.fap_encoder import encode_positions
 from pipeline.speech.lsf import preemphasize
 from pipeline.speech.phone_recognition import labels_to_alignment

@@ -13,6 +13,7 @@ from app import tabs as app_tabs  # noqa: E402
 from app.jobs import JobRunner  # noqa: E402
 from app.study_model import StudyModel  # noqa: E402
 from app.tabs import record as record_tab  # noqa: E402
+from pipeline.capture.live_sources import VIRTUAL  # noqa: E402
 from pipeline.capture.sources import DeviceList  # noqa: E402
 from pipeline.formats.markers import read_markers  # noqa: E402
 from pipeline.formats.recording import read_frames_csv, read_recording  # noqa: E402
@@ -149,7 +150,7 @@ def test_no_devices_gives_a_clear_state_and_no_start(qtbot, tmp_path, monkeypatc
     assert "No camera found" in text and "No audio input found" in text
     assert "PortAudio library not found" in text and "Virtual take" in text
     assert not tab.start_button.isEnabled()
-    tab.mode.setCurrentIndex(tab.mode.findData(record_tab.VIRTUAL))
+    tab.mode.setCurrentIndex(tab.mode.findData(VIRTUAL))
     assert "No take is chosen" in tab.device_state.text() and not tab.start_button.isEnabled()
 
 

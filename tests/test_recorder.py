@@ -103,7 +103,7 @@ def test_fast_recording_is_a_valid_recording_equal_to_the_take(take, study):
     assert result.complete and recording.manifest.complete and result.frames_dropped == 0
     assert recording.n_frames == N_FRAMES
     np.testing.assert_allclose(recording.frame_times_s, _source_times(take), atol=1e-9)
-    for side, name in enumerate(("left.mkv", "right.mkv")):
+    for _side, name in enumerate(("left.mkv", "right.mkv")):
         out, ref = _decoded(study / "rec" / name), _decoded(take / name)
         assert len(out) == len(ref) == N_FRAMES
         assert all(np.array_equal(a, b) for a, b in zip(out, ref))
@@ -180,7 +180,7 @@ def test_cancel_keeps_what_was_written_and_manifest_is_honest_meanwhile(take, st
     recorder = Recorder(study / "rec", cameras=source.cameras(), microphone=source.microphone(),
                         calibration="../calibration.yaml", markers="../markers.toml")
     recorder_ref.append(recorder)
-    result = recorder.run(progress=progress, cancel=cancel)
+    recorder.run(progress=progress, cancel=cancel)
     assert not seen[0].complete and seen[0].note == recorder_module.IN_PROGRESS_NOTE
     recording = read_recording(study / "rec")
     assert not recording.manifest.complete and recording.manifest.note == "cancelled"

@@ -13,8 +13,8 @@ pytest.importorskip("pytestqt")
 from PySide6.QtCore import QPoint, Qt  # noqa: E402
 
 from app.tabs.review import ReviewTab  # noqa: E402
-from pipeline.tracking import corrections as C  # noqa: E402
 from pipeline.formats.trajectories import read_c3d  # noqa: E402
+from pipeline.tracking import corrections as C  # noqa: E402
 from pipeline.tracking.track_store import SOURCES, write_tracks  # noqa: E402
 from tests.test_corrections import truth_tracks  # noqa: E402
 

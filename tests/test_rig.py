@@ -103,7 +103,7 @@ def test_board_spec_round_trip(tmp_path):
 def _detect(views, board):
     detector = cv2.aruco.CharucoDetector(board)
     found = []
-    for left, right, pose in views:
+    for left, right, _pose in views:
         per_camera = []
         for image in (left, right):
             assert image.shape == (480, 640, 3) and image.dtype == np.uint8

@@ -21,16 +21,9 @@ from pipeline.codebook.model import load_model, save_model, train_model  # noqa:
 from pipeline.core.errors import CancelledError, FacelabError  # noqa: E402
 from pipeline.formats.fap import read_fap  # noqa: E402
 from pipeline.formats.textgrid import read_textgrid  # noqa: E402
+from pipeline.mpeg4.text_to_face import animation_from_speech, say, write_say
 from pipeline.speech.g2p import transcribe  # noqa: E402
-from pipeline.speech.tts import (  # noqa: E402
-    animation_from_speech,
-    make_voice,
-    say,
-    speak,
-    text_words,
-    voice_names,
-    write_say,
-)
+from pipeline.speech.tts import make_voice, speak, text_words, voice_names
 from tests.test_model import make_corpus  # noqa: E402
 
 TEXT = "Merhaba, bugün 3 kitap okudum."

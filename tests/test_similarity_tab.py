@@ -24,7 +24,7 @@ from pipeline.codebook.similarity_analysis import (  # noqa: E402
 )
 from pipeline.core.errors import FacelabError  # noqa: E402
 from pipeline.formats.phoneset import TR29_LABELS  # noqa: E402
-from pipeline.study.summary import create_study  # noqa: E402
+from pipeline.study.layout import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui

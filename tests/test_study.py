@@ -8,7 +8,8 @@ import pytest
 import soundfile
 
 from pipeline.core.errors import FacelabError
-from pipeline.study.summary import StudySummary, create_study, is_study, summarize_study
+from pipeline.study.layout import create_study, is_study
+from pipeline.study.summary import StudySummary, summarize_study
 from tests.test_validate import make_study
 
 

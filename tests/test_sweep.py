@@ -172,8 +172,8 @@ def test_knot_spacing_is_a_parameter_of_evaluate_and_sweep(tiny_corpus, model):
     from pipeline.codebook.smoothing import smooth_pcs
     from pipeline.codebook.synthesis import synthesize_utterance
     from pipeline.core.audio import load_audio
-    from pipeline.evaluation.report import evaluate_corpus, load_measured
     from pipeline.evaluation.diagnostics import KNOT_FACTORS
+    from pipeline.evaluation.report import evaluate_corpus, load_measured
     from pipeline.evaluation.sweep import synthesize_tops
     from pipeline.formats.corpus import read_corpus
 

@@ -16,12 +16,12 @@ from PySide6.QtCore import Qt  # noqa: E402
 
 from app.jobs import JobRunner  # noqa: E402
 from app.study_model import StudyModel  # noqa: E402
-from app.tabs import TabContext  # noqa: E402
+from app.tabs.context import TabContext  # noqa: E402
 from app.tabs.training import STAGES, TrainingTab, context_strings, needs_alignment  # noqa: E402
 from pipeline.codebook.model import load_model  # noqa: E402
 from pipeline.formats.corpus import read_corpus  # noqa: E402
 from pipeline.formats.textgrid import read_textgrid  # noqa: E402
-from pipeline.study.summary import create_study  # noqa: E402
+from pipeline.study.layout import create_study  # noqa: E402
 from tests.test_model import make_corpus  # noqa: E402
 
 pytestmark = pytest.mark.gui

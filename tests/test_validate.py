@@ -13,7 +13,7 @@ from pipeline.formats.evaluation import write_evaluation
 from pipeline.formats.markers import write_markers
 from pipeline.formats.textgrid import Alignment, Interval, write_textgrid
 from pipeline.formats.trajectories import Trajectories, write_c3d
-from pipeline.study.summary import create_study
+from pipeline.study.layout import create_study
 from pipeline.study.validate import Problem, validate_path
 from tests.test_formats_calibration import _raw_values, _write_raw, sample_calibration
 from tests.test_formats_corpus import make_corpus

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.formats.faps import N_FAPS, FapSequence
 from pipeline.mpeg4.face_model import REGION_RGB, SKIN_RGB, load_mike, triangle_colors_rgb
-from pipeline.mpeg4.fapu import N_FAPS, FapSequence
 from pipeline.mpeg4.video_export import (
     FaceAnimation,
     export_video,

@@ -128,7 +128,7 @@ def truth_vs_tracking(study: Path) -> dict:
     about its mean; std of tracked − true), over the audio-visual speaker's utterances, mm."""
     import numpy as np
 
-    from pipeline.evaluation.report import FACE_POINTS, face_point_columns, speech_mask
+    from pipeline.evaluation.metrics import FACE_POINTS, face_point_columns, speech_mask
     from pipeline.formats.corpus import read_corpus
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import read_textgrid

@@ -23,7 +23,7 @@ def main() -> int:
 
     from app.jobs import JobRunner
     from app.study_model import StudyModel
-    from app.tabs import TabContext
+    from app.tabs.context import TabContext
     from app.tabs.face import FaceTab
 
     study = Path(sys.argv[1])

@@ -164,7 +164,8 @@ def build_in_fresh_process(out: str | Path, *, utterances: int, voices: int, see
 def held_out_pm(model, corpus, speaker: str) -> dict:
     """PM (raw and smoothed) of ``model`` on ``speaker``'s test utterances against its truth."""
     from pipeline.codebook.synthesis import synthesize_utterance
-    from pipeline.evaluation.report import CorrelationPool, load_measured, performance_measure
+    from pipeline.evaluation.metrics import CorrelationPool, performance_measure
+    from pipeline.evaluation.report import load_measured
 
     raw, smooth = CorrelationPool(), CorrelationPool()
     for uid in corpus.test_ids:

@@ -20,11 +20,14 @@ import collections
 import time
 
 import numpy as np
-from PySide6.QtCore import Qt
+from PySide6.QtCore import Qt, QTimer
 from PySide6.QtGui import QGuiApplication, QImage, QPixmap
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QApplication, QLabel, QVBoxLayout, QWidget
+from scipy.sparse import csr_matrix
 
-from pipeline.mpeg4.face_model import triangle_colors_rgb
+from pipeline.mpeg4.face_model import load_mike, triangle_colors_rgb
+from pipeline.mpeg4.fap_decoder import FapDecoder
+from pipeline.mpeg4.video_export import render_frame
 
 BACKGROUND = "#282828"
 #: Margin around the neutral head in the view, as in :func:`pipeline.mpeg4.video_export.render_frame`.
@@ -50,7 +53,6 @@ class VertexNormals:
     """
 
     def __init__(self, triangles: np.ndarray, n_vertices: int) -> None:
-        from scipy.sparse import csr_matrix
         tri = np.asarray(triangles, dtype=np.int64)
         self.triangles = tri
         rows = tri.ravel()
@@ -115,9 +117,9 @@ class FaceView(QWidget):
 
     # --- OpenGL ------------------------------------------------------------------------------
     def _make_plotter(self, layout) -> None:
-        import pyvista as pv
-        from pyvistaqt import QtInteractor
-        from vtkmodules.util.numpy_support import vtk_to_numpy
+        import pyvista as pv  # deferred: optional 3-D view, needs OpenGL
+        from pyvistaqt import QtInteractor  # deferred: optional 3-D view, needs OpenGL
+        from vtkmodules.util.numpy_support import vtk_to_numpy  # deferred: optional 3-D view, needs OpenGL
 
         tri = np.asarray(self.face.triangles)
         self._normals = VertexNormals(tri, len(self._vertices))
@@ -204,7 +206,6 @@ class FaceView(QWidget):
             self._normals_vtk.Modified()
             self.plotter.render()
             return
-        from pipeline.mpeg4.video_export import render_frame
 
         size = max(min(self.image.width(), self.image.height()), 240)
         bgr = render_frame(self._vertices, self.face, view=self.view, size=(size, size),
@@ -221,11 +222,7 @@ class FaceView(QWidget):
 
 
 def _demo() -> None:  # pragma: no cover - manual demo
-    from PySide6.QtCore import QTimer
-    from PySide6.QtWidgets import QApplication
 
-    from pipeline.mpeg4.face_model import load_mike
-    from pipeline.mpeg4.fap_decoder import FapDecoder
 
     app = QApplication.instance() or QApplication([])
     face = load_mike()

@@ -18,6 +18,8 @@ Public API (kept small; other tabs use it): :class:`FrameView` with ``set_image`
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import (
@@ -34,6 +36,7 @@ from PySide6.QtGui import (
     QWheelEvent,
 )
 from PySide6.QtWidgets import (
+    QApplication,
     QGraphicsItem,
     QGraphicsPixmapItem,
     QGraphicsScene,
@@ -389,9 +392,7 @@ def _qcolor(value) -> QColor:
 
 
 def _demo() -> None:  # python -m widgets.frame_view
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     rng = np.random.default_rng(0)

@@ -9,10 +9,14 @@ Run ``python -m widgets.heatmap [--grab out.png]`` for a demo.
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QApplication, QLabel, QVBoxLayout, QWidget
+from scipy.cluster.hierarchy import dendrogram, leaves_list, linkage
+from scipy.spatial.distance import pdist, squareform
 
 COLORMAP = "viridis"
 
@@ -20,7 +24,6 @@ COLORMAP = "viridis"
 def dendrogram_segments(linkage: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     """The dendrogram of a linkage matrix as (x (4,), height (4,)) polylines, x in cell units
     (leaf k of the dendrogram's order centred on k + ½)."""
-    from scipy.cluster.hierarchy import dendrogram
 
     tree = dendrogram(np.asarray(linkage), no_plot=True)
     return [((np.asarray(xs) - 5.0) / 10.0 + 0.5, np.asarray(ys))
@@ -195,11 +198,7 @@ class HeatMap(QWidget):
 
 
 def _demo() -> None:  # python -m widgets.heatmap [--grab out.png]
-    import sys
 
-    from PySide6.QtWidgets import QApplication
-    from scipy.cluster.hierarchy import leaves_list, linkage
-    from scipy.spatial.distance import pdist, squareform
 
     app = QApplication.instance() or QApplication(sys.argv)
     rng = np.random.default_rng(4)

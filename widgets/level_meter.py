@@ -8,11 +8,13 @@ demo with a synthetic signal.
 from __future__ import annotations
 
 import math
+import sys
 import time
 
-from PySide6.QtCore import QRectF, QSize, Qt
+import numpy as np
+from PySide6.QtCore import QRectF, QSize, Qt, QTimer
 from PySide6.QtGui import QColor, QPainter, QPen
-from PySide6.QtWidgets import QSizePolicy, QWidget
+from PySide6.QtWidgets import QApplication, QSizePolicy, QWidget
 
 FLOOR_DBFS = -60.0
 ZONES = ((-12.0, QColor("#2fa84f")), (-3.0, QColor("#e0c020")), (0.0, QColor("#d03030")))
@@ -93,11 +95,7 @@ class LevelMeter(QWidget):
 
 
 def _demo() -> None:  # python -m widgets.level_meter [--grab out.png]
-    import sys
 
-    import numpy as np
-    from PySide6.QtCore import QTimer
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     meter = LevelMeter()

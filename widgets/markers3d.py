@@ -14,11 +14,13 @@ Run ``python -m widgets.markers3d`` for a demo.
 """
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 
 import numpy as np
+import pyqtgraph as pg
 from PySide6.QtGui import QBrush, QColor, QGuiApplication
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QApplication, QLabel, QVBoxLayout, QWidget
 
 POINT_PX = 8.0                      # marker size in pixels (GL view)
 SELECTED_PX = 16.0                  # selected markers (GL view)
@@ -67,7 +69,7 @@ class Markers3DView(QWidget):
         if not self.available:
             self._build_flat(layout, why)
             return
-        import pyqtgraph.opengl as gl
+        import pyqtgraph.opengl as gl  # deferred: optional 3-D view, needs OpenGL
 
         self.view = gl.GLViewWidget(self)
         self.view.setBackgroundColor(QColor(30, 30, 30))
@@ -81,7 +83,6 @@ class Markers3DView(QWidget):
         layout.addWidget(self.view)
 
     def _build_flat(self, layout: QVBoxLayout, why: str) -> None:
-        import pyqtgraph as pg
 
         self.message = QLabel(f"3-D view unavailable: {why}. Front and side projections:", self)
         self.message.setWordWrap(True)
@@ -174,9 +175,7 @@ def _hashable(color):
 
 
 def _demo() -> None:  # python -m widgets.markers3d [--grab out.png]
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     rng = np.random.default_rng(3)

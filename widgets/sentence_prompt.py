@@ -8,9 +8,11 @@ sentence (the owner adds the shortcuts). Run ``python -m widgets.sentence_prompt
 """
 from __future__ import annotations
 
+import sys
+
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtGui import QFont
-from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QApplication, QLabel, QVBoxLayout, QWidget
 
 
 def take_name(index: int) -> str:
@@ -101,9 +103,7 @@ class SentencePrompt(QWidget):
 
 
 def _demo() -> None:  # python -m widgets.sentence_prompt [--grab out.png]
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     prompt = SentencePrompt()

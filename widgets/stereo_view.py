@@ -8,9 +8,11 @@ selects the same index in the other. Run ``python -m widgets.stereo_view`` for a
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import QHBoxLayout, QSplitter, QWidget
+from PySide6.QtWidgets import QApplication, QHBoxLayout, QSplitter, QWidget
 
 from widgets.frame_view import STYLES, FrameView
 
@@ -75,9 +77,7 @@ class StereoView(QWidget):
 
 
 def _demo() -> None:  # python -m widgets.stereo_view [--grab out.png]
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     rng = np.random.default_rng(1)

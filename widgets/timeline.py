@@ -9,10 +9,12 @@ Run ``python -m widgets.timeline`` for a demo.
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt, QTimer, Signal
-from PySide6.QtWidgets import QComboBox, QHBoxLayout, QLabel, QVBoxLayout, QWidget
+from PySide6.QtWidgets import QApplication, QComboBox, QHBoxLayout, QLabel, QVBoxLayout, QWidget
 
 MIN_INTERVAL_MS = 30
 
@@ -166,7 +168,6 @@ class Timeline(QWidget):
             self._request(self.frame_at(event.scenePos()))
 
     def _on_move(self, scene_pos) -> None:
-        from PySide6.QtWidgets import QApplication
         if QApplication.mouseButtons() & Qt.MouseButton.LeftButton and self._n_frames:
             self._request(self.frame_at(scene_pos))
 
@@ -176,9 +177,7 @@ class Timeline(QWidget):
 
 
 def _demo() -> None:  # python -m widgets.timeline [--grab out.png]
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     rng = np.random.default_rng(2)

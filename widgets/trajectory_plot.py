@@ -11,13 +11,19 @@ Run ``python -m widgets.trajectory_plot`` for a demo with synthetic data.
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pyqtgraph as pg
 import pyqtgraph.exporters  # noqa: F401  (registers pg.exporters)
-from PySide6.QtCore import Qt, QTimer, Signal
-from PySide6.QtWidgets import QVBoxLayout, QWidget
+from PySide6.QtCore import QRectF, QSize, Qt, QTimer, Signal
+from PySide6.QtGui import QPainter
+from PySide6.QtSvg import QSvgGenerator
+from PySide6.QtWidgets import QApplication, QVBoxLayout, QWidget
+
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import FacelabError
 
 MIN_INTERVAL_MS = 30
 KINDS = ("original", "raw", "smoothed")
@@ -171,12 +177,7 @@ def export_scene(scene, path: str | Path, *, width: int = 1600) -> Path:
     """Export a whole pyqtgraph scene to ``.png`` (``width`` pixels wide, through pyqtgraph's
     ImageExporter) or ``.svg`` (vector, through Qt's QSvgGenerator: pyqtgraph 0.14's SVG
     exporter fails on the closed paths Qt 6.12 writes), through a temporary file."""
-    from PySide6.QtCore import QRectF, QSize
-    from PySide6.QtGui import QPainter
-    from PySide6.QtSvg import QSvgGenerator
 
-    from pipeline.core.atomic import atomic_path
-    from pipeline.core.errors import FacelabError
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -203,9 +204,7 @@ def export_scene(scene, path: str | Path, *, width: int = 1600) -> Path:
 
 
 def _demo() -> None:  # pragma: no cover - manual demo
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     rng = np.random.default_rng(0)

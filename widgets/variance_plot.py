@@ -5,9 +5,11 @@ view only. Run ``python -m widgets.variance_plot [--grab out.png]`` for a demo.
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtWidgets import QVBoxLayout, QWidget
+from PySide6.QtWidgets import QApplication, QVBoxLayout, QWidget
 
 
 class VariancePlot(QWidget):
@@ -44,9 +46,7 @@ class VariancePlot(QWidget):
 
 
 def _demo() -> None:  # python -m widgets.variance_plot [--grab out.png]
-    import sys
 
-    from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv)
     ratio = 0.6 ** np.arange(20)

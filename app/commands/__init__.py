@@ -42,7 +42,7 @@ def add_knots_option(parser) -> None:
 @contextlib.contextmanager
 def progress_bar(description: str) -> Iterator[Callable[[float, str], None]]:
     """A tqdm bar on stderr driven by a pipeline ``progress(fraction, message)`` callback."""
-    from tqdm import tqdm
+    from tqdm import tqdm  # deferred: CLI start-up, facelab --help loads no stage
 
     bar = tqdm(total=1000, desc=description, unit="‰", leave=True, file=sys.stderr,
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining} {postfix}",

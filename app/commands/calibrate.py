@@ -34,9 +34,15 @@ def format_result(result, *, max_rms_px: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.capture.stereo_calibration import calibrate_stereo
-    from pipeline.core.atomic import write_text_atomic
-    from pipeline.formats.calibration import write_calibration
+    from pipeline.capture.stereo_calibration import (
+        calibrate_stereo,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.core.atomic import (
+        write_text_atomic,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.formats.calibration import (
+        write_calibration,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     with progress_bar("detecting board") as progress:
         result = calibrate_stereo(args.images_dir, board=args.board, max_rms_px=args.max_rms,

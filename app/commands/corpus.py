@@ -8,8 +8,10 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.tracking.corpus_builder import build_corpus
+    from pipeline.formats.corpus import read_corpus  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.tracking.corpus_builder import (
+        build_corpus,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     with progress_bar("corpus") as progress:
         out = build_corpus(args.recordings, args.out, tracks_dir=args.tracks,

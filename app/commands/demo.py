@@ -8,8 +8,13 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.demo.build import build_demo, describe_demo
-    from pipeline.study.workflow import run_all_stages
+    from pipeline.demo.build import (  # deferred: CLI start-up, facelab --help loads no stage
+        build_demo,
+        describe_demo,
+    )
+    from pipeline.study.workflow import (
+        run_all_stages,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     with progress_bar("demo lab") as progress:
         study = build_demo(args.out, utterances=args.utterances, voices=args.voices,

@@ -59,8 +59,12 @@ def format_report(report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.evaluation.report import evaluate_corpus
-    from pipeline.formats.evaluation import write_evaluation
+    from pipeline.evaluation.report import (
+        evaluate_corpus,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.formats.evaluation import (
+        write_evaluation,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     with progress_bar("evaluating") as progress:
         report = evaluate_corpus(args.corpus, model=args.model, context=args.context, top_n=args.top,

@@ -4,17 +4,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from app.commands import progress_bar
+
 
 def run(args: argparse.Namespace) -> int:
-    from app.commands import progress_bar
-    from pipeline.codebook.model import load_model
-    from pipeline.core.errors import FacelabError
+    from pipeline.codebook.model import load_model  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.core.errors import FacelabError  # deferred: CLI start-up, facelab --help loads no stage
     from pipeline.mpeg4.video_export import (
         animation_from_audio,
         animation_from_result,
         animation_from_take,
         export_video,
-    )
+    )  # deferred: CLI start-up, facelab --help loads no stage
 
     source = Path(args.source)
     model = load_model(args.model) if args.model else None

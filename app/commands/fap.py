@@ -4,14 +4,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from app.commands import progress_bar
+
 #: How far up from a C3D file to look for the corpus.toml it belongs to.
 _CORPUS_DEPTH = 3
 
 
 def corpus_layout_path(c3d: Path) -> Path:
     """The ``markers.toml`` of the corpus that ``c3d`` sits in (FORMATS.md §6)."""
-    from pipeline.core.errors import FacelabError
-    from pipeline.formats.common import get_field, load_toml
+    from pipeline.core.errors import FacelabError  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.formats.common import (  # deferred: CLI start-up, facelab --help loads no stage
+        get_field,
+        load_toml,
+    )
 
     folder = Path(c3d).resolve().parent
     for _ in range(_CORPUS_DEPTH):
@@ -25,12 +30,16 @@ def corpus_layout_path(c3d: Path) -> Path:
 
 
 def run_fap(args: argparse.Namespace) -> int:
-    from app.commands import progress_bar
-    from pipeline.formats.fap import write_fap
-    from pipeline.formats.markers import read_markers
-    from pipeline.formats.trajectories import read_c3d
-    from pipeline.mpeg4.fap_encoder import encode_faps, neutral_positions
-    from pipeline.mpeg4.fapu import compute_fapu
+    from pipeline.formats.fap import write_fap  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.formats.markers import read_markers  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.formats.trajectories import (
+        read_c3d,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.mpeg4.fap_encoder import (  # deferred: CLI start-up, facelab --help loads no stage
+        encode_faps,
+        neutral_positions,
+    )
+    from pipeline.mpeg4.fapu import compute_fapu  # deferred: CLI start-up, facelab --help loads no stage
 
     layout = read_markers(args.markers or corpus_layout_path(args.trajectories))
     trajectories = read_c3d(args.trajectories)
@@ -65,7 +74,7 @@ def _ranges(numbers) -> str:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    from pipeline.formats.fap import read_fap
+    from pipeline.formats.fap import read_fap  # deferred: CLI start-up, facelab --help loads no stage
 
     seq, info = read_fap(args.fap)
     print(f"version: {info.version}")

@@ -20,7 +20,7 @@ KINDS = ("lsf", "mfcc")
 
 def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
     """Load ``audio_path`` and compute its features (``pipeline.speech.lsf`` or ``pipeline.speech.mfcc``)."""
-    from pipeline.core.audio import load_audio
+    from pipeline.core.audio import load_audio  # deferred: CLI start-up, facelab --help loads no stage
 
     if kind not in KINDS:
         raise FacelabError(f"unknown feature kind {kind!r}; choose one of {', '.join(KINDS)}")
@@ -34,7 +34,9 @@ def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
                                field="--kind mfcc") from error
         extractor = mfcc.mfcc_features
     else:
-        from pipeline.speech.lsf import lsf_features as extractor
+        from pipeline.speech.lsf import (
+            lsf_features as extractor,  # deferred: CLI start-up, facelab --help loads no stage
+        )
     audio = load_audio(audio_path)
     if fps is None:
         return extractor(audio)
@@ -48,7 +50,7 @@ def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
 
 def write_features_csv(path: Path, features) -> None:
     """Write ``features`` as ``t_s,<kind>1,...`` rows (atomically)."""
-    from pipeline.core.atomic import atomic_write
+    from pipeline.core.atomic import atomic_write  # deferred: CLI start-up, facelab --help loads no stage
 
     table = np.column_stack([features.times_s, features.values])
     with atomic_write(path, newline="") as handle:

@@ -5,7 +5,7 @@ import argparse
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.main_window import run_gui
+    from app.main_window import run_gui  # deferred: CLI start-up, facelab --help loads no stage
 
     return run_gui(args.study)
 

@@ -26,7 +26,7 @@ def default_model(model: Path | None) -> Path:
 
 def load_aligner(aligner: Path | None, model: Path):
     """The phone HMMs: --aligner, or ``aligner`` beside the model."""
-    from pipeline.speech.hmm import load_hmm
+    from pipeline.speech.hmm import load_hmm  # deferred: CLI start-up, facelab --help loads no stage
 
     path = aligner or Path(model).parent / "aligner"
     if not path.with_suffix(".json").is_file() and not path.is_file():
@@ -39,7 +39,12 @@ def load_aligner(aligner: Path | None, model: Path):
 def load_or_train_bigram(bigram: Path | None, model: Path, hmm=None):
     """--bigram FILE.json, or --bigram CORPUS (counted from its train TextGrids and saved as
     ``phone_bigram.json`` beside the model), or that file when it exists; else None."""
-    from pipeline.speech.phone_recognition import bigram_beside, load_bigram, save_bigram, train_bigram
+    from pipeline.speech.phone_recognition import (  # deferred: CLI start-up, facelab --help loads no stage
+        bigram_beside,
+        load_bigram,
+        save_bigram,
+        train_bigram,
+    )
 
     beside = Path(model).parent / BIGRAM_NAME
     if bigram is not None and bigram.is_dir():
@@ -52,7 +57,10 @@ def load_or_train_bigram(bigram: Path | None, model: Path, hmm=None):
 
 
 def _source(args, session):
-    from pipeline.live.session import VirtualInput, open_input
+    from pipeline.live.session import (  # deferred: CLI start-up, facelab --help loads no stage
+        VirtualInput,
+        open_input,
+    )
 
     if args.file is not None:
         return VirtualInput(args.file, realtime=not args.fast, block_s=args.block,
@@ -69,9 +77,14 @@ def status_line(frame) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.codebook.model import load_model
-    from pipeline.live.session import LiveSession, save_live_take
-    from pipeline.live.streaming import LiveSynthesizer
+    from pipeline.codebook.model import load_model  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.live.session import (  # deferred: CLI start-up, facelab --help loads no stage
+        LiveSession,
+        save_live_take,
+    )
+    from pipeline.live.streaming import (
+        LiveSynthesizer,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     model_path = default_model(args.model)
     model = load_model(model_path)

@@ -18,7 +18,11 @@ def _relative(path: Path | None, folder: Path, default: str) -> str:
 
 
 def _sources(args: argparse.Namespace):
-    from pipeline.capture.sources import OpenCVCamera, SoundDeviceMicrophone, VirtualTake
+    from pipeline.capture.sources import (  # deferred: CLI start-up, facelab --help loads no stage
+        OpenCVCamera,
+        SoundDeviceMicrophone,
+        VirtualTake,
+    )
 
     if args.virtual is not None:
         take = VirtualTake(args.virtual, realtime=not args.fast)
@@ -33,8 +37,11 @@ def _sources(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.capture.recorder import Recorder
-    from pipeline.capture.sources import describe_devices, list_devices
+    from pipeline.capture.recorder import Recorder  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.capture.sources import (  # deferred: CLI start-up, facelab --help loads no stage
+        describe_devices,
+        list_devices,
+    )
 
     if args.list_devices:
         print(describe_devices(list_devices()))

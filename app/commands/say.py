@@ -4,11 +4,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from app.commands import progress_bar
+
 
 def run(args: argparse.Namespace) -> int:
-    from app.commands import progress_bar
-    from pipeline.core.errors import FacelabError
-    from pipeline.speech.tts import make_voice, say_outputs, speak, write_say
+    from pipeline.core.errors import FacelabError  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.mpeg4.text_to_face import (  # deferred: CLI start-up, facelab --help loads no stage
+        say_outputs,
+        write_say,
+    )
+    from pipeline.speech.tts import make_voice, speak  # deferred: CLI start-up, facelab --help loads no stage
 
     say_outputs(args.out)                               # check everything before working
     spec = make_voice(args.voice, rate_wpm=args.rate, pitch=args.pitch)
@@ -18,17 +23,23 @@ def run(args: argparse.Namespace) -> int:
                            "STUDY/results/model/codebook); a .wav needs none", field="--model")
     model = None
     if not wav_only:
-        from pipeline.codebook.model import load_model
+        from pipeline.codebook.model import (
+            load_model,  # deferred: CLI start-up, facelab --help loads no stage
+        )
         model = load_model(args.model)
     with progress_bar("say") as progress:
         progress(0.02, f"voice {spec.name}")
         speech = speak(args.text, voice=spec.name, rate_wpm=spec.rate_wpm, pitch=spec.pitch)
         progress(0.2, f"{speech.duration_s:.2f} s of speech")
         if wav_only:
-            from pipeline.mpeg4.video_export import FaceAnimation
+            from pipeline.mpeg4.video_export import (
+                FaceAnimation,  # deferred: CLI start-up, facelab --help loads no stage
+            )
             animation = FaceAnimation({}, speech.audio, speech.sample_rate, args.out.stem)
         else:
-            from pipeline.speech.tts import animation_from_speech
+            from pipeline.mpeg4.text_to_face import (
+                animation_from_speech,  # deferred: CLI start-up, facelab --help loads no stage
+            )
             animation = animation_from_speech(speech, model, fps=args.fps)
         progress(0.35, "synthesized")
         written = write_say(animation, args.out, speech=speech, view=args.view,

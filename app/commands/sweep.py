@@ -37,7 +37,11 @@ def format_sweep(report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.evaluation.sweep import best_top, sweep, write_sweep
+    from pipeline.evaluation.sweep import (  # deferred: CLI start-up, facelab --help loads no stage
+        best_top,
+        sweep,
+        write_sweep,
+    )
 
     with progress_bar("sweep") as progress:
         report = sweep(args.corpus, contexts=args.context, tops=args.top, model=args.model,

@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from app.commands import add_knots_option
+from app.commands import add_knots_option, progress_bar
+from app.commands.live import load_aligner, load_or_train_bigram
 
 
 def _alignment(args: argparse.Namespace, audio):
     """The utterance's phone alignment: --textgrid, or align --text (or the .txt beside it)."""
-    from pipeline.core.errors import FacelabError
-    from pipeline.formats.textgrid import read_textgrid
+    from pipeline.core.errors import FacelabError  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.formats.textgrid import (
+        read_textgrid,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     textgrid = args.textgrid
     if textgrid is None and args.text is None and args.audio.with_suffix(".TextGrid").is_file():
@@ -25,8 +28,10 @@ def _alignment(args: argparse.Namespace, audio):
         raise FacelabError("has neither a phone alignment (--textgrid, or a .TextGrid beside it) "
                            "nor a transcript (--text, or a .txt beside it); add --no-transcript to "
                            "synthesize from phones recognised in the audio", path=args.audio)
-    from pipeline.speech.alignment import align_utterance
-    from pipeline.speech.hmm import load_hmm
+    from pipeline.speech.alignment import (
+        align_utterance,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.speech.hmm import load_hmm  # deferred: CLI start-up, facelab --help loads no stage
 
     aligner = args.aligner or Path(args.model).parent / "aligner"
     if not aligner.with_suffix(".json").is_file():
@@ -37,10 +42,13 @@ def _alignment(args: argparse.Namespace, audio):
 
 def _write_fap(args: argparse.Namespace, model, result) -> None:
     """--fap: the synthesized positions as MPEG-4 FAPs (FAPU of the model's neutral face)."""
-    from pipeline.formats.fap import write_fap
-    from pipeline.formats.markers import read_markers
-    from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
-    from resources import resource_path
+    from pipeline.formats.fap import write_fap  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.formats.markers import read_markers  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.mpeg4.fap_encoder import (  # deferred: CLI start-up, facelab --help loads no stage
+        encode_faps,
+        trajectories_from_synthesis,
+    )
+    from resources import resource_path  # deferred: CLI start-up, facelab --help loads no stage
 
     layout = read_markers(args.markers or resource_path("markers.toml"))
     seq = encode_faps(trajectories_from_synthesis(result, model), model.neutral_mm, layout,
@@ -50,10 +58,12 @@ def _write_fap(args: argparse.Namespace, model, result) -> None:
 
 def _transcript_free(args: argparse.Namespace, model, audio, out: Path):
     """--no-transcript: phones recognised by the aligner's HMMs (phone loop, optional bigram)."""
-    from app.commands import progress_bar
-    from app.commands.live import load_aligner, load_or_train_bigram
-    from pipeline.formats.textgrid import write_textgrid
-    from pipeline.live.streaming import synthesize_transcript_free
+    from pipeline.formats.textgrid import (
+        write_textgrid,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.live.streaming import (
+        synthesize_transcript_free,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     hmm = load_aligner(args.aligner, args.model)
     bigram = load_or_train_bigram(args.bigram, args.model, hmm)
@@ -70,13 +80,20 @@ def _transcript_free(args: argparse.Namespace, model, audio, out: Path):
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
+    import numpy as np  # deferred: CLI start-up, facelab --help loads no stage
 
-    from pipeline.codebook.model import load_model
-    from pipeline.codebook.synthesis import synthesize_utterance
-    from pipeline.core.atomic import write_text_atomic
-    from pipeline.core.audio import load_audio
-    from pipeline.formats.trajectories import Trajectories, write_c3d
+    from pipeline.codebook.model import load_model  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.codebook.synthesis import (
+        synthesize_utterance,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.core.atomic import (
+        write_text_atomic,  # deferred: CLI start-up, facelab --help loads no stage
+    )
+    from pipeline.core.audio import load_audio  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.formats.trajectories import (  # deferred: CLI start-up, facelab --help loads no stage
+        Trajectories,
+        write_c3d,
+    )
 
     model = load_model(args.model)
     audio = load_audio(args.audio)

@@ -9,8 +9,13 @@ from app.commands import add_knots_option, progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.codebook.model import save_model, train_model
-    from pipeline.codebook.smoothing import KNOT_FACTOR_M
+    from pipeline.codebook.model import (  # deferred: CLI start-up, facelab --help loads no stage
+        save_model,
+        train_model,
+    )
+    from pipeline.codebook.smoothing import (
+        KNOT_FACTOR_M,  # deferred: CLI start-up, facelab --help loads no stage
+    )
 
     started = time.perf_counter()
     with progress_bar("training") as progress:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.study.validate import validate_path
+    from pipeline.study.validate import validate_path  # deferred: CLI start-up, facelab --help loads no stage
 
     problems = validate_path(args.path)
     if not problems:

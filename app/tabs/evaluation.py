@@ -9,6 +9,7 @@ Figure 9 plot as PNG / SVG.
 """
 from __future__ import annotations
 
+import argparse
 import logging
 from pathlib import Path
 
@@ -29,9 +30,13 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.tabs import TabContext
+from app.commands.sweep import parse_levels as parse
+from app.tabs.context import TabContext
 from pipeline.core.errors import FacelabError
 from pipeline.evaluation import figures
+from pipeline.evaluation.report import evaluate_corpus
+from pipeline.evaluation.sweep import sweep, validate_sweep, write_sweep
+from pipeline.formats.evaluation import read_evaluation, write_evaluation
 from widgets.trajectory_plot import export_scene
 
 log = logging.getLogger(__name__)
@@ -46,8 +51,6 @@ def _model_or_none(study: Path):
 
 def evaluate_study(study: str | Path, *, progress=None, cancel=None) -> dict:
     """Job: evaluate the study's model on its corpus; write ``results/evaluation.json``."""
-    from pipeline.evaluation.report import evaluate_corpus
-    from pipeline.formats.evaluation import write_evaluation
 
     study = Path(study)
     report = evaluate_corpus(study / "corpus", model=_model_or_none(study), progress=progress,
@@ -59,7 +62,6 @@ def evaluate_study(study: str | Path, *, progress=None, cancel=None) -> dict:
 def sweep_study(study: str | Path, *, contexts=(0, 1, 2, 3, 4), tops=tuple(range(1, 13)),
                 progress=None, cancel=None) -> dict:
     """Job: the Figure 9 sweep of the study's corpus; write ``results/sweep.json``."""
-    from pipeline.evaluation.sweep import sweep, write_sweep
 
     study = Path(study)
     report = sweep(study / "corpus", contexts=contexts, tops=tops, model=_model_or_none(study),
@@ -70,9 +72,7 @@ def sweep_study(study: str | Path, *, contexts=(0, 1, 2, 3, 4), tops=tuple(range
 
 def parse_levels(text: str, name: str) -> tuple[int, ...]:
     """``"0..4"`` / ``"1,2,6"`` → integers (as ``facelab sweep``); FacelabError naming ``name``."""
-    import argparse
 
-    from app.commands.sweep import parse_levels as parse
 
     try:
         return parse(text)
@@ -182,8 +182,6 @@ class EvaluationTab(QWidget):
     # --- data -----------------------------------------------------------------------------
     def reload(self) -> None:
         """Read the study's ``results/evaluation.json`` and ``results/sweep.json`` if present."""
-        from pipeline.evaluation.sweep import validate_sweep
-        from pipeline.formats.evaluation import read_evaluation
 
         self.report = self.sweep_report = None
         study = self.model.path
@@ -197,7 +195,7 @@ class EvaluationTab(QWidget):
                     problems.append(str(error))
             if (results / "sweep.json").is_file():
                 try:
-                    import json
+                    import json  # deferred: optional, its absence is handled here
                     report = json.loads((results / "sweep.json").read_text(encoding="utf-8"))
                     validate_sweep(report, results / "sweep.json")
                     self.sweep_report = report

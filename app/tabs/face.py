@@ -6,7 +6,7 @@ Three modes, chosen in a bar at the top (for speech therapists):
   of a corpus, with the synthesized track beside it when the study has a model) or a
   synthesized result (``.fap`` or ``.c3d``); loading runs as a job (:mod:`pipeline.mpeg4.video_export`).
 - **Type text**: Turkish text spoken by the built-in voice with a voice, rate (wpm) and pitch
-  chosen beside the text box, then synthesized (:func:`pipeline.speech.tts.say`, a job) and played.
+  chosen beside the text box, then synthesized (:func:`pipeline.mpeg4.text_to_face.say`, a job) and played.
 - **Live microphone**: start / stop, a level meter, a latency readout, the recognised phone and
   Mike moving with the stream (:class:`app.tabs.face_live.LiveRunner`); "Play a file as the
   microphone" where there is no sound card; "Save as take…" keeps what was captured.
@@ -41,9 +41,14 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.tabs import TabContext
+from app.tabs.context import TabContext
 from app.tabs.face_live import LiveMode
+from pipeline.codebook.model import load_model
+from pipeline.core.errors import FacelabError
+from pipeline.mpeg4.face_model import load_mike
+from pipeline.mpeg4.fap_decoder import FapDecoder
 from pipeline.mpeg4.playback import PlaybackClock
+from pipeline.mpeg4.text_to_face import say
 from pipeline.mpeg4.video_export import (
     FaceAnimation,
     animation_from_audio,
@@ -53,6 +58,8 @@ from pipeline.mpeg4.video_export import (
     face_vertices,
     frames_between,
 )
+from pipeline.speech.tts import DEFAULT_PITCH, DEFAULT_RATE_WPM, MAIN_VOICES, PITCH_RANGE, RATE_RANGE_WPM
+from widgets.face_view import FaceView
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +78,6 @@ class FaceTab(QWidget):
     def __init__(self, context: TabContext, parent: QWidget | None = None, *,
                  open_stream="default", synthesizer_factory=None) -> None:
         super().__init__(parent)
-        from pipeline.mpeg4.face_model import load_mike
-        from pipeline.mpeg4.fap_decoder import FapDecoder
 
         self.context = context
         self.face = load_mike()
@@ -172,13 +177,6 @@ class FaceTab(QWidget):
         return row
 
     def _text_row(self) -> QWidget:
-        from pipeline.speech.tts import (
-            DEFAULT_PITCH,
-            DEFAULT_RATE_WPM,
-            MAIN_VOICES,
-            PITCH_RANGE,
-            RATE_RANGE_WPM,
-        )
         row = QWidget(self)
         self.text_edit = QLineEdit(row)
         self.text_edit.setPlaceholderText("Type Turkish text for Mike to say, e.g. "
@@ -243,7 +241,6 @@ class FaceTab(QWidget):
         target = None if path is None else Path(path) / "results" / "model" / "codebook"
         if target is None or not target.with_suffix(".json").is_file():
             return None
-        from pipeline.codebook.model import load_model
         self.trained = load_model(target)
         return self.trained
 
@@ -255,7 +252,6 @@ class FaceTab(QWidget):
 
     def open_path(self, path) -> None:
         """A ``.wav`` (synthesized), a take ``.c3d`` (beside ``neutral.c3d``), or a result."""
-        from pipeline.core.errors import FacelabError
         path = Path(path)
         self.set_mode(0)
         if path.suffix.lower() == ".wav":
@@ -271,8 +267,6 @@ class FaceTab(QWidget):
 
     def say(self, text: str) -> None:
         """Speak ``text`` with the chosen voice, rate and pitch, synthesize, show and play it."""
-        from pipeline.core.errors import FacelabError
-        from pipeline.speech.tts import say
         self.set_mode(1)
         if not text.strip():
             self.status.setText("Type some Turkish text first.")
@@ -291,7 +285,6 @@ class FaceTab(QWidget):
         self.play()
 
     def _need_model(self):
-        from pipeline.core.errors import FacelabError
         model = self.study_model()
         if model is None:
             self.status.setText("No trained model: open a study with results/model/codebook.")
@@ -305,7 +298,6 @@ class FaceTab(QWidget):
 
     def set_animation(self, animation: FaceAnimation) -> None:
         """Show ``animation`` (its tracks side by side) and make its clock."""
-        from widgets.face_view import FaceView
         self.pause()
         if self.clock is not None:
             self.clock.close()

@@ -28,6 +28,15 @@ from PySide6.QtCore import QObject, QTimer, Signal, Slot
 from PySide6.QtWidgets import QFileDialog, QHBoxLayout, QLabel, QPushButton, QWidget
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.faps import N_FAPS
+from pipeline.formats.phoneset import LETTER_TO_PHONE, SHORT_PAUSE, SILENCE
+from pipeline.live.session import LiveSession, VirtualInput, open_input, save_live_take
+from pipeline.live.streaming import LiveSynthesizer
+from pipeline.mpeg4.fap_encoder import ENCODED_FAPS
+from pipeline.speech.hmm import load_hmm
+from pipeline.speech.phone_recognition import bigram_beside
+from widgets.face_view import FaceView
+from widgets.level_meter import LevelMeter
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +54,6 @@ NO_MICROPHONE = ("No microphone: {why}. Use “Play a file as the microphone…�
 # --- inputs (module functions so that tests can replace them) ------------------------------
 def open_microphone(callback, *, on_status=None):
     """The default microphone, started, calling ``callback(samples)``; FacelabError without one."""
-    from pipeline.live.session import open_input
     source = open_input(None, rate_hz=RATE_HZ, block_s=BLOCK_S, callback=callback,
                         status_callback=on_status)
     source.start()
@@ -54,7 +62,6 @@ def open_microphone(callback, *, on_status=None):
 
 def open_file_input(path, callback, *, on_status=None):
     """``path`` played in real time through ``callback(samples)`` as if it were the microphone."""
-    from pipeline.live.session import VirtualInput
     source = VirtualInput(path, realtime=True, block_s=BLOCK_S, callback=callback,
                           status_callback=on_status, rate_hz=RATE_HZ)
     source.start()
@@ -64,7 +71,7 @@ def open_file_input(path, callback, *, on_status=None):
 def microphone_problem() -> str | None:
     """Why there is no microphone to record from (None when an input device is listed)."""
     try:
-        import sounddevice
+        import sounddevice  # deferred: optional, needs the PortAudio library
         devices = sounddevice.query_devices()
     except Exception as error:  # noqa: BLE001 - PortAudio missing or failing: no microphone
         return f"audio input is unavailable ({error})"
@@ -83,7 +90,6 @@ def close_input(source) -> None:
 
 def phone_text(label: str) -> str:
     """A recognised tr29 label as a therapist reads it: the Turkish letter (``S1`` → ``ş``)."""
-    from pipeline.formats.phoneset import LETTER_TO_PHONE, SHORT_PAUSE, SILENCE
     if label == SILENCE:
         return "(silence)"
     if label == SHORT_PAUSE:
@@ -95,7 +101,6 @@ def phone_text(label: str) -> str:
 def default_synthesizer(model, hmm, *, bigram=None):
     """The live synthesizer of a codebook model and its aligner, with the phone bigram
     (:class:`pipeline.speech.phone_recognition.PhoneBigram`, or None for a flat phone loop)."""
-    from pipeline.live.streaming import LiveSynthesizer
     return LiveSynthesizer(model, hmm, rate_hz=RATE_HZ, bigram=bigram)
 
 
@@ -116,7 +121,6 @@ class LiveRunner(QObject):
     finished = Signal()
 
     def __init__(self, synthesizer, parent: QObject | None = None) -> None:
-        from pipeline.live.session import LiveSession
         super().__init__(parent)
         self.session = LiveSession(synthesizer, max_seconds=MAX_SECONDS)
         self.samples_fed = 0
@@ -200,8 +204,6 @@ class LiveMode(QObject):
 
     def __init__(self, tab, *, synthesizer_factory=None) -> None:
         super().__init__(tab)
-        from widgets.face_view import FaceView
-        from widgets.level_meter import LevelMeter
 
         self.tab = tab
         self.synthesizer_factory = synthesizer_factory or self._default_synthesizer
@@ -258,14 +260,12 @@ class LiveMode(QObject):
                                "(results/model/codebook and aligner): train one in the "
                                "Training tab")
         if self.hmm is None or self.hmm[0] != aligner:
-            from pipeline.speech.hmm import load_hmm
             self.hmm = (aligner, load_hmm(aligner))
         return model, self.hmm[1]
 
     def _default_synthesizer(self, model, hmm):
         """:func:`default_synthesizer` with the study's ``results/model/phone_bigram.json``
         when there is one (FacelabError when that file is unreadable)."""
-        from pipeline.speech.phone_recognition import bigram_beside
         path = self.tab.context.model.path
         bigram = None if path is None else bigram_beside(
             Path(path) / "results" / "model" / "codebook")
@@ -399,8 +399,6 @@ class LiveMode(QObject):
     # --- drawing -------------------------------------------------------------------------------
     def vertices(self, frame) -> np.ndarray:
         """(V, 3) Mike's vertices for a frame's FAPs, with the tab's exaggeration, mm."""
-        from pipeline.mpeg4.fap_encoder import ENCODED_FAPS
-        from pipeline.mpeg4.fapu import N_FAPS
         faps = np.asarray(frame.faps, dtype=float).reshape(-1)
         if faps.shape[0] != N_FAPS:                      # the 20 encoded FAPs, ascending
             full = np.full(N_FAPS, np.nan)
@@ -446,7 +444,6 @@ class LiveMode(QObject):
         if runner is None or runner.session.duration_s == 0:
             self.tab.status.setText("Nothing captured to save yet.")
             return
-        from pipeline.live.session import save_live_take
         model, _ = self._models()
         self.tab.context.job(save_live_take, runner.session, Path(out_dir), model,
                              title="Save live take",

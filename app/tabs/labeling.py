@@ -44,10 +44,17 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.tabs import TabContext
+from app.tabs.context import TabContext
 from app.tabs.record import marker_colors
 from pipeline.core.errors import FacelabError
+from pipeline.core.video_frames import VideoFrames
+from pipeline.formats.calibration import read_calibration
+from pipeline.formats.markers import read_markers
+from pipeline.formats.recording import read_recording
 from pipeline.tracking import labels_store as store
+from pipeline.tracking.auto_labeling import label_markers
+from pipeline.tracking.detection import detect_candidates
+from pipeline.tracking.take_tracking import track_take
 from widgets.frame_view import FrameView
 
 log = logging.getLogger(__name__)
@@ -67,7 +74,6 @@ class FrameDetections:
 
 def read_frame_pair(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
     """(left, right) BGR images of frame ``frame`` of a recording (exact frame, any order)."""
-    from pipeline.core.video_frames import VideoFrames
 
     images = []
     for path in (recording.left_path, recording.right_path):
@@ -81,11 +87,6 @@ def read_frame_pair(recording, frame: int) -> tuple[np.ndarray, np.ndarray]:
 
 def detect_frame(recording_dir: str, frame: int, *, progress=None, cancel=None) -> FrameDetections:
     """Read frame ``frame`` of a take, detect its candidates and label them automatically."""
-    from pipeline.formats.calibration import read_calibration
-    from pipeline.formats.markers import read_markers
-    from pipeline.formats.recording import read_recording
-    from pipeline.tracking.auto_labeling import label_markers
-    from pipeline.tracking.detection import detect_candidates
 
     recording = read_recording(recording_dir)
     layout = read_markers(recording.markers_path)
@@ -259,8 +260,6 @@ class LabelingTab(QWidget):
 
     def open_take(self) -> None:
         """Show the chosen take's frame 0 with its saved labels (or automatic ones)."""
-        from pipeline.formats.markers import read_markers
-        from pipeline.formats.recording import read_recording
 
         if self.model.path is None or not self.take.currentText():
             return
@@ -490,7 +489,6 @@ class LabelingTab(QWidget):
     def track(self):
         """Track the take forward and backward from the labeled frame, as a job; returns its
         runner."""
-        from pipeline.tracking.take_tracking import track_take
 
         if self.labels is None:
             self.status.setText("Nothing to track: no labels yet.")

@@ -29,7 +29,7 @@ from PySide6.QtWidgets import (
 
 import pipeline.study.summary
 from app.jobs import JobRunner, accepts_keyword
-from app.tabs import TabContext
+from app.tabs.context import TabContext
 from pipeline.core.errors import FacelabError
 from pipeline.study.summary import StudySummary
 

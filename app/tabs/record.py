@@ -15,7 +15,6 @@ previous sentence, F5 search devices again, Ctrl+Shift+C calibration wizard.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import threading
 import time
@@ -27,6 +26,7 @@ import numpy as np
 from PySide6.QtCore import QThread, QTimer, Signal
 from PySide6.QtGui import QColor, QKeySequence, QShortcut
 from PySide6.QtWidgets import (
+    QApplication,
     QComboBox,
     QFileDialog,
     QFormLayout,
@@ -40,15 +40,23 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.tabs import TabContext
-from pipeline.capture.sources import (
-    DeviceList,
-    OpenCVCamera,
-    SoundDeviceMicrophone,
-    VirtualTake,
-    list_devices,
+from app.calibration_wizard import CalibrationWizard
+from app.tabs.context import TabContext
+from pipeline.capture.live_sources import (
+    PAIR,
+    SIDE_BY_SIDE,
+    VIRTUAL,
+    CaptureChoice,
+    LiveSources,
+    TapCamera,
+    split_pair,
 )
+from pipeline.capture.recorder import Recorder
+from pipeline.capture.sources import DeviceList, list_devices
 from pipeline.core.errors import FacelabError
+from pipeline.formats.markers import read_markers
+from pipeline.speech.sentences import load_sentences
+from pipeline.tracking.detection import detect_candidates
 from resources import resource_path
 from widgets.frame_view import FrameView
 from widgets.level_meter import LevelMeter
@@ -56,7 +64,6 @@ from widgets.sentence_prompt import SentencePrompt
 
 log = logging.getLogger(__name__)
 
-VIRTUAL, PAIR, SIDE_BY_SIDE = "virtual", "pair", "side_by_side"
 PREVIEW_HZ = 6.0
 GOOD, BAD = "color: #1b7a1b; font-weight: bold", "color: #b00020"
 
@@ -75,113 +82,6 @@ def markers_seen(candidates, layout) -> int:
     """How many of the layout's markers the candidates can account for, colour by colour."""
     return sum(min(int(np.count_nonzero(candidates.color == c)),
                    sum(m.color == c for m in layout.markers)) for c in layout.colors)
-
-
-# ------------------------------------------------------------------------------ sources
-@dataclass(frozen=True)
-class CaptureChoice:
-    """What to record from: ``mode`` (virtual take, two cameras, one side-by-side camera),
-    camera indices, the sounddevice input (None = default) and the virtual take folder."""
-    mode: str = VIRTUAL
-    left: int = 0
-    right: int = 1
-    audio: int | None = None
-    take: str = ""
-    fps: float = 30.0
-
-    def make_sources(self, *, realtime: bool = True):
-        """(cameras, microphone) for a recorder or a preview."""
-        if self.mode == VIRTUAL:
-            if not self.take:
-                raise FacelabError("no take is chosen to play as the virtual camera", field="take")
-            take = VirtualTake(self.take, realtime=realtime)
-            return take.cameras(), take.microphone()
-        microphone = SoundDeviceMicrophone(self.audio)
-        if self.mode == SIDE_BY_SIDE:
-            return (OpenCVCamera(self.left, width=1280, fps=self.fps),), microphone
-        if self.left == self.right:
-            raise FacelabError(f"left and right are both camera {self.left}", field="cameras")
-        return (OpenCVCamera(self.left, fps=self.fps), OpenCVCamera(self.right, fps=self.fps)), microphone
-
-
-def split_pair(frames) -> tuple[np.ndarray, np.ndarray]:
-    """(left, right) of two frames, or of one side-by-side frame."""
-    if len(frames) == 1:
-        half = frames[0].shape[1] // 2
-        return frames[0][:, :half], frames[0][:, half:2 * half]
-    return frames[0], frames[1]
-
-
-class TapCamera:
-    """A camera source that keeps a copy of the latest frame it delivered, for the preview."""
-
-    def __init__(self, camera) -> None:
-        self.camera, self.name = camera, camera.name
-        self._latest = None
-        self._lock = threading.Lock()
-
-    @property
-    def ended(self) -> bool:
-        return self.camera.ended
-
-    def open(self) -> None:
-        self.camera.open()
-
-    def read(self):
-        ok, frame, t = self.camera.read()
-        if ok:
-            with self._lock:
-                self._latest = frame
-        return ok, frame, t
-
-    def latest(self):
-        with self._lock:
-            return self._latest
-
-    def close(self) -> None:
-        self.camera.close()
-
-
-class LiveSources:
-    """Sources the preview reads itself while nothing is recorded; a played take loops."""
-
-    def __init__(self, choice: CaptureChoice) -> None:
-        self.choice = choice
-        self.level_dbfs = -math.inf
-        self._cameras, self._microphone = (), None
-
-    def open(self) -> None:
-        self._cameras, self._microphone = self.choice.make_sources(realtime=True)
-        for camera in self._cameras:
-            camera.open()
-        try:
-            self._microphone.start(self._on_block)
-        except FacelabError as error:      # preview without audio; recording will say why
-            log.info("Preview without audio: %s", error)
-            self._microphone = None
-
-    def _on_block(self, block) -> None:
-        rms = float(np.sqrt(np.mean(np.square(block.samples, dtype=np.float64))))
-        self.level_dbfs = 20 * math.log10(rms) if rms > 0 else -math.inf
-
-    def read_pair(self):
-        frames = []
-        for camera in self._cameras:
-            ok, frame, _ = camera.read()
-            if not ok:
-                if camera.ended:            # the played take ran out: play it again
-                    self.close()
-                    self.open()
-                return None
-            frames.append(frame)
-        return split_pair(frames)
-
-    def close(self) -> None:
-        for camera in self._cameras:
-            camera.close()
-        if self._microphone is not None:
-            self._microphone.stop()
-        self._cameras, self._microphone = (), None
 
 
 @dataclass(frozen=True)
@@ -216,7 +116,6 @@ class PreviewThread(QThread):
         self.wait()
 
     def run(self) -> None:  # preview thread
-        from pipeline.tracking.detection import detect_candidates
 
         try:
             if self._on_start is not None:
@@ -263,7 +162,6 @@ class RecordTab(QWidget):
         self.model.studyClosed.connect(self._load_study)
         self._devices_searched = False   # cameras are searched when the tab is first shown
         self._load_study()
-        from PySide6.QtWidgets import QApplication
         if QApplication.instance() is not None:
             QApplication.instance().aboutToQuit.connect(self.shutdown)
 
@@ -361,7 +259,7 @@ class RecordTab(QWidget):
             self.right_camera.setCurrentIndex(1)
         self.microphone.blockSignals(True)
         self.microphone.clear()
-        for index, name, channels, rate in devices.audio_inputs:
+        for index, name, _channels, rate in devices.audio_inputs:
             self.microphone.addItem(f"{index}: {name} ({rate:g} Hz)", index)
         self.microphone.blockSignals(False)
         self._choice_changed()
@@ -421,8 +319,6 @@ class RecordTab(QWidget):
 
     # --- study ----------------------------------------------------------------------------
     def _load_study(self) -> None:
-        from pipeline.formats.markers import read_markers
-        from pipeline.speech.sentences import load_sentences
 
         study = self.model.path
         markers = study / "markers.toml" if study and (study / "markers.toml").is_file() else \
@@ -503,7 +399,6 @@ class RecordTab(QWidget):
 
     def start_recording(self, *, realtime: bool = True, duration_s: float | None = None):
         """Record the current sentence's take as a job; returns the job runner."""
-        from pipeline.capture.recorder import Recorder
 
         if self.model.path is None:
             raise FacelabError("open a study to record into it")
@@ -566,7 +461,6 @@ class RecordTab(QWidget):
             self.meter.set_level_dbfs(self._live.level_dbfs)
 
     def open_calibration_wizard(self) -> None:
-        from app.calibration_wizard import CalibrationWizard
 
         if self.model.path is None:
             self.message.setText("Open a study to calibrate its rig.")

@@ -32,8 +32,9 @@ from PySide6.QtWidgets import (
 )
 
 from app.review_commands import CorrectionCommand, TakeEditor
-from app.tabs import TabContext
+from app.tabs.context import TabContext
 from pipeline.core.errors import FacelabError
+from pipeline.core.video_frames import StereoFrames
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
@@ -71,7 +72,7 @@ class ReviewTab(QWidget):
         self.context = context
         self.model = context.model
         self.editor: TakeEditor | None = None
-        self.frames: corrections.StereoFrames | None = None
+        self.frames: StereoFrames | None = None
         self.frame = 0
         self.camera = 0
         self.suspects: list = []
@@ -180,7 +181,7 @@ class ReviewTab(QWidget):
             recording = read_recording(editor.base.recording)
             self.calibration = read_calibration(recording.calibration_path)
             self.layout_ = read_markers(recording.markers_path)
-            self.frames = corrections.StereoFrames(recording.left_path, recording.right_path,
+            self.frames = StereoFrames(recording.left_path, recording.right_path,
                                                    n_frames=editor.tracks.n_frames)
         except FacelabError as error:
             self.status.setText(str(error))

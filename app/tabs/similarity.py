@@ -24,7 +24,8 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.tabs import TabContext
+from app.tabs.context import TabContext
+from pipeline.codebook.model import load_model
 from pipeline.codebook.similarity import V_DEFAULT
 from pipeline.codebook.similarity_analysis import (
     cluster_phones,
@@ -104,7 +105,6 @@ class SimilarityTab(QWidget):
     # --- data -------------------------------------------------------------------------------
     def reload_model(self) -> None:
         """Show the open study's saved model, if it has one."""
-        from pipeline.codebook.model import load_model
 
         path = self.model.path
         target = path / "results" / "model" / "codebook.json" if path is not None else None

@@ -43,7 +43,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.jobs import JobRunner
-from app.tabs import TabContext
+from app.tabs.context import TabContext
 from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
 from pipeline.codebook.model import load_model, save_model, train_model
 from pipeline.core.errors import CancelledError, FacelabError, check_cancel

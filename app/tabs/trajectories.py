@@ -28,7 +28,8 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.tabs import TabContext
+from app.tabs.context import TabContext
+from pipeline.codebook.model import load_model
 from pipeline.core.errors import FacelabError
 from pipeline.evaluation import figures
 from widgets.trajectory_plot import TrajectoryPlot
@@ -49,7 +50,7 @@ def model_path(study: Path | None) -> Path | None:
 def audio_output() -> tuple[object | None, str]:
     """``(sounddevice module, "")`` when audio can be played, else ``(None, why not)``."""
     try:
-        import sounddevice
+        import sounddevice  # deferred: optional, needs the PortAudio library
     except (ImportError, OSError) as error:
         return None, f"Playback off: sounddevice is unavailable ({error})."
     try:
@@ -61,7 +62,6 @@ def audio_output() -> tuple[object | None, str]:
 
 def load_utterance(corpus: Path, speaker: str, uid: str, model, *, progress=None, cancel=None):
     """Job: ``(model, UtteranceTrajectories)`` (the model is loaded when a path is given)."""
-    from pipeline.codebook.model import load_model
 
     if isinstance(model, (str, Path)):
         model = load_model(model)

@@ -21,11 +21,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 
+import cv2
 import numpy as np
+import soundfile
 
 from pipeline.capture.sources import AudioBlock, AudioSource, CameraSource
 from pipeline.core.errors import FacelabError
@@ -116,7 +119,6 @@ class VideoPairWriter:
     """
 
     def __init__(self, folder: Path, *, fps: float) -> None:
-        from concurrent.futures import ThreadPoolExecutor
 
         self.folder, self.fps = Path(folder), float(fps)
         self._writers = None
@@ -124,7 +126,6 @@ class VideoPairWriter:
         self._helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="encoder-right")
 
     def write(self, left: np.ndarray, right: np.ndarray) -> None:
-        import cv2
 
         if self._writers is None:
             self._size = (left.shape[1], left.shape[0])
@@ -295,7 +296,6 @@ class Recorder:
                                  markers=m.markers, text=m.text, complete=complete, note=note)
 
     def _open_audio(self, created: bool):
-        import soundfile
 
         try:
             return soundfile.SoundFile(str(self.folder / AUDIO_NAME), "w", channels=1,

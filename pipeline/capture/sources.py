@@ -30,9 +30,12 @@ from os import PathLike
 from pathlib import Path
 from typing import Protocol
 
+import cv2
 import numpy as np
+import soundfile
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.recording import AUDIO_NAME, VIDEO_NAMES, read_frames_csv
 
 FrameRead = tuple[bool, "np.ndarray | None", float]
 
@@ -91,7 +94,6 @@ class OpenCVCamera:
         self._capture = None
 
     def open(self) -> None:
-        import cv2
 
         capture = cv2.VideoCapture(self.index)
         if not capture.isOpened():
@@ -118,7 +120,7 @@ class OpenCVCamera:
 def _sounddevice():
     """Import sounddevice, turning a missing PortAudio into a clear FacelabError."""
     try:
-        import sounddevice
+        import sounddevice  # deferred: optional, needs the PortAudio library
     except OSError as exc:  # PortAudio library not found
         raise FacelabError(f"audio capture is unavailable: {exc} (install libportaudio2)",
                            field="audio") from None
@@ -198,7 +200,6 @@ class DeviceList:
 
 def list_devices(*, max_camera_index: int = 9) -> DeviceList:
     """Probe the cameras OpenCV opens at indices 0…``max_camera_index`` and sounddevice's inputs."""
-    import cv2
 
     cameras = []
     level = cv2.utils.logging.getLogLevel()
@@ -280,7 +281,6 @@ class VirtualCamera:
         self._half_period_s = 0.5 * float(np.median(steps)) if len(steps) else 0.0
 
     def open(self) -> None:
-        import cv2
 
         self._capture = cv2.VideoCapture(str(self.path))
         if not self._capture.isOpened():
@@ -315,7 +315,6 @@ class VirtualMicrophone:
     sample is due on the take's clock, from the source's own thread."""
 
     def __init__(self, path: Path, clock: _TakeClock, *, block_size: int) -> None:
-        import soundfile
 
         self.path, self._clock, self.block_size = path, clock, int(block_size)
         self.name = f"virtual microphone ({path.name})"
@@ -362,7 +361,6 @@ class VirtualTake:
     """
 
     def __init__(self, folder: str | PathLike, *, realtime: bool = True, block_size: int = 512) -> None:
-        from pipeline.formats.recording import AUDIO_NAME, VIDEO_NAMES, read_frames_csv
 
         self.folder = Path(folder)
         if not self.folder.is_dir():

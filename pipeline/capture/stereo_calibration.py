@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -134,7 +135,6 @@ def parse_board(text: str) -> CalibrationBoard:
 def read_board(path: str | PathLike) -> CalibrationBoard:
     """Read ``board.toml`` (format ``facelab-board/1``, as :func:`pipeline.demo.rig.write_board_spec`
     writes it: kind, squares_x, squares_y, square_mm, marker_mm, dictionary)."""
-    import tomllib
 
     path = Path(path)
     if not path.is_file():

@@ -40,7 +40,13 @@ from pipeline.codebook.similarity import V_DEFAULT, visual_similarity
 from pipeline.codebook.smoothing import KNOT_FACTOR_M, TRANSITION_S
 from pipeline.codebook.synthesis import GAMMAS, W_DEFAULT
 from pipeline.core.atomic import atomic_write, write_text_atomic
+from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.formats.corpus import read_corpus
+from pipeline.formats.markers import read_markers
+from pipeline.formats.textgrid import read_textgrid
+from pipeline.formats.trajectories import read_c3d
+from pipeline.speech.lsf import lsf_features
 
 MODEL_FORMAT = "facelab-model/1"
 _CODEBOOK_ARRAYS = ("contexts", "visual_pcs", "audio_lsf", "audio_entry", "audio_location",
@@ -95,7 +101,6 @@ def _layout_positions(traj, layout_names: tuple[str, ...], path: Path) -> np.nda
 
 
 def _neutral(corpus, layout_names) -> np.ndarray:
-    from pipeline.formats.trajectories import read_c3d
 
     path = corpus.path / corpus.av_speaker / "neutral.c3d"
     positions = _layout_positions(read_c3d(path), layout_names, path)
@@ -120,9 +125,6 @@ def _speakers(corpus, speakers) -> tuple[str, ...]:
 
 def _read_av(corpus, uid: str, layout_names, speech_indices, neutral_mm):
     """(alignment, audio, displacements (T, D)) of one AV utterance."""
-    from pipeline.core.audio import load_audio
-    from pipeline.formats.textgrid import read_textgrid
-    from pipeline.formats.trajectories import read_c3d
 
     paths = corpus.utterance_paths(corpus.av_speaker, uid)
     if not paths.has_c3d:
@@ -139,7 +141,6 @@ def _read_av(corpus, uid: str, layout_names, speech_indices, neutral_mm):
 
 
 def _lsf_at(audio):
-    from pipeline.speech.lsf import lsf_features
 
     return lambda times: lsf_features(audio, frame_times_s=times).values
 
@@ -174,10 +175,6 @@ def train_model(corpus_dir: str | PathLike, *, context: int = 3, top_n: int = 6,
         A bad parameter; the AV speaker without ``neutral.c3d`` or without any usable
         trajectories; ids the AV speaker does not have.
     """
-    from pipeline.core.audio import load_audio
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.formats.markers import read_markers
-    from pipeline.formats.textgrid import read_textgrid
 
     report = progress or (lambda fraction, message="": None)
     context, top_n = check_context(context), _check_int(top_n, "top_n", 1)

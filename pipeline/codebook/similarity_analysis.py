@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.cluster.hierarchy import leaves_list, linkage
+from scipy.spatial.distance import squareform
 
 from pipeline.core.errors import FacelabError
 
@@ -80,8 +82,6 @@ def cluster_phones(distances: np.ndarray, *, method: str = "average") -> PhoneCl
     finite one, so they join last. ``method`` is a ``scipy.cluster.hierarchy.linkage`` method
     that works on a distance matrix (``average``, ``complete``, ``single``, ``weighted``).
     """
-    from scipy.cluster.hierarchy import leaves_list, linkage
-    from scipy.spatial.distance import squareform
 
     if method not in ("average", "complete", "single", "weighted"):
         raise FacelabError(f"linkage method is {method!r}; expected average, complete, single "

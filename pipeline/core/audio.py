@@ -20,6 +20,8 @@ from os import PathLike
 from pathlib import Path
 
 import numpy as np
+import soundfile
+from scipy.signal import resample_poly
 
 from pipeline.core.errors import FacelabError
 
@@ -93,7 +95,6 @@ def resample(samples: np.ndarray, *, from_hz: int, to_hz: int) -> np.ndarray:
     samples = np.asarray(samples, dtype=np.float64)
     if from_hz == to_hz or samples.shape[0] == 0:
         return samples.copy()
-    from scipy.signal import resample_poly
 
     g = math.gcd(from_hz, to_hz)
     return resample_poly(samples, to_hz // g, from_hz // g)
@@ -130,7 +131,6 @@ def load_audio(path: str | PathLike, *, rate_hz: int | None = ANALYSIS_RATE_HZ) 
     ClippingWarning
         More than 0.1 % of the samples are at full scale.
     """
-    import soundfile
 
     path = Path(path)
     if rate_hz is not None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -81,7 +82,7 @@ class _OpenCVDecoder:
 
 class _PyAVDecoder:
     def __init__(self, path: Path) -> None:
-        import av
+        import av  # deferred: optional, PyAV
 
         self.path, self._error = path, av.FFmpegError
         try:
@@ -273,7 +274,6 @@ class StereoFrames:
 
     def wait_prefetched(self, timeout_s: float = 5.0) -> None:
         """Block until the prefetcher is idle (for tests and benchmarks)."""
-        import time
 
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:

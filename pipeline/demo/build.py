@@ -17,8 +17,12 @@ import numpy as np
 from pipeline.core.atomic import atomic_folder
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.demo import takes as take_sim
+from pipeline.demo import truth
+from pipeline.demo.rig import true_rig
+from pipeline.formats.markers import read_markers
 from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.speech.sentences import load_sentences, words_of
+from pipeline.study.summary import summarize_study
 from resources import resource_path
 
 #: The audio-visual speaker: a female voice, as in the paper.
@@ -111,9 +115,6 @@ def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: 
 
 def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, workers,
                 progress, cancel) -> None:
-    from pipeline.demo import truth
-    from pipeline.demo.rig import true_rig
-    from pipeline.formats.markers import read_markers
 
     rng = np.random.default_rng(seed)
     sentences = load_sentences()
@@ -173,7 +174,6 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, worke
 
 def describe_demo(study: str | Path) -> str:
     """A short human summary of a built demo study: what is where."""
-    from pipeline.study.summary import summarize_study
 
     summary = summarize_study(study)
     lines = [f"Demo study written to {summary.path}",

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from pipeline.core.errors import FacelabError
+from pipeline.demo.rig import rig_body_frame
 
 #: Soft limits of the simulated motion over a take: rotation (rad) and translation (mm) per axis.
 MAX_ROTATION_RAD = np.deg2rad(6.0)
@@ -75,7 +76,6 @@ def base_pose(*, distance_mm: float = 600.0, baseline_mm: float = 200.0,
     if calibration is None:
         r_body, origin = np.eye(3), np.array([0.5 * baseline_mm, 0.0, 0.0])
     else:
-        from pipeline.demo.rig import rig_body_frame
         r_body, origin = rig_body_frame(calibration)
     return r_body @ np.diag([1.0, -1.0, -1.0]), origin + float(distance_mm) * r_body[:, 2]
 

@@ -26,9 +26,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import tomli_w
 
 from pipeline.core.atomic import write_text_atomic
-from pipeline.core.errors import FacelabError
+from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.formats.calibration import StereoCalibration
 
 IMAGE_SIZE = (640, 480)          # (width, height), pixels
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
@@ -58,7 +60,6 @@ def true_rig(rng: np.random.Generator):
     StereoCalibration
         With ``rms_px=None`` (it is the truth, not an estimate) and ``board=""``.
     """
-    from pipeline.formats.calibration import StereoCalibration  # written by another helper
 
     w, h = IMAGE_SIZE
     cams = []
@@ -190,7 +191,6 @@ def board_spec() -> BoardSpec:
 
 def write_board_spec(path: str | os.PathLike, spec: BoardSpec | None = None) -> None:
     """Write ``board.toml`` (format ``facelab-board/1``) describing ``spec``, atomically."""
-    import tomli_w
 
     spec = board_spec() if spec is None else spec
     table = {"format": "facelab-board/1", "kind": "charuco",
@@ -307,7 +307,6 @@ def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generat
         ``(480, 640, 3)`` uint8 images; the pose maps board coordinates (OpenCV ChArUco board
         frame, mm) to the rig frame: ``X_rig = R_board X_board + t_board``.
     """
-    from pipeline.core.errors import check_cancel
 
     if n_views < 1:
         raise FacelabError(f"n_views must be >= 1, got {n_views}", field="n_views")

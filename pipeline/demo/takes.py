@@ -6,13 +6,23 @@ Consumes the audio-visual speaker's synthesized sentences; produces :class:`Take
 """
 from __future__ import annotations
 
+import multiprocessing
+import multiprocessing as mp
+import os
 import queue as queue_module
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from pipeline.core.errors import CancelledError
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.demo.articulation import SpeakerStyle, simulate_articulation
+from pipeline.demo.head_motion import simulate_head_pose
+from pipeline.demo.render import StereoRenderer
+from pipeline.demo.truth import write_recording_files
+from pipeline.formats.markers import read_markers
 
 FPS = 30.0
 #: Camera latency: the first video frame is captured this long after the first audio sample.
@@ -60,7 +70,6 @@ class TakeJob:
 
 def av_style(seed: int):
     """The audio-visual speaker's face style (shared by every voice's visual truth)."""
-    from pipeline.demo.articulation import SpeakerStyle
 
     return SpeakerStyle.random(np.random.default_rng([seed, 6]))
 
@@ -128,8 +137,6 @@ def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
 
     ``calibration`` is the (true) rig the take is filmed with: the head is centred between its
     cameras (:func:`pipeline.demo.head_motion.base_pose`); None = an ideal parallel rig."""
-    from pipeline.demo.articulation import simulate_articulation
-    from pipeline.demo.head_motion import simulate_head_pose
 
     times = plan.frame_times_s
     n = len(times)
@@ -184,7 +191,6 @@ def _occluders(plan: TakePlan, R, t, layout) -> tuple:
 def simulate_utterance(speech, spec, *, layout, style, rng: np.random.Generator,
                        fps: float = FPS):
     """The face's motion for one sentence read by any voice, at frames k / fps of its audio."""
-    from pipeline.demo.articulation import simulate_articulation
 
     duration = len(speech.audio) / speech.sample_rate
     times = np.arange(int(np.ceil(duration * fps))) / fps
@@ -197,10 +203,7 @@ def simulate_utterance(speech, spec, *, layout, style, rng: np.random.Generator,
 
 def _render_one(args, report=None, cancel=None):
     """Render one take's stereo video into its recording folder; return the true 2-D points."""
-    import cv2
 
-    from pipeline.core.atomic import atomic_path
-    from pipeline.demo.render import StereoRenderer
 
     index, folder, job, calibration, seed = args
     renderer = StereoRenderer(calibration, job["layout"], rng=np.random.default_rng([seed, 10]))
@@ -234,7 +237,6 @@ def _render_one(args, report=None, cancel=None):
             count = int(written.get(cv2.CAP_PROP_FRAME_COUNT)) if written.isOpened() else 0
             written.release()
             if count != n:
-                from pipeline.core.errors import FacelabError
 
                 raise FacelabError(f"holds {count} of the {n} frames rendered (is the disk full?)",
                                    path=Path(folder) / ("left.mkv" if path == lpath else "right.mkv"))
@@ -262,10 +264,7 @@ def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
     dict
         take name -> ((N, 2, M, 2) true image points in px, (N, 2, M) visibility), camera 0 = left.
     """
-    import multiprocessing as mp
-    import os
 
-    from pipeline.demo.truth import write_recording_files
 
     folders = []
     for job in jobs:
@@ -309,7 +308,6 @@ def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
 
 def _collect(iterator, results):
     """Non-blocking draining of imap_unordered results (via its internal timeout)."""
-    import multiprocessing
 
     def pull():
         while True:
@@ -322,7 +320,6 @@ def _collect(iterator, results):
 
 
 def _layout_of(study: Path):
-    from pipeline.formats.markers import read_markers
 
     return read_markers(study / "markers.toml")
 

@@ -16,7 +16,9 @@ import soundfile as sf
 import tomli_w
 from scipy.spatial.transform import Rotation
 
+from pipeline import __version__
 from pipeline.core.atomic import atomic_path, write_text_atomic
+from pipeline.demo.rig import render_board_views, write_board_spec
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.recording import (
     RecordingManifest,
@@ -35,7 +37,6 @@ AV_NAME = "spk01"
 def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices,
                       calibration) -> None:
     """study.toml, the layout, the sentence list, the rig calibration and the voices' truth."""
-    from pipeline import __version__
 
     (study / "truth").mkdir(parents=True, exist_ok=True)
     meta = {"format": "facelab-study/1", "name": study.name.split(".building-")[0].lstrip("."),
@@ -56,7 +57,6 @@ def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices
 
 def write_board(study: Path, calibration, *, rng: np.random.Generator, n_views: int = 20) -> None:
     """ChArUco board views of both cameras, the board description and the true board poses."""
-    from pipeline.demo.rig import render_board_views, write_board_spec
 
     folder = study / "rig" / "board"
     rows = ["view,rvec_x,rvec_y,rvec_z,t_x_mm,t_y_mm,t_z_mm"]

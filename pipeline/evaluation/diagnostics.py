@@ -5,20 +5,16 @@ utterances (measured face-point coordinates with their speech masks; correlation
 trajectories re-smoothed at several knot spacings); produces the report's extra keys
 ``face_point_motion`` (per Table 2 point: how much the measured coordinate moves during speech
 against its jitter, and the phone-mean baseline's correlation) and ``smoothing_knots`` (PM per
-knot spacing m, in frames, of :data:`KNOT_FACTORS`). Every name here is also importable from
-:mod:`pipeline.evaluation.report`; the metrics it uses (``json_number``, ``performance_measure``) are
-imported from there when called, so that module can import this one.
+knot spacing m, in frames, of :data:`KNOT_FACTORS`). The metrics it uses are
+:mod:`pipeline.evaluation.metrics`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from pipeline.evaluation.report import CorrelationPool
-
+from pipeline.evaluation.metrics import CorrelationPool, json_number, performance_measure
 
 #: Knot spacings (frames) at which the report also re-smooths the raw synthesis, to show what
 #: the paper's m = 3 removes (extra key ``smoothing_knots``, beyond FORMATS.md §9).
@@ -53,7 +49,6 @@ class MotionStats:
         self.jitter_frames += int(np.isfinite(d).sum())
 
     def report(self) -> dict:
-        from pipeline.evaluation.report import json_number
 
         std = np.sqrt(self.sum_sq / self.frames) if self.frames else np.nan
         jitter = np.sqrt(self.jitter_sq / self.jitter_frames / 1.5) if self.jitter_frames else np.nan
@@ -65,7 +60,6 @@ def face_point_motion_report(motion: dict[str, MotionStats],
     """The report's ``face_point_motion``: per face point, :meth:`MotionStats.report` of the
     measured test coordinates plus ``phone_mean_test_smoothed``, the phone-mean baseline's
     mean test correlation (``None`` where undefined). Both dicts are keyed by the same points."""
-    from pipeline.evaluation.report import json_number
 
     return {point: motion[point].report() | {
         "phone_mean_test_smoothed": json_number(_mean_cc(baseline_face[point]))} for point in motion}
@@ -79,7 +73,6 @@ def smoothing_knots_report(knots: dict[tuple[str, int], CorrelationPool],
     re-smoothed every m frames) and ``"measured"`` (the measured test PCs smoothed the same way,
     against themselves); ``eigenvalues`` (K,) are the model's PCA eigenvalues, mm².
     """
-    from pipeline.evaluation.report import json_number, performance_measure
 
     return {
         "knot_factor_m": list(KNOT_FACTORS),

@@ -21,8 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
+from pipeline.codebook.model import load_model
+from pipeline.codebook.synthesis import synthesize_utterance
 from pipeline.core.atomic import write_text_atomic
-from pipeline.core.errors import FacelabError
+from pipeline.core.audio import load_audio
+from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.evaluation.report import load_measured
+from pipeline.formats.corpus import read_corpus
+from pipeline.formats.markers import read_markers
+from pipeline.formats.textgrid import read_textgrid
 
 AXES = ("x", "y", "z")
 #: Table 1 rows: (condition, key of ``pm``), in the paper's order.
@@ -77,7 +85,6 @@ class UtteranceTrajectories:
 
 def list_utterances(corpus_dir: str | PathLike) -> list[tuple[str, str, bool]]:
     """``(speaker, uid, has_c3d)`` of every utterance with a TextGrid, AV speaker first."""
-    from pipeline.formats.corpus import read_corpus
 
     corpus = read_corpus(corpus_dir)
     order = [corpus.av_speaker] + sorted(s for s in corpus.speakers if s != corpus.av_speaker)
@@ -106,14 +113,6 @@ def utterance_trajectories(corpus_dir: str | PathLike, speaker: str, uid: str, m
     FacelabError
         An unknown speaker or utterance, or one without a TextGrid.
     """
-    from pipeline.codebook.model import load_model
-    from pipeline.codebook.synthesis import synthesize_utterance
-    from pipeline.core.audio import load_audio
-    from pipeline.core.errors import check_cancel
-    from pipeline.evaluation.report import load_measured
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.formats.markers import read_markers
-    from pipeline.formats.textgrid import read_textgrid
 
     report = progress or (lambda fraction, message="": None)
     corpus = read_corpus(corpus_dir)
@@ -203,7 +202,6 @@ def contributing_entries(data: UtteranceTrajectories, frame: int, codebook, *,
         ``utterance`` and ``start_s`` (where the entry was recorded), ``score`` (eq. 3) and
         ``weight`` (the sum of its acoustic vectors' eq. 6 weights; they sum to 1 over the list).
     """
-    from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
 
     debug = data.weights_debug
     frame = int(np.clip(frame, 0, debug.entries.shape[0] - 1))

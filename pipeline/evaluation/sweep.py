@@ -23,15 +23,25 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.atomic import write_text_atomic
-from pipeline.core.errors import FacelabError, check_cancel
-from pipeline.evaluation.report import (
-    SPLITS,
-    CorrelationPool,
-    json_number,
-    load_measured,
-    performance_measure,
+from pipeline.codebook.context_codebook import SILENCE_INDEX, alignment_arrays, context_windows, phone_indices
+from pipeline.codebook.model import train_model
+from pipeline.codebook.smoothing import smooth_pcs
+from pipeline.codebook.synthesis import (
+    GAMMAS,
+    W_DEFAULT,
+    context_scores,
+    frame_phones,
+    perceptual_weights,
+    top_entries,
+    weighted_distances,
 )
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.audio import load_audio
+from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.evaluation.metrics import SPLITS, CorrelationPool, json_number, performance_measure
+from pipeline.evaluation.report import load_measured, resolve_model
+from pipeline.formats.corpus import read_corpus
+from pipeline.speech.lsf import lsf_features
 
 FORMAT = "facelab-sweep/1"
 
@@ -70,23 +80,6 @@ def synthesize_tops(model, audio, alignment, *, context: int, tops, n_frames: in
     dict
         ``{N: (pcs_raw (T, K), pcs_smoothed (T, K))}``.
     """
-    from pipeline.codebook.context_codebook import (
-        SILENCE_INDEX,
-        alignment_arrays,
-        context_windows,
-        phone_indices,
-    )
-    from pipeline.codebook.smoothing import smooth_pcs
-    from pipeline.codebook.synthesis import (
-        GAMMAS,
-        W_DEFAULT,
-        context_scores,
-        frame_phones,
-        perceptual_weights,
-        top_entries,
-        weighted_distances,
-    )
-    from pipeline.speech.lsf import lsf_features
 
     tops = tuple(tops)
     params, cb, fps = model.params, model.codebook, float(model.fps)
@@ -156,10 +149,6 @@ def sweep(corpus_dir: str | PathLike, *, contexts=(0, 1, 2, 3, 4), tops=range(1,
         The sweep report (module docstring); ``pm[split][i][j]`` is for ``contexts[i]``,
         ``tops[j]``.
     """
-    from pipeline.core.audio import load_audio
-    from pipeline.evaluation.report import resolve_model
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.speech.lsf import lsf_features
 
     contexts = _check_levels(contexts, "contexts", 0, 4)
     tops = _check_levels(tops, "tops", 1, None)
@@ -213,8 +202,6 @@ def choose_on_validation(corpus_dir: str | PathLike, *, contexts=(3,), tops=(6, 
         ("test" there is the validation part), "fit_ids": [...], "validation_ids": [...]}``;
         the best (C, N) by smoothed validation PM, ties to the smaller N and C.
     """
-    from pipeline.codebook.model import train_model
-    from pipeline.formats.corpus import read_corpus
 
     ids = sorted(read_corpus(corpus_dir).train_ids)
     n_val = int(round(len(ids) * validation_fraction))

@@ -1,6 +1,6 @@
 """MPEG-4 ASCII ``.fap`` files (FORMATS.md §8): writer and tolerant reader.
 
-Consumes and produces :class:`~pipeline.mpeg4.fapu.FapSequence`. The writer emits the form that
+Consumes and produces :class:`~pipeline.formats.faps.FapSequence`. The writer emits the form that
 Xface, Greta, visage and VREng all parse (MPEG4.md §5.6)::
 
     2.1 <name-without-spaces> <integer fps> <N>
@@ -27,8 +27,7 @@ import numpy as np
 
 from pipeline.core.atomic import atomic_write
 from pipeline.core.errors import FacelabError
-from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
-
+from pipeline.formats.faps import FAP_MAX, FAP_MIN, N_FAPS, FapSequence
 
 VERSION = "2.1"
 #: Versions the reader accepts, with the factor its values are divided by.

@@ -18,7 +18,8 @@ import scipy.fft
 import scipy.signal
 
 from pipeline.core.errors import FacelabError
-from pipeline.speech.mfcc import LIFTER, LOG_FLOOR, PREEMPHASIS, mel_filterbank
+from pipeline.speech.alignment import FEATURES
+from pipeline.speech.mfcc import DITHER_SEED, LIFTER, LOG_FLOOR, PREEMPHASIS, mel_filterbank
 
 RATE_HZ = 16000
 _DELTA_NORM = 2.0 * (1 + 4)
@@ -47,7 +48,6 @@ class StreamingMfcc:
 
     def __init__(self, settings: dict | None = None, *, cmn: bool = True,
                  cmn_prior: np.ndarray | None = None, cmn_prior_frames: float = 0.0) -> None:
-        from pipeline.speech.alignment import FEATURES
 
         s = dict(FEATURES if not settings else settings)
         if not s.get("deltas", True) or s.get("energy", False):
@@ -65,7 +65,6 @@ class StreamingMfcc:
         self.cmn = cmn and s.get("cmn", True)
         self.dither = float(s.get("dither", 0.0))
         if self.dither > 0:                 # the offline features' seeded noise, in order
-            from pipeline.speech.mfcc import DITHER_SEED
             self._noise = np.random.default_rng(DITHER_SEED)
         self._last_noise: float | None = None
         dim = 3 * self.n_ceps

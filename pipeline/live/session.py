@@ -29,8 +29,16 @@ from os import PathLike
 from pathlib import Path
 
 import numpy as np
+import soundfile
+import tomli_w
 
+from pipeline.core.atomic import atomic_path, write_text_atomic
+from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError
+from pipeline.formats.fap import write_fap
+from pipeline.formats.faps import FapSequence
+from pipeline.formats.trajectories import Trajectories, write_c3d
+from pipeline.live.streaming import frames_to_arrays
 
 LIVE_TAKE_FORMAT = "facelab-live-take/1"
 RATE_HZ = 16000
@@ -61,7 +69,7 @@ def _check_block(block_s: float, rate_hz: int) -> int:
 
 def _sounddevice():
     try:
-        import sounddevice
+        import sounddevice  # deferred: optional, needs the PortAudio library
     except OSError as exc:                          # PortAudio library not found
         raise FacelabError(f"no microphone found: audio input is unavailable ({exc}; install "
                            "libportaudio2)", field="input") from None
@@ -198,7 +206,6 @@ class VirtualInput:
                  callback: Callable[[np.ndarray], None] | None = None,
                  status_callback: Callable[[InputStatus], None] | None = None,
                  rate_hz: int = RATE_HZ) -> None:
-        from pipeline.core.audio import load_audio
 
         self.path = Path(wav_path)
         if not self.path.is_file():
@@ -360,14 +367,7 @@ def save_live_take(session: LiveSession, out_dir: str | PathLike, model, *, name
     FacelabError
         Nothing was captured.
     """
-    import soundfile
-    import tomli_w
 
-    from pipeline.core.atomic import atomic_path, write_text_atomic
-    from pipeline.formats.fap import write_fap
-    from pipeline.formats.trajectories import Trajectories, write_c3d
-    from pipeline.live.streaming import frames_to_arrays
-    from pipeline.mpeg4.fapu import FapSequence
 
     synth = session.synthesizer
     audio = session.audio

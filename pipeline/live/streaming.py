@@ -59,9 +59,14 @@ from pipeline.codebook.synthesis import (
     synthesize_utterance,
     top_entries,
 )
+from pipeline.core.audio import Audio, load_audio, resample
 from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.formats.faps import FAP_MAX, FAP_MIN
+from pipeline.formats.markers import read_markers
 from pipeline.formats.phoneset import SILENCE
 from pipeline.live.features import RATE_HZ, StreamingMfcc, level_db
+from pipeline.mpeg4.fap_encoder import encode_positions
+from pipeline.mpeg4.fapu import compute_fapu
 from pipeline.speech.lsf import lpc, lpc_to_lsf
 from pipeline.speech.mfcc import PREEMPHASIS
 from pipeline.speech.phone_recognition import (
@@ -72,6 +77,7 @@ from pipeline.speech.phone_recognition import (
     StreamingRecogniser,
     recognise_phones,
 )
+from resources import resource_path
 
 #: Default look-ahead of the live path, s. Measured on the 60-sentence demo's test split
 #: (benchmarks/bench_live.py): 10 ms gives a loopback latency (bilabial release → lip opening)
@@ -155,7 +161,6 @@ class LiveSynthesizer:
                  insertion_penalty: float = INSERTION_PENALTY, lm_weight: float = LM_WEIGHT,
                  cmn_prior: np.ndarray | None = None, cmn_prior_frames: float = CMN_PRIOR_FRAMES,
                  recogniser=None) -> None:
-        from pipeline.mpeg4.fapu import compute_fapu
 
         if int(rate_hz) != RATE_HZ:
             raise FacelabError(f"input rate is {rate_hz!r} Hz; the live synthesizer takes "
@@ -329,7 +334,6 @@ class LiveSynthesizer:
     def _fap_map(self) -> tuple[np.ndarray, np.ndarray]:
         """FAPs are linear in the displacement from neutral (before clipping): the (68, 3M)
         matrix of :func:`pipeline.mpeg4.fap_encoder.encode_positions` on unit displacements, and the mask."""
-        from pipeline.mpeg4.fap_encoder import encode_positions
         neutral = np.asarray(self.model.neutral_mm, dtype=float)
         size = neutral.size
         basis = np.repeat(neutral[None], size, axis=0) + np.eye(size).reshape(size, *neutral.shape)
@@ -338,7 +342,6 @@ class LiveSynthesizer:
         return np.nan_to_num(values).T, mask
 
     def _faps(self, positions: np.ndarray) -> np.ndarray:
-        from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN
         d = (positions - self.model.neutral_mm).reshape(-1)
         return np.where(self.fap_mask, np.clip(self._fap_matrix @ d, FAP_MIN, FAP_MAX), 0.0)
 
@@ -374,13 +377,10 @@ def causal_context_scores(centre: int, left, codebook_contexts: np.ndarray,
 
 
 def _default_layout():
-    from pipeline.formats.markers import read_markers
-    from resources import resource_path
     return read_markers(resource_path("markers.toml"))
 
 
 def _samples_16k(audio) -> np.ndarray:
-    from pipeline.core.audio import Audio, load_audio, resample
     if isinstance(audio, (str, PathLike)):
         audio = load_audio(Path(audio))
     if isinstance(audio, Audio):
@@ -442,7 +442,6 @@ def synthesize_transcript_free(model, hmm, audio, *, bigram: PhoneBigram | None 
         The synthesis (whole recognised context on both sides, non-causal smoothing) and the
         recognised ``alignment``.
     """
-    from pipeline.core.audio import Audio
 
     report = progress or (lambda fraction, message="": None)
     audio = Audio(_samples_16k(audio), RATE_HZ)

@@ -33,8 +33,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.faps import AU_RAD, FAPS, N_FAPS
 from pipeline.mpeg4.face_model import FaceModel
-from pipeline.mpeg4.fapu import AU_RAD, FAPS, FAPU, N_FAPS
+from pipeline.mpeg4.fapu import FAPU
 
 #: Feature points the decoder needs: those of the paper's 20 FAPs (MPEG4.md §3).
 REQUIRED_FEATURE_POINTS = ("2.1", "8.1", "8.2", "8.3", "8.4", "8.5", "8.6", "8.7", "8.8",
@@ -219,7 +220,7 @@ class FapDecoder:
         Parameters
         ----------
         fap_values : (68,) or (T, 68), FAP units; NaN = not given.
-        mask : (68,) bool, the FAPs given (a :class:`pipeline.mpeg4.fapu.FapSequence` mask); default
+        mask : (68,) bool, the FAPs given (a :class:`pipeline.formats.faps.FapSequence` mask); default
             every finite value.
         exaggeration : scales every FAP value (the Face tab's slider).
 

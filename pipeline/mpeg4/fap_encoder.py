@@ -3,7 +3,7 @@
 Consumes marker trajectories in the head frame (measured: ``NAME.c3d``; or synthesized:
 :class:`pipeline.codebook.synthesis.SynthesisResult` positions in the model's layout order), the
 neutral face and the marker layout (which marker sits on which MPEG-4 feature point), and
-produces a :class:`~pipeline.mpeg4.fapu.FapSequence` at the output frame rate.
+produces a :class:`~pipeline.formats.faps.FapSequence` at the output frame rate.
 
 The paper's 15 MPEG-4 markers — outer lips 8.1–8.8, cheeks 5.1–5.4, jaw 2.1, nose wings 9.1
 and 9.2 — determine 20 FAPs (:data:`ENCODED_FAPS`): 3, 14, 16, 17, 39–42, 51–60, 61, 62.
@@ -23,9 +23,9 @@ import numpy as np
 
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.core.resample import resample_positions
+from pipeline.formats.faps import FAP_MAX, FAP_MIN, FAPS, N_FAPS, FapSequence
 from pipeline.formats.trajectories import Trajectories
-from pipeline.mpeg4.fapu import FAP_MAX, FAP_MIN, FAPS, FAPU, N_FAPS, FapSequence, compute_fapu, neutral_frame
-
+from pipeline.mpeg4.fapu import FAPU, compute_fapu, neutral_frame
 
 #: FAP number → the feature point whose marker measures it.
 ENCODED_FAPS: dict[int, str] = {

@@ -105,7 +105,7 @@ class AudioStream:
 def sounddevice_stream(rate_hz: int, callback: Callable[[int], np.ndarray]) -> AudioStream:
     """An output stream on the default sound device; raises ``OSError`` (or PortAudio's
     error) when there is none."""
-    import sounddevice
+    import sounddevice  # deferred: optional, needs the PortAudio library
 
     if not any(d.get("max_output_channels", 0) > 0 for d in sounddevice.query_devices()):
         raise OSError("no sound output device")

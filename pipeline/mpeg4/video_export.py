@@ -13,17 +13,33 @@ playback clock's time; :func:`render_frame` rasterises the face with numpy and O
 """
 from __future__ import annotations
 
+import queue
+import subprocess
 import tempfile
+import threading
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 
 import cv2
+import imageio_ffmpeg
 import numpy as np
+import soundfile
 
+from pipeline.codebook.synthesis import synthesize_utterance
 from pipeline.core.atomic import atomic_path
+from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError, check_cancel
-from pipeline.mpeg4.fapu import FapSequence
+from pipeline.formats.common import load_toml
+from pipeline.formats.fap import read_fap
+from pipeline.formats.faps import FapSequence
+from pipeline.formats.markers import read_markers
+from pipeline.formats.textgrid import Alignment, Interval, read_textgrid
+from pipeline.formats.trajectories import read_c3d
+from pipeline.mpeg4.face_model import load_mike, triangle_colors_rgb
+from pipeline.mpeg4.fap_decoder import FapDecoder
+from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
+from resources import resource_path
 
 VIEWS = ("front", "profile", "side-by-side")
 
@@ -55,23 +71,18 @@ class FaceAnimation:
 
 # --- sources -------------------------------------------------------------------------------
 def _layout(path=None):
-    from pipeline.formats.markers import read_markers
-    from resources import resource_path
     return read_markers(path or resource_path("markers.toml"))
 
 
 def _read_wav(path: Path) -> tuple[np.ndarray | None, int]:
     if not path.is_file():
         return None, 22050
-    import soundfile
     data, rate = soundfile.read(str(path), dtype="float64", always_2d=True)
     return data.mean(axis=1), int(rate)
 
 
 def synthesized_faps(model, audio, alignment, *, layout=None, fps: float = 25.0) -> FapSequence:
     """FAPs of the model's synthesis for ``audio`` (an :class:`pipeline.core.audio.Audio`)."""
-    from pipeline.codebook.synthesis import synthesize_utterance
-    from pipeline.mpeg4.fap_encoder import encode_faps, trajectories_from_synthesis
     result = synthesize_utterance(model, audio, alignment)
     return encode_faps(trajectories_from_synthesis(result, model), model.neutral_mm,
                        layout or _layout(), fps=fps)
@@ -79,7 +90,6 @@ def synthesized_faps(model, audio, alignment, *, layout=None, fps: float = 25.0)
 
 def _corpus_layout(c3d: Path):
     """The marker layout of the corpus ``c3d`` sits in (FORMATS.md §6), else the shipped one."""
-    from pipeline.formats.common import load_toml
     folder = c3d.resolve().parent
     for _ in range(3):
         if (folder / "corpus.toml").is_file():
@@ -96,8 +106,6 @@ def animation_from_take(c3d_path: str | PathLike, *, model=None, fps: float = 25
     With a ``model`` and a ``uNNN.TextGrid`` beside the take, the model's synthesis for the
     take's audio is added as the ``synthesized`` track (measured and synthesized side by side).
     """
-    from pipeline.formats.trajectories import read_c3d
-    from pipeline.mpeg4.fap_encoder import encode_faps
     path = Path(c3d_path)
     neutral = path.parent / "neutral.c3d"
     if not neutral.is_file():
@@ -111,8 +119,6 @@ def animation_from_take(c3d_path: str | PathLike, *, model=None, fps: float = 25
     samples, rate = _read_wav(path.with_suffix(".wav"))
     grid = path.with_suffix(".TextGrid")
     if model is not None and samples is not None and grid.is_file():
-        from pipeline.core.audio import load_audio
-        from pipeline.formats.textgrid import read_textgrid
         tracks["synthesized"] = synthesized_faps(model, load_audio(path.with_suffix(".wav")),
                                                  read_textgrid(grid), layout=layout, fps=fps)
     if progress is not None:
@@ -126,14 +132,11 @@ def animation_from_result(path: str | PathLike, *, model=None, audio_path=None,
     ``model`` for its neutral face). The audio is ``audio_path`` or a ``.wav`` of the same stem."""
     path = Path(path)
     if path.suffix.lower() == ".fap":
-        from pipeline.formats.fap import read_fap
         seq, _ = read_fap(path)
     elif path.suffix.lower() == ".c3d":
         if model is None:
             raise FacelabError("a synthesized .c3d needs its model (for the neutral face)",
                                path=path)
-        from pipeline.formats.trajectories import read_c3d
-        from pipeline.mpeg4.fap_encoder import encode_faps
         seq = encode_faps(read_c3d(path), model.neutral_mm, _layout(), fps=fps)
     else:
         raise FacelabError(f"result format {path.suffix!r} is not .fap or .c3d", path=path)
@@ -145,8 +148,6 @@ def animation_from_result(path: str | PathLike, *, model=None, audio_path=None,
 def animation_from_audio(audio_path: str | PathLike, model, *, alignment=None,
                          fps: float = 25.0) -> FaceAnimation:
     """Synthesize from speech: ``alignment`` or the ``.TextGrid`` beside the audio."""
-    from pipeline.core.audio import load_audio
-    from pipeline.formats.textgrid import read_textgrid
     path = Path(audio_path)
     if alignment is None:
         grid = path.with_suffix(".TextGrid")
@@ -160,7 +161,6 @@ def animation_from_audio(audio_path: str | PathLike, model, *, alignment=None,
 
 def speech_alignment(speech):
     """An :class:`~pipeline.formats.textgrid.Alignment` from a voice's tr29 phone timings."""
-    from pipeline.formats.textgrid import Alignment, Interval
     phones = tuple(Interval(p.start_s, p.end_s, p.label) for p in speech.phones)
     words = tuple(Interval(w.start_s, w.end_s, w.text) for w in speech.words)
     return Alignment(phones=phones, words=words, duration_s=speech.duration_s)
@@ -214,7 +214,6 @@ def frames_between(frames: np.ndarray, fps: float, time_s: float,
 # --- rendering -----------------------------------------------------------------------------
 def vertex_colors(face) -> np.ndarray:
     """(F, 3) float BGR triangle colours: :func:`pipeline.mpeg4.face_model.triangle_colors_rgb`."""
-    from pipeline.mpeg4.face_model import triangle_colors_rgb
     return triangle_colors_rgb(face)[:, ::-1].astype(float)
 
 
@@ -290,7 +289,6 @@ def render_view(vertices: dict[str, np.ndarray], face, *, view: str = "front",
 # --- export --------------------------------------------------------------------------------
 def ffmpeg_exe() -> str:
     """The ffmpeg binary shipped by ``imageio-ffmpeg``."""
-    import imageio_ffmpeg
     return imageio_ffmpeg.get_ffmpeg_exe()
 
 
@@ -312,9 +310,6 @@ class _Encoder:
 
     def __init__(self, target: Path, frame_size: tuple[int, int], *, fps: float,
                  audio_path: str | None, log_path: Path, depth: int = 8) -> None:
-        import queue
-        import subprocess
-        import threading
 
         width, height = frame_size
         command = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-y",
@@ -388,10 +383,7 @@ def export_video(animation: FaceAnimation, out_path: str | PathLike, *, face=Non
     -------
     The written path.
     """
-    import soundfile
 
-    from pipeline.mpeg4.face_model import load_mike
-    from pipeline.mpeg4.fap_decoder import FapDecoder
     if view not in VIEWS:
         raise FacelabError(f"view is {view!r}; expected one of {', '.join(VIEWS)}", field="view")
     if not animation.tracks:

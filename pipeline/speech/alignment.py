@@ -24,16 +24,21 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.formats.corpus import read_corpus
 from pipeline.formats.phoneset import PAUSES, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
+from pipeline.speech.boundary_calibration import BoundaryCalibration, apply_calibration, learn_calibration
+from pipeline.speech.g2p import transcribe
 from pipeline.speech.hmm import (
+    DEFAULT_SCHEDULE,
     N_STATES,
     HMMSet,
     Network,
@@ -45,6 +50,7 @@ from pipeline.speech.hmm import (
     state_log_likelihoods,
     train_hmm,
 )
+from pipeline.speech.mfcc import mfcc_features
 
 RATE_HZ = 16000
 #: The front vowels e i ö ü; ğ between two of them is the glide [j] (:func:`split_lengthening`).
@@ -107,7 +113,6 @@ def viterbi(log_b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def model_features(audio, hmm: HMMSet):
-    from pipeline.speech.mfcc import mfcc_features
     settings = {k: v for k, v in (hmm.features or FEATURES).items() if k != "kind"}
     return mfcc_features(audio, **settings)
 
@@ -149,7 +154,6 @@ def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
         phones = refine_boundaries(phones, fine.times_s, fine.values, hmm, radius_s=refine_radius_s)
     phones = split_lengthening(phones)
     if calibrate and hmm.calibration:
-        from pipeline.speech.boundary_calibration import BoundaryCalibration, apply_calibration
         phones = apply_calibration(phones, BoundaryCalibration.from_json(hmm.calibration))
     names = words or [f"w{k + 1}" for k in range(len(phones_per_word))]
     spans: dict[int, list[float]] = {}
@@ -196,7 +200,6 @@ def fine_features(audio, settings: dict | None = None, *, hop_s: float = REFINE_
         ``values`` (F, n_ceps): the static columns of the model's features (mean-normalised
         like them when the model's are).
     """
-    from pipeline.speech.mfcc import mfcc_features
     settings = {k: v for k, v in (settings or FEATURES).items() if k != "kind"}
     settings.update(hop_s=hop_s, deltas=False)
     return mfcc_features(audio, **settings)
@@ -284,7 +287,6 @@ def split_lengthening(phones: Sequence[Interval]) -> list[Interval]:
 
 def transcript_phones(text: str, *, path: str | PathLike | None = None):
     """(words, phones_per_word) of a transcript by :func:`pipeline.speech.g2p.transcribe`."""
-    from pipeline.speech.g2p import transcribe
     tr = transcribe(text, path=path)
     return tuple(tr.words), tuple(tuple(p) for p in tr.phones_per_word)
 
@@ -405,8 +407,6 @@ class _Prepared:
 
 def _prepare(corpus, speaker: str, uid: str, phones_dir: Path | None, notes: list,
              hmm: HMMSet | None, refine: bool) -> _Prepared:
-    from pipeline.core.audio import load_audio
-    from pipeline.speech.mfcc import mfcc_features
 
     paths = corpus.utterance_paths(speaker, uid)
     if phones_dir is not None:
@@ -477,8 +477,6 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
         A bad utterance (letters outside Turkish, unreadable audio, audio too short for its
         phones) is listed in ``skipped`` and never stops the run.
     """
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.speech.hmm import DEFAULT_SCHEDULE
 
     report = progress or (lambda fraction, message="": None)
     hmm = _resolve_model(model, train)
@@ -537,9 +535,7 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
 def _calibrate(hmm: HMMSet, prepared: Sequence[_Prepared], folder: Path,
                only: Collection[str] | None, optional_sp: bool, notes: list, cancel):
     """(models with the calibration learned from the labelled utterances, the calibration)."""
-    from dataclasses import replace
 
-    from pipeline.speech.boundary_calibration import learn_calibration
 
     if not folder.is_dir():
         raise FacelabError("is not a folder (expected labelled SPEAKER/UID.TextGrid files)",

@@ -210,7 +210,7 @@ class _Engine:
     """
 
     def __init__(self) -> None:
-        import espeakng_loader
+        import espeakng_loader  # deferred: loads libespeak-ng only when speaking
 
         self.path = espeakng_loader.get_library_path()
         self.data = espeakng_loader.get_data_path().encode()
@@ -282,7 +282,7 @@ class _Engine:
 
 def _unload(lib, *, initialised: bool = True) -> None:
     """Terminate ``lib`` (joining its threads) and unload it, so that its statics go too."""
-    import _ctypes
+    import _ctypes  # deferred: platform-specific (dlclose or FreeLibrary)
 
     if initialised:
         lib.espeak_Terminate()
@@ -623,7 +623,7 @@ def _check(words: Sequence[str], voice: VoiceSpec, emphasis, rate_factor: float)
 @functools.cache
 def available_variants() -> tuple[str, ...]:
     """Names of the espeak voice variants shipped with ``espeakng-loader`` (``m1``, ``f2``...)."""
-    import espeakng_loader
+    import espeakng_loader  # deferred: loads libespeak-ng only when speaking
 
     folder = Path(espeakng_loader.get_data_path()) / "voices" / "!v"
     return tuple(sorted(p.name for p in folder.iterdir()

@@ -46,6 +46,7 @@ from scipy.special import logsumexp
 from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_PHONES
+from pipeline.speech.boundary_calibration import BoundaryCalibration
 
 MODEL_FORMAT = "facelab-hmm/1"
 N_STATES = 3
@@ -590,7 +591,6 @@ def load_hmm(path: str | PathLike) -> HMMSet:
         detail = "; ".join(bad) or f"means {(s, m, d)}"
         raise FacelabError(f"arrays do not fit {len(models)} models of {N_STATES} states: {detail}",
                            path=arrays_path)
-    from pipeline.speech.boundary_calibration import BoundaryCalibration
     calibration = header.get("boundary_calibration") or {}
     try:
         BoundaryCalibration.from_json(calibration, where="boundary_calibration")

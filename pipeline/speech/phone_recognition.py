@@ -38,10 +38,14 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.atomic import write_text_atomic
+from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError, check_cancel
-from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE
-from pipeline.formats.textgrid import Alignment, Interval
+from pipeline.formats.corpus import read_corpus
+from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_PHONES
+from pipeline.formats.textgrid import Alignment, Interval, read_textgrid
+from pipeline.speech.alignment import FEATURES, RATE_HZ, model_features
 from pipeline.speech.hmm import N_STATES, HMMSet
+from pipeline.speech.mfcc import mfcc_features
 
 BIGRAM_FORMAT = "facelab-phone-bigram/1"
 #: The bigram's file name beside a study's model (``STUDY/results/model/phone_bigram.json``).
@@ -156,9 +160,6 @@ def train_bigram(corpus_dir: str | PathLike, *, utterance_ids=None, smoothing: f
     FacelabError
         No TextGrid of the chosen utterances exists.
     """
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.formats.phoneset import TR29_PHONES
-    from pipeline.formats.textgrid import read_textgrid
 
     corpus = read_corpus(corpus_dir)
     ids = set(corpus.train_ids if utterance_ids is None else utterance_ids)
@@ -168,7 +169,6 @@ def train_bigram(corpus_dir: str | PathLike, *, utterance_ids=None, smoothing: f
     if not chosen:
         raise FacelabError("has no TextGrid of the chosen utterances to count phone bigrams in "
                            "(run `facelab align` first)", path=corpus.path)
-    from pipeline.speech.alignment import FEATURES
 
     settings = {k: v for k, v in dict(features or FEATURES).items() if k not in ("kind", "cmn")}
     sequences, means = [], []
@@ -189,8 +189,6 @@ def train_bigram(corpus_dir: str | PathLike, *, utterance_ids=None, smoothing: f
 
 
 def _raw_feature_mean(wav: Path, settings: dict) -> np.ndarray:
-    from pipeline.core.audio import load_audio
-    from pipeline.speech.mfcc import mfcc_features
 
     audio = load_audio(wav, rate_hz=settings.get("rate_hz", 16000))
     values = mfcc_features(audio, cmn=False, **settings).values
@@ -495,7 +493,6 @@ def recognise_phones(audio, hmm: HMMSet, *, bigram: PhoneBigram | None = None,
     Alignment
         A ``phones`` tier covering the audio (tr29 phones, ``sil``, ``sp``), no ``words``.
     """
-    from pipeline.speech.alignment import RATE_HZ, model_features
 
     feats = model_features(audio, hmm)
     samples = getattr(audio, "samples", audio)

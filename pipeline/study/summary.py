@@ -1,20 +1,8 @@
-"""A study folder: what a lab session holds, and a summary of it for the overview tab.
+"""A summary of a study folder for the overview tab: takes, speakers, durations, what is computed.
 
-Layout (written by ``facelab demo``, and by hand in a real lab)::
+The folder's layout is :mod:`pipeline.study.layout`.
 
-    study/
-      study.toml                 format = "facelab-study/1", name, created, [demo] seed etc.
-      markers.toml               the marker layout (FORMATS.md §2)
-      rig/calibration.yaml       stereo calibration (FORMATS.md §1)
-      rig/board/left_NNN.png, right_NNN.png   calibration board views; rig/board/board.toml
-      recordings/<take>/         recording folders (FORMATS.md §3) of the audio-visual speaker
-      audio_only/<speaker>/<utt>.wav + <utt>.txt   other voices reading the same sentences
-      corpus/                    training corpus (FORMATS.md §6), once built
-      truth/                     demo ground truth only (never read by the pipeline stages)
-      results/                   products of later stages (tracking, models, reports)
-
-Consumes a folder path; produces :class:`StudySummary` (:func:`summarize_study`), and
-creates new study folders (:func:`create_study`).
+Consumes a folder path; produces :class:`StudySummary` (:func:`summarize_study`).
 
 What counts as computed (``StudySummary.computed``), by what exists:
 ``calibration``: rig/calibration.yaml; ``tracking``: a ``.c3d`` in a recording folder or under
@@ -24,21 +12,16 @@ report of format facelab-eval under results/.
 """
 from __future__ import annotations
 
-import datetime
 import json
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
 
-import tomli_w
-
-from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
 from pipeline.formats import recording as recording_format
-from pipeline.formats.common import check_audio_file, format_string, load_toml, parse_format
-
-STUDY_FILE = "study.toml"
-KIND = "study"
+from pipeline.formats.common import check_audio_file, load_toml, parse_format
+from pipeline.study.layout import KIND, STUDY_FILE
+from pipeline.study.validate import validate_path
 
 
 @dataclass(frozen=True)
@@ -72,40 +55,6 @@ class StudySummary:
     problems: tuple[str, ...]    # every message `facelab validate` gives for the study
     has_truth: bool = False
     extra: dict = field(default_factory=dict)
-
-
-def is_study(path: str | PathLike) -> bool:
-    """True when ``path`` is a folder whose ``study.toml`` says ``format = "facelab-study/…"``."""
-    path = Path(path)
-    try:
-        data = load_toml(path / STUDY_FILE)
-    except FacelabError:
-        return False
-    return (parse_format(data.get("format")) or ("",))[0] == KIND
-
-
-def create_study(path: str | PathLike, name: str) -> Path:
-    """Create a study folder with its ``study.toml`` (``recordings/`` and ``audio_only/`` empty).
-
-    An existing study is left as it is. Refuses a non-empty folder that is not a study, a
-    file, or an empty name. Returns the study path.
-    """
-    path = Path(path)
-    if not name.strip():
-        raise FacelabError("a study needs a name", path=path, field="name")
-    if path.exists() and not path.is_dir():
-        raise FacelabError("is a file; a study is a folder", path=path)
-    if path.is_dir() and any(path.iterdir()):
-        if is_study(path):
-            return path
-        raise FacelabError("is not empty and is not a study (no study.toml); choose an empty or "
-                           "new folder", path=path)
-    for sub in ("recordings", "audio_only"):
-        (path / sub).mkdir(parents=True, exist_ok=True)
-    created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-    write_text_atomic(path / STUDY_FILE, tomli_w.dumps({"format": format_string(KIND),
-                                                        "name": name, "created": created}))
-    return path
 
 
 def _audio_s(path: Path) -> float:
@@ -172,7 +121,6 @@ def summarize_study(path: str | PathLike, *, progress=None, cancel=None) -> Stud
     FacelabError
         When ``path`` is not a study folder.
     """
-    from pipeline.study.validate import validate_path  # validate knows every format; import late
 
     path = Path(path)
     if not (path / STUDY_FILE).is_file():

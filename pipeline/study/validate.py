@@ -16,7 +16,7 @@ from pathlib import Path
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats import calibration, corpus, evaluation, markers, recording, textgrid, trajectories
 from pipeline.formats.common import check_audio_file, load_toml, parse_format
-from pipeline.study.summary import STUDY_FILE
+from pipeline.study.layout import STUDY_FILE
 
 
 @dataclass(frozen=True)

@@ -20,10 +20,31 @@ video of Mike speaking the first test sentence, measured and synthesized side by
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import shutil
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from pipeline.codebook.model import load_model, save_model, train_model
+from pipeline.core.atomic import write_text_atomic
+from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.evaluation.report import evaluate_corpus
+from pipeline.evaluation.sweep import sweep, write_sweep
+from pipeline.formats.corpus import read_corpus
+from pipeline.formats.evaluation import write_evaluation
+from pipeline.formats.fap import write_fap
+from pipeline.formats.markers import read_markers
+from pipeline.formats.textgrid import read_textgrid
+from pipeline.formats.trajectories import read_c3d
+from pipeline.mpeg4.fap_encoder import encode_faps
+from pipeline.mpeg4.video_export import animation_from_take, export_video, synthesized_faps
+from pipeline.speech.alignment import align_corpus
+from pipeline.speech.alignment_eval import evaluate_alignments
+from pipeline.speech.hmm import load_hmm
+from pipeline.speech.phone_recognition import BIGRAM_FILE, save_bigram, train_bigram
+from pipeline.tracking.corpus_builder import build_corpus
+from pipeline.tracking.take_tracking import track_takes
 
 
 @dataclass(frozen=True)
@@ -49,8 +70,6 @@ STAGES = (("tracking", 0.5), ("corpus", 0.05), ("alignment", 0.3), ("codebook", 
 
 def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> WorkflowResult:
     """Track every recording of ``study`` and build its corpus (replacing earlier results)."""
-    from pipeline.tracking.corpus_builder import build_corpus
-    from pipeline.tracking.take_tracking import track_takes
 
     study = Path(study)
     report = progress or (lambda f, m="": None)
@@ -85,15 +104,6 @@ def run_all_stages(study: str | Path, *, progress=None, cancel=None) -> Workflow
 
 def mpeg4_study(study: Path, corpus: Path, *, progress=None, cancel=None):
     """FAP files of the test utterances (measured and synthesized) and a video of Mike."""
-    from pipeline.codebook.model import load_model
-    from pipeline.core.audio import load_audio
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.formats.fap import write_fap
-    from pipeline.formats.markers import read_markers
-    from pipeline.formats.textgrid import read_textgrid
-    from pipeline.formats.trajectories import read_c3d
-    from pipeline.mpeg4.fap_encoder import encode_faps
-    from pipeline.mpeg4.video_export import animation_from_take, export_video, synthesized_faps
 
     report = progress or (lambda f, m="": None)
     info = read_corpus(corpus)
@@ -125,10 +135,6 @@ def mpeg4_study(study: Path, corpus: Path, *, progress=None, cancel=None):
 
 def codebook_study(study: Path, corpus: Path, *, progress=None, cancel=None):
     """Train the codebook on the train split, evaluate it and run the Figure 9 sweep."""
-    from pipeline.codebook.model import save_model, train_model
-    from pipeline.evaluation.report import evaluate_corpus
-    from pipeline.evaluation.sweep import sweep, write_sweep
-    from pipeline.formats.evaluation import write_evaluation
 
     report = progress or (lambda f, m="": None)
     model = train_model(corpus, cancel=cancel, progress=lambda f, m="": report(0.2 * f, m))
@@ -149,9 +155,7 @@ def add_visual_truth(study: Path, corpus: Path) -> int:
     uses it as the truth of that speaker's speaker-independence figures. Returns the number of
     files copied (0 for a study without demo truth).
     """
-    import shutil
 
-    from pipeline.formats.corpus import read_corpus
 
     truth = study / "truth" / "speakers"
     if not truth.is_dir():
@@ -175,15 +179,7 @@ def align_study(study: Path, corpus: Path, *, progress=None, cancel=None):
     with demo truth: calibrate the boundaries on the truth of the first
     ``CALIBRATION_UTTERANCES`` train-split utterances of every speaker and score the other
     utterances' alignments against the truth."""
-    import json
-    from dataclasses import asdict
 
-    from pipeline.core.atomic import write_text_atomic
-    from pipeline.formats.corpus import read_corpus
-    from pipeline.speech.alignment import align_corpus
-    from pipeline.speech.alignment_eval import evaluate_alignments
-    from pipeline.speech.hmm import load_hmm
-    from pipeline.speech.phone_recognition import BIGRAM_FILE, save_bigram, train_bigram
 
     model = study / "results" / "model" / "aligner"
     model.parent.mkdir(parents=True, exist_ok=True)

@@ -375,7 +375,7 @@ def _single_view(li, ri, conf, displacement, fitted, left, right, calibration, n
         w_sum = w.sum(axis=1, keepdims=True)
         shift = (w @ displacement[have]) / np.maximum(w_sum, 1e-12)
         predicted = fitted + np.where(w_sum > 0.3, shift, 0.0)
-    for camera, (index, other, cands) in enumerate(((li, ri, left), (ri, li, right))):
+    for camera, (index, _other, cands) in enumerate(((li, ri, left), (ri, li, right))):
         missing = np.flatnonzero(index < 0)
         if missing.size == 0 or len(cands) == 0:
             continue

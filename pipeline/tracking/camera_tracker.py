@@ -21,9 +21,7 @@ import cv2
 import numpy as np
 
 from pipeline.formats.markers import ColorClass
-
 from pipeline.tracking.params import TrackingParams
-
 
 # ------------------------------------------------------------------------------ colour
 

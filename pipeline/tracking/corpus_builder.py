@@ -17,7 +17,7 @@ import soundfile as sf
 
 from pipeline.core.atomic import atomic_folder, atomic_path, write_text_atomic
 from pipeline.core.errors import FacelabError, check_cancel
-from pipeline.formats.corpus import default_split, write_corpus_manifest, write_split
+from pipeline.formats.corpus import default_split, read_corpus, write_corpus_manifest, write_split
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import Trajectories, read_c3d, write_c3d
 
@@ -140,7 +140,6 @@ def build_corpus(recording_dirs, out: str | Path, *, tracks_dir=None, audio_only
         train, test = default_split(sorted(seen))
         write_split(work, train_ids=train, test_ids=test)
         report(0.99, "checking")
-        from pipeline.formats.corpus import read_corpus
         read_corpus(work)
     report(1.0, "done")
     return out

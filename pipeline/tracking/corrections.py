@@ -36,7 +36,11 @@ import numpy as np
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.core.video_frames import read_frame
-from pipeline.tracking.track_store import SOURCES, Tracks2D
+from pipeline.formats.recording import read_recording
+from pipeline.tracking.camera_tracker import CameraTracker, membership_luts
+from pipeline.tracking.params import TrackingParams
+from pipeline.tracking.take_tracking import write_products
+from pipeline.tracking.track_store import SOURCES, Tracks2D, read_tracks
 
 KIND = "facelab-corrections/1"
 TRACKED, MANUAL, INTERPOLATED, MISSING = (SOURCES.index(s) for s in SOURCES)
@@ -267,9 +271,6 @@ def retrack(tracks: Tracks2D, layout, *, from_frame: int, cameras=(0, 1), marker
     progress, cancel
         ``progress(fraction, message)``, ``cancel() -> bool``.
     """
-    from pipeline.formats.recording import read_recording
-    from pipeline.tracking.camera_tracker import CameraTracker, membership_luts
-    from pipeline.tracking.params import TrackingParams
 
     params = params or TrackingParams()
     n, m = tracks.n_frames, tracks.px.shape[2]
@@ -462,7 +463,6 @@ def open_log(stem: str | Path, base: Tracks2D) -> tuple[CorrectionLog, Tracks2D,
 
 def load_corrected(stem: str | Path) -> Tracks2D:
     """The tracks of ``stem`` with its corrections log replayed (none: the automatic tracks)."""
-    from pipeline.tracking.track_store import read_tracks
 
     base = read_tracks(stem)
     if not log_path(stem).is_file():
@@ -476,8 +476,6 @@ def export(tracks: Tracks2D, out_dir: str | Path, *, recording_dir=None, progres
 
     Calls :func:`pipeline.tracking.take_tracking.write_products`; returns its ``TakeTracking``.
     """
-    from pipeline.formats.recording import read_recording
-    from pipeline.tracking.take_tracking import write_products
 
     check_cancel(cancel)
     if progress is not None:

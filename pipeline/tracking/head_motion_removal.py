@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from os import PathLike
 
 import numpy as np
+from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from pipeline.core.atomic import write_text_atomic
@@ -243,7 +244,6 @@ def remove_head_motion(positions_rig_mm: np.ndarray, rigid_indices, *, neutral_f
 
 def _smooth_pose(R: np.ndarray, T: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
     """Savitzky–Golay smoothing (order 2) of per-frame poses over runs of finite frames."""
-    from scipy.signal import savgol_filter
 
     if window < 5 or window % 2 == 0:
         raise FacelabError(f"is {window}; expected 0 or an odd number of frames >= 5",

@@ -35,6 +35,7 @@ import numpy as np
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
+from pipeline.tracking.auto_labeling import Labeling
 
 KIND = "facelab-labels/1"
 CAMERAS = ("left", "right")
@@ -113,7 +114,6 @@ def to_labeling(labels: FrameLabels):
     positions and confidences. The labels' frame is ``labels.frame``: pass it on as
     ``track_take(..., start_frame=labels.frame)``.
     """
-    from pipeline.tracking.auto_labeling import Labeling
 
     m = len(labels.names)
     labeled = labels.labeled

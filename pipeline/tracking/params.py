@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pipeline.core.errors import FacelabError
+
 
 @dataclass(frozen=True)
 class TrackingParams:

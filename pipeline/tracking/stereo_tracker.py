@@ -43,14 +43,13 @@ import numpy as np
 
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.markers import MarkerLayout
-
 from pipeline.tracking.camera_tracker import CameraTracker, membership_luts
 from pipeline.tracking.params import TrackingParams
 from pipeline.tracking.streams import (
-    backward_frames,
-    SampleCollector,
-    forward_frames,
     FrameReader,
+    SampleCollector,
+    backward_frames,
+    forward_frames,
     open_video,
     pack_samples,
     track_in_parallel,

@@ -23,11 +23,14 @@ long occlusion ranks above a marginal score.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.tracking.head_motion_removal import remove_head_motion
 from pipeline.tracking.track_store import SOURCES, Tracks2D
+from pipeline.tracking.triangulation import triangulate
 
 KINDS = ("swap", "missing", "jump", "reprojection", "rigid", "low_score")
 _TRACKED = SOURCES.index("tracked")
@@ -76,8 +79,6 @@ class ReviewMetrics:
 
 def review_metrics(tracks: Tracks2D, calibration, layout, *, neutral_frame: int = 0) -> ReviewMetrics:
     """Triangulate the tracks and measure score, reprojection error and rigid-fit residual."""
-    from pipeline.tracking.head_motion_removal import remove_head_motion
-    from pipeline.tracking.triangulation import triangulate
 
     tri = triangulate(calibration, tracks.px[0], tracks.px[1])
     n, m = tracks.n_frames, tracks.px.shape[2]
@@ -197,7 +198,6 @@ class _quiet:
     """Silence numpy's all-NaN-slice RuntimeWarning inside a block."""
 
     def __enter__(self):
-        import warnings
         self._ctx = warnings.catch_warnings()
         self._ctx.__enter__()
         warnings.simplefilter("ignore", RuntimeWarning)

@@ -19,11 +19,18 @@ import numpy as np
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.resample import resample_nearest, resample_positions
 from pipeline.core.video_frames import VideoFrames
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import Quality, Trajectories, write_c3d, write_quality_csv
+from pipeline.tracking.auto_labeling import label_markers
+from pipeline.tracking.detection import detect_candidates
+from pipeline.tracking.head_motion_removal import remove_head_motion, write_head_pose_csv
+from pipeline.tracking.stereo_tracker import track_recording
+from pipeline.tracking.track_store import SOURCES, from_track_result, write_tracks
+from pipeline.tracking.triangulation import triangulate
 
 
 @dataclass(frozen=True)
@@ -84,8 +91,6 @@ def label_frame(recording, calibration, layout, *, frame: int = 0):
     FacelabError
         The frame cannot be read, or fewer than 3 rigid markers could be labeled in it.
     """
-    from pipeline.tracking.auto_labeling import label_markers
-    from pipeline.tracking.detection import detect_candidates
 
     if not isinstance(frame, (int, np.integer)) or frame < 0:
         raise FacelabError(f"is {frame!r}; expected a frame number ≥ 0", field="frame")
@@ -135,8 +140,6 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     progress, cancel
         ``progress(fraction, message)``, ``cancel() -> bool``.
     """
-    from pipeline.tracking.stereo_tracker import track_recording
-    from pipeline.tracking.track_store import from_track_result, write_tracks
 
     report = progress or (lambda f, m="": None)
     recording = read_recording(recording_dir)
@@ -162,7 +165,6 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
 
 def _combined_source(tracks, valid) -> np.ndarray:
     """(N, M) quality source of a 3-D sample from the two cameras' 2-D sources."""
-    from pipeline.tracking.track_store import SOURCES
 
     names = np.array(SOURCES)[tracks.source]            # (2, N, M)
     out = np.full(names.shape[1:], "tracked", dtype=object)
@@ -178,9 +180,6 @@ def write_products(recording, tracks, out_dir, *, calibration=None, layout=None,
 
     Used by :func:`track_take` and again after manual corrections (the review tab's export).
     """
-    from pipeline.core.resample import resample_nearest, resample_positions
-    from pipeline.tracking.head_motion_removal import remove_head_motion, write_head_pose_csv
-    from pipeline.tracking.triangulation import triangulate
 
     calibration = calibration or read_calibration(recording.calibration_path)
     layout = layout or read_markers(recording.markers_path)
