@@ -4,7 +4,7 @@ search; the whole Figure 9 sweep, contexts 0–4 × N 1–12, under 10 minutes).
 
 Corpus, first found: ``$FACELAB_BENCH_CORPUS`` (a corpus folder), the corpus of the study at
 ``$FACELAB_BENCH_PAPER`` (default .bench/paper200, made by ``facelab demo --out .bench/paper200
---utterances 200 --voices 3 --seed 8``), or a synthetic corpus (tests/test_model.make_corpus).
+--utterances 200 --voices 3 --seed 8``), or a synthetic corpus (tests/fixtures/av_corpus.make_corpus).
 Training is timed on the corpus as it is (best of ``repeats``); when the corpus has fewer than
 150 training utterances it is also extrapolated to 150 in proportion to the speaker-utterances
 read. The sweep is timed on the full grid only when not ``quick`` (quick: contexts 0 and 3,
@@ -22,13 +22,16 @@ from benchmarks.common import Row
 
 
 def _corpus(quick: bool) -> Path:
+    from pipeline.formats.corpus import MANIFEST
+    from pipeline.study.layout import StudyLayout
+
     candidates = [os.environ.get("FACELAB_BENCH_CORPUS")]
-    candidates.append(str(common.paper_study() / "corpus"))
+    candidates.append(str(StudyLayout(common.paper_study()).corpus_dir))
     for candidate in filter(None, candidates):
         corpus = Path(candidate)
-        if (corpus / "corpus.toml").is_file() and any(corpus.glob("*/u001.TextGrid")):
+        if (corpus / MANIFEST).is_file() and any(corpus.glob("*/u001.TextGrid")):
             return corpus
-    from tests.test_model import make_corpus
+    from tests.fixtures.av_corpus import make_corpus
 
     return make_corpus(Path(tempfile.mkdtemp(prefix="bench-codebook-")) / "corpus",
                        n_utts=12 if quick else 40, n_speakers=4)
@@ -55,7 +58,7 @@ def run(quick: bool) -> list[Row]:
     corpus = read_corpus(corpus_dir)
     repeats = 1 if quick else 2
     train_s, model = _best(lambda: train_model(corpus_dir), repeats)
-    n_train = len(model.params["utterances"])
+    n_train = len(model.record.utterances)
     rows = [Row(f"codebook: train ({n_train} utt × {len(model.codebook.speakers)} voices)", train_s,
                 "s", "< 60" if n_train >= 150 else "", train_s < 60 if n_train >= 150 else None)]
     if n_train < 150:

@@ -22,9 +22,13 @@ PAPER_UTTERANCES = 200
 
 
 def _corpus() -> Path | None:
-    for candidate in (os.environ.get("FACELAB_EVAL_CORPUS"), str(common.paper_study() / "corpus"),
-                      str(common.bench_study() / "corpus")):
-        if candidate and (Path(candidate) / "corpus.toml").is_file():
+    from pipeline.formats.corpus import MANIFEST
+    from pipeline.study.layout import StudyLayout
+
+    for candidate in (os.environ.get("FACELAB_EVAL_CORPUS"),
+                      str(StudyLayout(common.paper_study()).corpus_dir),
+                      str(StudyLayout(common.bench_study()).corpus_dir)):
+        if candidate and (Path(candidate) / MANIFEST).is_file():
             return Path(candidate)
     return None
 

@@ -9,10 +9,10 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("pytestqt")
-
-from app.tabs.evaluation import EvaluationTab  # noqa: E402
-from tests.test_figures import build_tiny_study  # noqa: E402
+from app.tabs.evaluation import EvaluationTab
+from pipeline.evaluation.sweep import read_sweep
+from pipeline.study.layout import StudyLayout
+from tests.fixtures.studies import build_tiny_study
 
 pytestmark = pytest.mark.gui
 
@@ -81,7 +81,7 @@ def test_sweep_plot_has_one_curve_per_context_and_split_and_exports(tab, study, 
     tab.tops_edit.setText("1..3")
     tab.sweep_button.click()
     assert not tab.errors
-    report = json.loads((study / "results" / "sweep.json").read_text(encoding="utf-8"))
+    report = read_sweep(StudyLayout(study).sweep_report)
     assert report["contexts"] == [0, 3] and report["tops"] == [1, 2, 3]
     assert set(tab.sweep_curves) == {(c, s) for c in (0, 3) for s in
                                      ("train_raw", "train_smoothed", "test_raw", "test_smoothed")}

@@ -4,50 +4,12 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
-from tests.test_sweep import FPS, LAYOUT, _utterance, _write
-
-
-def build_tiny_study(root: Path, *, n_utterances: int = 8) -> Path:
-    """A study with a corpus (spk01 audio-visual, spk02 audio-only with visual truth, 6 train /
-    2 test) and a trained model in ``results/model/codebook``; seeded."""
-    from pipeline.codebook.model import save_model, train_model
-    from pipeline.formats.corpus import write_corpus_manifest, write_split
-    from pipeline.formats.markers import read_markers
-    from pipeline.formats.trajectories import Trajectories, write_c3d
-    from pipeline.study.layout import create_study
-
-    study = create_study(root / "study", "tiny")
-    corpus = study / "corpus"
-    corpus.mkdir()
-    shutil.copyfile(LAYOUT, corpus / "markers.toml")
-    layout = read_markers(LAYOUT)
-    speech = layout.speech_indices
-    rng = np.random.default_rng(5)
-    phones = ("a", "o", "i", "m", "b", "s", "e", "u")
-    basis = rng.normal(size=(3, speech.size * 3))
-    targets = {p: rng.normal(size=3) @ basis * 2.0 for p in phones}
-    tones = {p: [(rng.uniform(250, 3500), rng.uniform(0.05, 0.3)) for _ in range(3)] for p in phones}
-    ids = [f"u{i:03d}" for i in range(1, n_utterances + 1)]
-    for uid in ids:
-        sentence_rng = np.random.default_rng(int(uid[1:]))
-        state = sentence_rng.bit_generator.state
-        for speaker, stretch, pitch in (("spk01", 1.0, 1.0), ("spk02", 1.15, 1.08)):
-            sentence_rng.bit_generator.state = state
-            alignment, audio, disp = _utterance(sentence_rng, targets, tones, stretch=stretch,
-                                                pitch=pitch)
-            _write(corpus, speaker, uid, alignment, audio, disp, layout, speech)
-    write_c3d(Trajectories(layout.names, layout.neutral_mm[None], FPS), corpus / "spk01" / "neutral.c3d")
-    write_corpus_manifest(corpus, av_speaker="spk01", fps=FPS)
-    write_split(corpus, train_ids=ids[:-2], test_ids=ids[-2:])
-    save_model(train_model(corpus, n_pcs=6), study / "results" / "model" / "codebook")
-    return study
+from tests.fixtures.studies import build_tiny_study
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +74,7 @@ def test_contributing_entries_weights_sum_to_one(study, model):
     debug = data.weights_debug
     for frame in range(0, data.times_s.shape[0], 7):
         rows = contributing_entries(data, frame, model.codebook, context=2)
-        assert len(rows) == model.params["top_n"]
+        assert len(rows) == model.settings.top_n
         assert sum(r["weight"] for r in rows) == pytest.approx(1.0)
         assert [r["entry"] for r in rows] == list(debug.entries[frame])
         centre = PHONES[model.codebook.contexts[rows[0]["entry"], MAX_CONTEXT]]

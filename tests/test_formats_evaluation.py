@@ -4,26 +4,11 @@ from __future__ import annotations
 import copy
 import json
 
-import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
 from pipeline.formats.evaluation import read_evaluation, validate_evaluation, write_evaluation
-
-
-def sample_report(seed: int = 0, n_pcs: int = 5) -> dict:
-    rng = np.random.default_rng(seed)
-
-    def splits():
-        return {k: float(rng.uniform(0.3, 0.9)) for k in ("train_raw", "train_smoothed", "test_raw", "test_smoothed")}
-
-    return {"format": "facelab-eval/1", "corpus": "corpus", "context_level": 3, "top_n": 6, "n_pcs": n_pcs,
-            "utterances": {"train": 30, "test": 10}, "pm": splits(),
-            "cc_pc": {"test_smoothed": [float(v) for v in rng.uniform(-0.2, 0.9, n_pcs)]},
-            "face_points": {name: splits() for name in ("lower_lip_y", "upper_lip_y", "lip_z", "lip_corners_x")},
-            "rmse_mm": {"test_smoothed": 1.7}, "speakers": {"spk02": {"pm_test_smoothed": 0.41}},
-            "baselines": {"phone_mean": {"test_raw": 0.3, "test_smoothed": 0.35},
-                          "triphone_mean": {"test_raw": 0.4, "test_smoothed": 0.45}}}
+from tests.fixtures.formats import sample_report
 
 
 def test_round_trip(tmp_path):

@@ -29,7 +29,7 @@ from pipeline.live.streaming import (
 from pipeline.mpeg4.fap_encoder import encode_positions
 from pipeline.speech.lsf import preemphasize
 from pipeline.speech.phone_recognition import labels_to_alignment
-from tests.test_phone_recognition import features_of, small_setup
+from tests.fixtures.recognition import features_of, small_setup
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,7 @@ def test_with_known_phones_and_no_context_streaming_equals_offline_synthesis(set
     known = KnownPhones(truth, times)
     frames = synthesize_streaming(model, hmm, audio, context=0, recogniser=known)
     same = labels_to_alignment(known.labels, times, audio.duration_s)
-    offline = synthesize_utterance(model, audio, same, context=0)
+    offline = synthesize_utterance(model, audio, same, params=model.settings.override(context=0))
     arr = frames_to_arrays(frames)
     assert arr["pcs"].shape == offline.pcs_raw.shape
     np.testing.assert_allclose(arr["times_s"], offline.times_s)

@@ -11,7 +11,7 @@ from pipeline.demo.articulation import phones_from_text, simulate_articulation
 from pipeline.formats.markers import read_markers
 from pipeline.formats.textgrid import Alignment, Interval
 from pipeline.speech.sentences import load_sentences
-from tests.test_model import MARKERS
+from tests.fixtures.av_corpus import MARKERS
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,7 @@ def demo_codebook():
     rng = np.random.default_rng(5)
     layout = read_markers(MARKERS)
     blocks, disps, alignments = [], [], []
-    for k, text in enumerate(load_sentences()[:80]):
+    for text in load_sentences()[:80]:
         phones = phones_from_text(text, rng=rng)
         times = np.arange(int(phones[-1].end_s * 30) + 1) / 30.0
         motion = simulate_articulation(phones, times_s=times, layout=layout, rng=rng)

@@ -8,24 +8,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.cluster.hierarchy import dendrogram
 
-pytest.importorskip("pytestqt")
-
-from scipy.cluster.hierarchy import dendrogram  # noqa: E402
-
-from app.tabs.similarity import SimilarityTab  # noqa: E402
-from pipeline.codebook.model import save_model, train_model  # noqa: E402
-from pipeline.codebook.similarity import pc_scales, similarity_matrix, visual_similarity  # noqa: E402
-from pipeline.codebook.similarity_analysis import (  # noqa: E402
+from app.tabs.similarity import SimilarityTab
+from pipeline.codebook.model import save_model, train_model
+from pipeline.codebook.similarity import pc_scales, similarity_matrix, visual_similarity
+from pipeline.codebook.similarity_analysis import (
     cluster_phones,
     nearest_phones,
     normalised_distances,
     similarity_at,
 )
-from pipeline.core.errors import FacelabError  # noqa: E402
-from pipeline.formats.phoneset import TR29_LABELS  # noqa: E402
-from pipeline.study.layout import create_study  # noqa: E402
-from tests.test_model import make_corpus  # noqa: E402
+from pipeline.core.errors import FacelabError
+from pipeline.formats.phoneset import TR29_LABELS
+from pipeline.study.layout import create_study
+from tests.fixtures.av_corpus import make_corpus
 
 pytestmark = pytest.mark.gui
 
@@ -54,7 +51,7 @@ def reference(trained, v: float) -> np.ndarray:
     """Eq. 2 from the codebook at the model's stored scale D."""
     cb = trained.codebook
     means = visual_similarity(cb).phone_means / pc_scales(cb)[None]
-    s, _ = similarity_matrix(means, v=v, scale=trained.params["similarity_scale"])
+    s, _ = similarity_matrix(means, v=v, scale=trained.record.similarity_scale)
     return s
 
 

@@ -3,93 +3,28 @@ sweep (its shape, and its values equal to per-N synthesis), and the two CLI comm
 from __future__ import annotations
 
 import json
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 import soundfile
 
-from pipeline.formats.corpus import write_corpus_manifest, write_split
 from pipeline.formats.evaluation import read_evaluation, validate_evaluation
-from pipeline.formats.markers import read_markers
-from pipeline.formats.textgrid import Alignment, Interval, write_textgrid
-from pipeline.formats.trajectories import Trajectories, write_c3d
-
-LAYOUT = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
-FPS, RATE = 30.0, 16000
-PHONES = ("a", "o", "i", "m", "b", "s", "e", "u")
-
-
-def _utterance(rng, targets, tones, *, stretch: float, pitch: float):
-    """Alignment, audio (n,) and speech-marker displacements (T, S, 3) of a random utterance."""
-    labels = ["sil"] + list(rng.choice(PHONES, size=7)) + ["sil"]
-    durations = rng.uniform(0.09, 0.2, size=len(labels)) * stretch
-    durations[[0, -1]] = 0.25
-    edges = np.concatenate([[0.0], np.cumsum(durations)])
-    phones = tuple(Interval(float(edges[i]), float(edges[i + 1]), lab) for i, lab in enumerate(labels))
-    n = int(edges[-1] * RATE)
-    t = np.arange(n) / RATE
-    audio = 0.003 * rng.normal(size=n)
-    for iv in phones:
-        if iv.label == "sil":
-            continue
-        part = (t >= iv.start_s) & (t < iv.end_s)
-        for f, amp in tones[iv.label]:
-            audio[part] += amp * np.sin(2 * np.pi * f * pitch * t[part] + rng.uniform(0, 6))
-    frames = np.arange(int(edges[-1] * FPS)) / FPS
-    centres = [(iv.start_s + iv.end_s) / 2 for iv in phones]
-    shape = np.array([np.zeros_like(targets["a"]) if iv.label == "sil" else targets[iv.label]
-                      for iv in phones])
-    disp = np.stack([np.interp(frames, centres, shape[:, k]) for k in range(shape.shape[1])], axis=1)
-    return Alignment(phones=phones, words=None, duration_s=float(edges[-1])), audio, disp
-
-
-def _write(corpus, speaker, uid, alignment, audio, disp, layout, speech, *, c3d=True):
-    folder = corpus / speaker
-    folder.mkdir(exist_ok=True)
-    soundfile.write(folder / f"{uid}.wav", (audio * 0.8).astype(np.float32), RATE)
-    (folder / f"{uid}.txt").write_text(f"cümle {uid}\n", encoding="utf-8")
-    write_textgrid(alignment, folder / f"{uid}.TextGrid")
-    if c3d:
-        positions = np.repeat(layout.neutral_mm[None], disp.shape[0], axis=0)
-        positions[:, speech] += disp.reshape(disp.shape[0], -1, 3)
-        write_c3d(Trajectories(layout.names, positions, FPS), folder / f"{uid}.c3d")
+from tests.fixtures.sweep_corpus import FPS, write_tone_corpus
 
 
 @pytest.fixture(scope="module")
 def tiny_corpus(tmp_path_factory):
     """spk01 (audio-visual, 12 utterances, 9 train / 3 test) and spk02 (audio-only, its visual
     truth given), phones with distinct spectra and mouth shapes, linear coarticulation."""
-    rng = np.random.default_rng(5)
-    corpus = tmp_path_factory.mktemp("tiny") / "corpus"
-    corpus.mkdir()
-    shutil.copyfile(LAYOUT, corpus / "markers.toml")
-    layout = read_markers(LAYOUT)
-    speech = layout.speech_indices
-    basis = rng.normal(size=(3, speech.size * 3))
-    targets = {p: rng.normal(size=3) @ basis * 2.0 for p in PHONES}
-    tones = {p: [(rng.uniform(250, 3500), rng.uniform(0.05, 0.3)) for _ in range(3)] for p in PHONES}
-    ids = [f"u{i:03d}" for i in range(1, 13)]
-    for uid in ids:
-        sentence_rng = np.random.default_rng(int(uid[1:]))
-        state = sentence_rng.bit_generator.state
-        for speaker, stretch, pitch in (("spk01", 1.0, 1.0), ("spk02", 1.15, 1.08)):
-            sentence_rng.bit_generator.state = state        # same sentence, another voice
-            alignment, audio, disp = _utterance(sentence_rng, targets, tones, stretch=stretch,
-                                                pitch=pitch)
-            _write(corpus, speaker, uid, alignment, audio, disp, layout, speech)
-    write_c3d(Trajectories(layout.names, layout.neutral_mm[None], FPS), corpus / "spk01" / "neutral.c3d")
-    write_corpus_manifest(corpus, av_speaker="spk01", fps=FPS)
-    write_split(corpus, train_ids=ids[:9], test_ids=ids[9:])
-    return corpus
+    return write_tone_corpus(tmp_path_factory.mktemp("tiny") / "corpus", n_utterances=12, n_test=3)
 
 
 @pytest.fixture(scope="module")
 def model(tiny_corpus):
     from pipeline.codebook.model import train_model
+    from pipeline.codebook.params import CodebookParams
 
-    return train_model(tiny_corpus, n_pcs=6)
+    return train_model(tiny_corpus, params=CodebookParams(n_pcs=6))
 
 
 def test_evaluate_corpus_report_validates_and_makes_sense(tiny_corpus, model, tmp_path):
@@ -129,8 +64,8 @@ def test_sweep_matches_per_n_synthesis_and_has_figure9_shape(tiny_corpus, model)
         many = synthesize_tops(model, audio, measured.alignment, context=context, tops=tops,
                                n_frames=n_frames)
         for n in tops:
-            one = synthesize_utterance(model, audio, measured.alignment, top_n=n, context=context,
-                                       n_frames=n_frames)
+            one = synthesize_utterance(model, audio, measured.alignment, n_frames=n_frames,
+                                       params=model.settings.override(top_n=n, context=context))
             np.testing.assert_allclose(many[n][0], one.pcs_raw, atol=1e-10)
             np.testing.assert_allclose(many[n][1], one.pcs_smoothed, atol=1e-10)
     report = sweep(tiny_corpus, contexts=(0, 3), tops=(1, 2, 6), model=model)
@@ -147,6 +82,7 @@ def test_cli_evaluate_and_sweep(tiny_corpus, model, tmp_path, capsys):
     from app.cli import main
     from app.commands.sweep import parse_levels
     from pipeline.codebook.model import save_model
+    from pipeline.evaluation.sweep import read_sweep
 
     assert parse_levels("1..12") == tuple(range(1, 13))
     assert parse_levels("1,2,6") == (1, 2, 6)
@@ -160,8 +96,9 @@ def test_cli_evaluate_and_sweep(tiny_corpus, model, tmp_path, capsys):
     sweep_json = tmp_path / "sweep.json"
     assert main(["sweep", str(tiny_corpus), "--model", str(path), "--context", "1,3", "--top", "1..3",
                  "--json", str(sweep_json)]) == 0
-    data = json.loads(sweep_json.read_text(encoding="utf-8"))
+    data = read_sweep(sweep_json)
     assert data["format"] == "facelab-sweep/1" and data["tops"] == [1, 2, 3]
+    assert json.loads(sweep_json.read_text(encoding="utf-8")) == data
     assert "PM test smoothed" in capsys.readouterr().out
 
 
@@ -177,7 +114,7 @@ def test_knot_spacing_is_a_parameter_of_evaluate_and_sweep(tiny_corpus, model):
     from pipeline.evaluation.sweep import synthesize_tops
     from pipeline.formats.corpus import read_corpus
 
-    report = evaluate_corpus(tiny_corpus, model=model, knot_factor_m=6)
+    report = evaluate_corpus(tiny_corpus, model=model, params=model.settings.override(knot_factor_m=6))
     validate_evaluation(report)
     assert report["knot_factor_m"] == 6
     knots = report["smoothing_knots"]
@@ -193,11 +130,12 @@ def test_knot_spacing_is_a_parameter_of_evaluate_and_sweep(tiny_corpus, model):
     corpus = read_corpus(tiny_corpus)
     m = load_measured(corpus, "spk01", corpus.test_ids[0], model)
     audio = load_audio(m.audio_path)
-    one = synthesize_utterance(model, audio, m.alignment, knot_factor_m=5, n_frames=m.times_s.size)
+    at_5 = model.settings.override(knot_factor_m=5)
+    one = synthesize_utterance(model, audio, m.alignment, params=at_5, n_frames=m.times_s.size)
     np.testing.assert_allclose(one.pcs_smoothed, smooth_pcs(one.pcs_raw, one.speech, knot_factor_m=5),
                                atol=1e-12)
     many = synthesize_tops(model, audio, m.alignment, context=3, tops=(6,), n_frames=m.times_s.size,
-                           knot_factor_m=5)
+                           params=at_5)
     np.testing.assert_allclose(many[6][1], one.pcs_smoothed, atol=1e-10)
 
 
@@ -262,3 +200,32 @@ def test_choice_on_validation_never_reads_the_test_split(tiny_corpus, monkeypatc
     best = max(v for row in choice["sweep"]["pm"]["test_smoothed"] for v in row)
     assert choice["pm_validation"] == pytest.approx(best)
     assert (choice["context"], choice["top_n"]) in {(1, 1), (1, 4), (3, 1), (3, 4)}
+
+
+def test_sweep_file_round_trip_and_refusals(tmp_path):
+    """write_sweep / read_sweep: the facelab-sweep/1 document back as written; a bad table, a
+    report of another kind and a broken file are refused naming the file and the field."""
+    from pipeline.core.errors import FacelabError
+    from pipeline.evaluation.sweep import read_sweep, write_sweep
+
+    table = [[0.5, None]]
+    report = {"format": "facelab-sweep/1", "corpus": "c", "contexts": [3], "tops": [1, 6],
+              "n_pcs": 6, "knot_factor_m": 3, "utterances": {"train": 1, "test": 1},
+              "pm": {s: table for s in ("train_raw", "train_smoothed", "test_raw", "test_smoothed")}}
+    path = write_sweep(report, tmp_path / "sweep.json")
+    assert read_sweep(path) == report
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith('{\n  "format": "facelab-sweep/1"')
+    for change, field in (({"pm": report["pm"] | {"test_raw": [[0.5]]}}, "pm.test_raw"),
+                          ({"tops": 6}, "tops"), ({"format": "facelab-eval/1"}, "format"),
+                          ({"pm": report["pm"] | {"test_raw": [[2.0, None]]}}, "pm.test_raw")):
+        path.write_text(json.dumps(report | change), encoding="utf-8")
+        with pytest.raises(FacelabError) as info:
+            read_sweep(path)
+        assert (info.value.path, info.value.field) == (str(path), field)
+    path.write_text("{", encoding="utf-8")
+    with pytest.raises(FacelabError, match="not UTF-8 JSON"):
+        read_sweep(path)
+    with pytest.raises(FacelabError, match="pm.test_smoothed"):
+        write_sweep(report | {"pm": report["pm"] | {"test_smoothed": []}}, tmp_path / "bad.json")
+    assert not (tmp_path / "bad.json").exists()

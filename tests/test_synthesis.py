@@ -7,9 +7,9 @@ import pytest
 from app.cli import main as cli
 from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES, phone_indices
 from pipeline.codebook.model import load_model, train_model
+from pipeline.codebook.params import GAMMAS
 from pipeline.codebook.pca import displacements_of, to_pcs
 from pipeline.codebook.synthesis import (
-    GAMMAS,
     context_scores,
     gamma_search,
     perceptual_weights,
@@ -19,7 +19,7 @@ from pipeline.codebook.synthesis import (
 )
 from pipeline.formats.textgrid import read_textgrid
 from pipeline.formats.trajectories import read_c3d
-from tests.test_model import make_corpus
+from tests.fixtures.av_corpus import make_corpus
 
 
 def _ctx(labels):
@@ -98,14 +98,15 @@ def test_synthesized_test_utterance_correlates_with_its_truth(model, corpus):
         result = synthesize_utterance(model, corpus / "spk01" / f"{uid}.wav",
                                       read_textgrid(corpus / "spk01" / f"{uid}.TextGrid"),
                                       n_frames=truth.shape[0])
-        assert result.pcs_raw.shape == truth.shape and result.positions_mm.shape[1:] == (36, 3) \
-            or result.positions_mm.shape[1] == len(model.layout_names)
+        assert result.pcs_raw.shape == truth.shape
+        assert result.positions_mm.shape == (truth.shape[0], len(model.layout_names), 3)
         keep = result.speech & np.isfinite(truth).all(axis=1)
         cc = np.array([np.corrcoef(truth[keep, k], result.pcs_smoothed[keep, k])[0, 1]
                        for k in range(truth.shape[1])])
         pm = np.sum(e * cc) / np.sum(e)
         assert pm > 0.7, (uid, pm)                            # eq. 10 on an unseen utterance
-        assert np.all(result.pcs_smoothed[~result.speech][:3] == 0) or not result.speech[0]
+        first, ramp = int(np.argmax(result.speech)), round(0.2 * 30)   # the 200 ms transition, frames
+        assert first > ramp and np.all(result.pcs_smoothed[:first - ramp] == 0)   # silence before it: zero
         np.testing.assert_allclose(result.weights_debug.entry_weights.sum(axis=1), 1.0)
         rigid = np.setdiff1d(np.arange(len(model.layout_names)), model.speech_indices)
         np.testing.assert_allclose(result.positions_mm[:, rigid],
@@ -120,7 +121,7 @@ def test_unknown_context_phones_still_synthesize(model, corpus):
     phones = tuple(replace(iv, label="G1") if iv.label not in ("sil", "sp") and k % 3 == 0 else iv
                    for k, iv in enumerate(al.phones))
     result = synthesize_utterance(model, corpus / "spk01" / "u013.wav", replace(al, phones=phones),
-                                  top_n=3, context=1)
+                                  params=model.settings.override(top_n=3, context=1))
     assert np.all(np.isfinite(result.pcs_smoothed))
 
 

@@ -1,6 +1,6 @@
 """GUI tests of the Training tab on a small synthetic study: cancel midway, then train to the end.
 
-The corpus is :func:`tests.test_model.make_corpus` (TextGrids included); the references are
+The corpus is :func:`tests.fixtures.av_corpus.make_corpus` (TextGrids included); the references are
 counted directly from its TextGrids, independently of the codebook code.
 """
 from __future__ import annotations
@@ -9,20 +9,17 @@ import shutil
 
 import numpy as np
 import pytest
+from PySide6.QtCore import Qt
 
-pytest.importorskip("pytestqt")
-
-from PySide6.QtCore import Qt  # noqa: E402
-
-from app.jobs import JobRunner  # noqa: E402
-from app.study_model import StudyModel  # noqa: E402
-from app.tabs.context import TabContext  # noqa: E402
-from app.tabs.training import STAGES, TrainingTab, context_strings, needs_alignment  # noqa: E402
-from pipeline.codebook.model import load_model  # noqa: E402
-from pipeline.formats.corpus import read_corpus  # noqa: E402
-from pipeline.formats.textgrid import read_textgrid  # noqa: E402
-from pipeline.study.layout import create_study  # noqa: E402
-from tests.test_model import make_corpus  # noqa: E402
+from app.jobs import JobRunner
+from app.study_model import StudyModel
+from app.tabs.context import TabContext
+from app.tabs.training import STAGES, TrainingTab, context_strings, needs_alignment
+from pipeline.codebook.model import load_model
+from pipeline.formats.corpus import read_corpus
+from pipeline.formats.textgrid import read_textgrid
+from pipeline.study.layout import create_study
+from tests.fixtures.av_corpus import make_corpus
 
 pytestmark = pytest.mark.gui
 
@@ -109,7 +106,7 @@ def test_cancel_midway_writes_nothing_then_training_to_the_end(qtbot, study, tmp
     assert [s for s in STAGES if s in stages] == ["PCA", "codebook", "similarity matrix"]
     assert "alignment" not in stages                     # the corpus has its TextGrids
     saved = load_model(path)
-    assert saved.pca.n_components == 12 and saved.params["context"] == 2
+    assert saved.pca.n_components == 12 and saved.settings.context == 2
     # independent counts from the TextGrids: entries = phone occurrences; context-phones at C = 2
     phones = training_phones(study / "corpus")
     windows = {tuple((["sil"] * 2 + p + ["sil"] * 2)[k:k + 5]) for p in phones for k in range(len(p))}

@@ -5,13 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from PySide6.QtCore import QPoint, QPointF, Qt
 
-pytest.importorskip("pytestqt")
-
-from PySide6.QtCore import QPoint, QPointF, Qt  # noqa: E402
-
-from app.tabs import trajectories as T  # noqa: E402
-from tests.test_figures import build_tiny_study  # noqa: E402
+from app.tabs import trajectories as T
+from tests.fixtures.studies import build_tiny_study
 
 pytestmark = pytest.mark.gui
 
@@ -85,7 +82,7 @@ def test_cursor_lists_entries_whose_weights_sum_to_one(qtbot, tab):
     qtbot.waitUntil(lambda: abs(plot.cursor_time - target_s) < 0.5 / tab.trained.fps, timeout=3_000)
     frame = tab.frame_at(plot.cursor_time)
     weights = [float(tab.entries.item(r, 4).text()) for r in range(tab.entries.rowCount())]
-    assert tab.entries.rowCount() == tab.trained.params["top_n"]
+    assert tab.entries.rowCount() == tab.trained.settings.top_n
     assert sum(weights) == pytest.approx(1.0, abs=0.01)            # shown to 3 decimals
     assert sum(r["weight"] for r in tab.cursor_rows) == pytest.approx(1.0)
     assert [int(tab.entries.item(r, 0).text()) for r in range(tab.entries.rowCount())] == \

@@ -20,21 +20,25 @@ def _f(value) -> str:
 
 def main() -> int:
     from pipeline.demo.compare import compare_take
+    from pipeline.evaluation.sweep import read_sweep
+    from pipeline.formats.evaluation import read_evaluation
+    from pipeline.study.layout import StudyLayout
 
     study = Path(sys.argv[1])
-    results = study / "results"
-    meta = (study / "study.toml").read_text(encoding="utf-8")
+    layout = StudyLayout(study)
+    meta = layout.study_file.read_text(encoding="utf-8")
     print(f"Measured on the demo lab `{study.name}` ({' '.join(meta.split('[demo]')[-1].split())})\n")
 
     print("**Capture** (`facelab track`, against the demo truth)\n")
-    print("| take | 3-D RMS rig frame (mm) | 3-D RMS head frame (mm) | head rotation RMS (°) | visible samples reported | hidden samples reported valid |")
+    print("| take | 3-D RMS rig frame (mm) | 3-D RMS head frame (mm) | head rotation RMS (°) | "
+          "visible samples reported | hidden samples reported valid |")
     print("|---|---|---|---|---|---|")
-    for take in sorted(p.name for p in (study / "recordings").iterdir()):
-        e = compare_take(study, results / "tracking", take)
+    for take in (p.name for p in layout.recordings()):
+        e = compare_take(study, layout.tracking_dir, take)
         print(f"| {take} | {e.rig_rms_mm:.3f} | {e.head_rms_mm:.3f} | {e.rotation_rms_deg:.3f} | "
               f"{100 * e.valid_fraction:.1f} % | {e.hidden_reported_valid} |")
 
-    align = json.loads((results / "alignment_eval.json").read_text())
+    align = json.loads(layout.alignment_eval.read_text(encoding="utf-8"))
     n_cal = len(align.get("calibration_utterances", []))
     print("\n**Forced alignment** (aligner trained on the study's voices, transcripts through "
           "grapheme-to-phoneme, against the speech engine's phone timings; boundaries calibrated "
@@ -45,7 +49,7 @@ def main() -> int:
           f"{100 * align['within_20ms']:.1f} % | {100 * align['within_40ms']:.1f} % | "
           f"{align['median_abs_ms']:.1f} ms |")
 
-    report = json.loads((results / "evaluation.json").read_text())
+    report = read_evaluation(layout.evaluation_report)
     pm = report["pm"]
     print(f"\n**Table 1** (context level {report['context_level']}, top {report['top_n']}, "
           f"{report['n_pcs']} PCs; {report['utterances']['train']} train / "
@@ -98,7 +102,7 @@ def main() -> int:
             if key in knots:
                 print(f"| {label} | " + " | ".join(_f(v) for v in knots[key]) + " |")
 
-    sweep = json.loads((results / "sweep.json").read_text())
+    sweep = read_sweep(layout.sweep_report)
     tops = sweep["tops"]
     print("\n**Figure 9** (PM, smoothed, against the number N of most similar context-phones)\n")
     print("| split, context | " + " | ".join(f"N={n}" for n in tops) + " |")
@@ -133,9 +137,11 @@ def truth_vs_tracking(study: Path) -> dict:
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import read_textgrid
     from pipeline.formats.trajectories import read_c3d
+    from pipeline.study.layout import StudyLayout
 
-    corpus = read_corpus(study / "corpus")
-    truth_dir = study / "truth" / "speakers" / corpus.av_speaker
+    layout = StudyLayout(study)
+    corpus = read_corpus(layout.corpus_dir)
+    truth_dir = layout.truth_speakers_dir / corpus.av_speaker
     if not truth_dir.is_dir():
         return {}
     layout = read_markers(corpus.markers_path)

@@ -10,7 +10,7 @@ stdout and a JSON report (``facelab-speaker-study/1``). For every corpus and eve
 voice V with visual truth ("held out"):
 
 * a **multi-speaker** codebook is trained on the train split with the audio-visual speaker and
-  every other audio-only voice except V (``train_model(speakers=[…])``);
+  every other audio-only voice except V (``CodebookParams(speakers=[…])``);
 * a **single-speaker** codebook with the audio-visual speaker alone (``speakers="av"``);
 * both synthesize V's test utterances from V's own audio and alignment; PM (eq. 10, smoothed
   and raw, on the model's PCA, identical for both models) is measured against V's visual truth.
@@ -186,10 +186,11 @@ def held_out_pm(model, corpus, speaker: str) -> dict:
 def corpus_study(corpus_dir: str | Path, *, progress=None, cancel=None) -> dict:
     """Hold out each audio-only voice with visual truth in turn; see the module docstring."""
     from pipeline.codebook.model import train_model
+    from pipeline.codebook.params import CodebookParams
     from pipeline.core.errors import FacelabError, check_cancel
     from pipeline.formats.corpus import read_corpus
 
-    report = progress or (lambda f, m="": None)
+    report = progress or (lambda f, m: None)
     corpus = read_corpus(corpus_dir)
     av = corpus.av_speaker
     voices = [s for s in corpus.speakers if s != av and any(
@@ -198,12 +199,12 @@ def corpus_study(corpus_dir: str | Path, *, progress=None, cancel=None) -> dict:
         raise FacelabError("no audio-only speaker has visual truth (.c3d) for the test "
                            "utterances; nothing to hold out", path=corpus.path)
     started = time.perf_counter()
-    single = train_model(corpus_dir, speakers="av", cancel=cancel)
+    single = train_model(corpus_dir, params=CodebookParams(speakers="av"), cancel=cancel)
     rows = {}
     for k, held in enumerate(voices):
         check_cancel(cancel)
         others = [s for s in corpus.speakers if s not in (av, held)]
-        multi = train_model(corpus_dir, speakers=[av] + others, cancel=cancel)
+        multi = train_model(corpus_dir, params=CodebookParams(speakers=[av] + others), cancel=cancel)
         rows[held] = {"multi": held_out_pm(multi, corpus, held),
                       "single": held_out_pm(single, corpus, held),
                       "multi_speakers": list(multi.codebook.speakers)}

@@ -59,6 +59,10 @@ def format_report(report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipeline.codebook.model import load_model  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.codebook.params import (
+        CodebookParams,  # deferred: CLI start-up, facelab --help loads no stage
+    )
     from pipeline.evaluation.report import (
         evaluate_corpus,  # deferred: CLI start-up, facelab --help loads no stage
     )
@@ -66,10 +70,11 @@ def run(args: argparse.Namespace) -> int:
         write_evaluation,  # deferred: CLI start-up, facelab --help loads no stage
     )
 
+    model = None if args.model is None else load_model(args.model)
+    base = CodebookParams(n_pcs=args.pcs, speakers=args.speakers) if model is None else model.settings
+    params = base.override(context=args.context, top_n=args.top, knot_factor_m=args.knots)
     with progress_bar("evaluating") as progress:
-        report = evaluate_corpus(args.corpus, model=args.model, context=args.context, top_n=args.top,
-                                 n_pcs=args.pcs, speakers=args.speakers,
-                                 knot_factor_m=args.knots, progress=progress)
+        report = evaluate_corpus(args.corpus, model=model, params=params, progress=progress)
     write_evaluation(report, args.json)
     print(format_report(report))
     print(f"written to {Path(args.json).resolve()}")

@@ -37,16 +37,22 @@ def format_sweep(report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pipeline.codebook.model import load_model  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.codebook.params import (
+        CodebookParams,  # deferred: CLI start-up, facelab --help loads no stage
+    )
     from pipeline.evaluation.sweep import (  # deferred: CLI start-up, facelab --help loads no stage
         best_top,
         sweep,
         write_sweep,
     )
 
+    model = None if args.model is None else load_model(args.model)
+    base = CodebookParams(speakers=args.speakers) if model is None else model.settings
+    params = base.override(knot_factor_m=args.knots)
     with progress_bar("sweep") as progress:
-        report = sweep(args.corpus, contexts=args.context, tops=args.top, model=args.model,
-                       speakers=args.speakers, knot_factor_m=args.knots,
-                       progress=progress)
+        report = sweep(args.corpus, contexts=args.context, tops=args.top, model=model,
+                       params=params, progress=progress)
     write_sweep(report, args.json)
     print(format_sweep(report))
     for c, n, pm in best_top(report):

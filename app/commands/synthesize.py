@@ -104,8 +104,9 @@ def run(args: argparse.Namespace) -> int:
         result = _transcript_free(args, model, audio, out)
     else:
         alignment = _alignment(args, audio)
-        result = synthesize_utterance(model, audio, alignment, top_n=args.top,
-                                      context=args.context, knot_factor_m=args.knots)
+        params = model.settings.override(top_n=args.top, context=args.context,
+                                         knot_factor_m=args.knots)
+        result = synthesize_utterance(model, audio, alignment, params=params)
     c3d = out.with_name(out.name + ".c3d")
     csv = out.with_name(out.name + ".pcs.csv")
     write_c3d(Trajectories(model.layout_names, result.positions_mm, model.fps), c3d)

@@ -13,27 +13,27 @@ def run(args: argparse.Namespace) -> int:
         save_model,
         train_model,
     )
-    from pipeline.codebook.smoothing import (
-        KNOT_FACTOR_M,  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.codebook.params import (
+        CodebookParams,  # deferred: CLI start-up, facelab --help loads no stage
     )
 
+    params = CodebookParams(context=args.context, top_n=args.top, n_pcs=args.pcs,
+                            speakers=args.speakers).override(knot_factor_m=args.knots)
     started = time.perf_counter()
     with progress_bar("training") as progress:
-        model = train_model(args.corpus, context=args.context, top_n=args.top, n_pcs=args.pcs,
-                            speakers=args.speakers, knot_factor_m=args.knots or KNOT_FACTOR_M,
-                            progress=progress)
+        model = train_model(args.corpus, params=params, progress=progress)
     took = time.perf_counter() - started
     path = save_model(model, args.out)
     pca, cb = model.pca, model.codebook
     shown = sorted({min(5, pca.n_components), pca.n_components})
     explained = ", ".join(f"{k} PCs {100 * pca.cumulative_explained(k):.1f} %" for k in shown)
     print(f"explained variance: {explained} (of {pca.components.shape[1]} dimensions)")
-    print(f"codebook: {cb.n_entries} entries from {len(model.params['utterances'])} utterances, "
-          f"{cb.n_context_phones(args.context)} distinct context-phones at context level "
-          f"{args.context}, {cb.audio_lsf.shape[0]} acoustic vectors")
+    print(f"codebook: {cb.n_entries} entries from {len(model.record.utterances)} utterances, "
+          f"{cb.n_context_phones(params.context)} distinct context-phones at context level "
+          f"{params.context}, {cb.audio_lsf.shape[0]} acoustic vectors")
     counts = cb.vectors_per_speaker()
     print(f"speakers ({len(cb.speakers)}): " + ", ".join(f"{s} {counts[s]}" for s in cb.speakers))
-    for note in model.params.get("notes", []):
+    for note in model.record.notes:
         print(f"warning: {note}")
     print(f"trained in {took:.1f} s; model written to {path} (+ {path.with_suffix('.npz').name})")
     return 0

@@ -32,11 +32,12 @@ from PySide6.QtWidgets import (
 
 from app.commands.sweep import parse_levels as parse
 from app.tabs.context import TabContext
-from pipeline.core.errors import FacelabError
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn
 from pipeline.evaluation import figures
 from pipeline.evaluation.report import evaluate_corpus
-from pipeline.evaluation.sweep import sweep, validate_sweep, write_sweep
+from pipeline.evaluation.sweep import read_sweep, sweep, write_sweep
 from pipeline.formats.evaluation import read_evaluation, write_evaluation
+from pipeline.study.layout import StudyLayout
 from widgets.trajectory_plot import export_scene
 
 log = logging.getLogger(__name__)
@@ -44,36 +45,35 @@ log = logging.getLogger(__name__)
 CONTEXT_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd")
 
 
-def _model_or_none(study: Path):
-    path = study / "results" / "model" / "codebook.json"
+def _model_or_none(layout: StudyLayout) -> Path | None:
+    path = layout.codebook_model.with_suffix(".json")
     return path if path.is_file() else None
 
 
-def evaluate_study(study: str | Path, *, progress=None, cancel=None) -> dict:
-    """Job: evaluate the study's model on its corpus; write ``results/evaluation.json``."""
-
-    study = Path(study)
-    report = evaluate_corpus(study / "corpus", model=_model_or_none(study), progress=progress,
+def evaluate_study(study: str | Path, *, progress: ProgressFn | None = None,
+                   cancel: CancelFn | None = None) -> dict:
+    """Job: evaluate the study's model (with its own settings; trained with the paper's when
+    the study has none) on its corpus; write ``results/evaluation.json``."""
+    layout = StudyLayout(Path(study))
+    report = evaluate_corpus(layout.corpus_dir, model=_model_or_none(layout), progress=progress,
                              cancel=cancel)
-    write_evaluation(report, study / "results" / "evaluation.json")
+    write_evaluation(report, layout.evaluation_report)
     return report
 
 
-def sweep_study(study: str | Path, *, contexts=(0, 1, 2, 3, 4), tops=tuple(range(1, 13)),
-                progress=None, cancel=None) -> dict:
+def sweep_study(study: str | Path, *, contexts: tuple[int, ...] = (0, 1, 2, 3, 4),
+                tops: tuple[int, ...] = tuple(range(1, 13)), progress: ProgressFn | None = None,
+                cancel: CancelFn | None = None) -> dict:
     """Job: the Figure 9 sweep of the study's corpus; write ``results/sweep.json``."""
-
-    study = Path(study)
-    report = sweep(study / "corpus", contexts=contexts, tops=tops, model=_model_or_none(study),
+    layout = StudyLayout(Path(study))
+    report = sweep(layout.corpus_dir, contexts=contexts, tops=tops, model=_model_or_none(layout),
                    progress=progress, cancel=cancel)
-    write_sweep(report, study / "results" / "sweep.json")
+    write_sweep(report, layout.sweep_report)
     return report
 
 
 def parse_levels(text: str, name: str) -> tuple[int, ...]:
     """``"0..4"`` / ``"1,2,6"`` → integers (as ``facelab sweep``); FacelabError naming ``name``."""
-
-
     try:
         return parse(text)
     except argparse.ArgumentTypeError as error:
@@ -187,20 +187,17 @@ class EvaluationTab(QWidget):
         study = self.model.path
         problems = []
         if study is not None:
-            results = study / "results"
-            if (results / "evaluation.json").is_file():
+            layout = StudyLayout(study)
+            if layout.evaluation_report.is_file():
                 try:
-                    self.report = read_evaluation(results / "evaluation.json")
+                    self.report = read_evaluation(layout.evaluation_report)
                 except FacelabError as error:
                     problems.append(str(error))
-            if (results / "sweep.json").is_file():
+            if layout.sweep_report.is_file():
                 try:
-                    import json  # deferred: optional, its absence is handled here
-                    report = json.loads((results / "sweep.json").read_text(encoding="utf-8"))
-                    validate_sweep(report, results / "sweep.json")
-                    self.sweep_report = report
-                except (FacelabError, ValueError) as error:
-                    problems.append(f"{results / 'sweep.json'}: {error}")
+                    self.sweep_report = read_sweep(layout.sweep_report)
+                except FacelabError as error:
+                    problems.append(str(error))
         for button in (self.evaluate_button, self.sweep_button):
             button.setEnabled(study is not None)
         self.show_report(self.report)
@@ -250,7 +247,7 @@ class EvaluationTab(QWidget):
 
     def _evaluated(self, report: dict) -> None:
         self.show_report(report)
-        self.status.setText(f"Evaluation written to {self.model.path / 'results' / 'evaluation.json'}")
+        self.status.setText(f"Evaluation written to {StudyLayout(self.model.path).evaluation_report}")
 
     def run_sweep(self) -> None:
         if self.model.path is None:
@@ -267,7 +264,7 @@ class EvaluationTab(QWidget):
 
     def _swept(self, report: dict) -> None:
         self.show_sweep(report)
-        self.status.setText(f"Sweep written to {self.model.path / 'results' / 'sweep.json'}")
+        self.status.setText(f"Sweep written to {StudyLayout(self.model.path).sweep_report}")
 
     # --- export ---------------------------------------------------------------------------
     def export_tables(self, folder: str | Path) -> list[Path]:

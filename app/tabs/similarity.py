@@ -25,8 +25,8 @@ from PySide6.QtWidgets import (
 )
 
 from app.tabs.context import TabContext
-from pipeline.codebook.model import load_model
-from pipeline.codebook.similarity import V_DEFAULT
+from pipeline.codebook.model import TrainedModel, load_model
+from pipeline.codebook.params import V_DEFAULT
 from pipeline.codebook.similarity_analysis import (
     cluster_phones,
     nearest_phones,
@@ -34,6 +34,7 @@ from pipeline.codebook.similarity_analysis import (
     similarity_at,
 )
 from pipeline.core.errors import FacelabError
+from pipeline.study.layout import StudyLayout
 from widgets.heatmap import HeatMap
 
 log = logging.getLogger(__name__)
@@ -107,7 +108,7 @@ class SimilarityTab(QWidget):
         """Show the open study's saved model, if it has one."""
 
         path = self.model.path
-        target = path / "results" / "model" / "codebook.json" if path is not None else None
+        target = StudyLayout(path).codebook_model.with_suffix(".json") if path is not None else None
         if target is None or not target.is_file():
             self.stack.setCurrentIndex(0)
             return
@@ -118,11 +119,11 @@ class SimilarityTab(QWidget):
             self.empty.setText(f"Cannot read the model: {error}")
             self.stack.setCurrentIndex(0)
 
-    def set_trained_model(self, trained) -> None:
+    def set_trained_model(self, trained: TrainedModel) -> None:
         """Show the similarity of a :class:`pipeline.codebook.model.TrainedModel`."""
         self.trained = trained
         self.phones = tuple(trained.phones)
-        self.distances = normalised_distances(trained.similarity, v=float(trained.params.get("v", V_DEFAULT)))
+        self.distances = normalised_distances(trained.similarity, v=trained.settings.v)
         self.clustering = cluster_phones(self.distances)
         fallback = "b" if "b" in self.phones else self.phones[0]
         keep = self.selected if self.selected in self.phones else fallback

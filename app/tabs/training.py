@@ -45,10 +45,12 @@ from PySide6.QtWidgets import (
 from app.jobs import JobRunner
 from app.tabs.context import TabContext
 from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
-from pipeline.codebook.model import load_model, save_model, train_model
-from pipeline.core.errors import CancelledError, FacelabError, check_cancel
-from pipeline.formats.corpus import read_corpus
+from pipeline.codebook.model import TrainedModel, load_model, save_model, train_model
+from pipeline.codebook.params import CodebookParams
+from pipeline.core.errors import CancelFn, CancelledError, FacelabError, ProgressFn, check_cancel
+from pipeline.formats.corpus import MANIFEST, read_corpus
 from pipeline.speech.alignment import align_corpus
+from pipeline.study.layout import StudyLayout
 from widgets.variance_plot import VariancePlot
 
 log = logging.getLogger(__name__)
@@ -63,7 +65,7 @@ LSF_HZ = 8000.0 / np.pi
 
 @dataclass(frozen=True)
 class TrainingResult:
-    model: object       # pipeline.codebook.model.TrainedModel
+    model: TrainedModel
     path: Path          # the model's .json
     aligned: bool       # whether the corpus was aligned first
 
@@ -71,8 +73,7 @@ class TrainingResult:
 def model_path(study: Path | None, corpus: Path) -> Path:
     """Where a trained model goes: ``STUDY/results/model/codebook`` (next to the corpus without
     a study)."""
-    root = Path(study) if study is not None else Path(corpus).parent
-    return root / "results" / "model" / "codebook"
+    return StudyLayout(Path(study) if study is not None else Path(corpus).parent).codebook_model
 
 
 def needs_alignment(corpus_dir: Path) -> bool:
@@ -82,28 +83,28 @@ def needs_alignment(corpus_dir: Path) -> bool:
                for u in corpus.speakers.get(corpus.av_speaker, ()))
 
 
-def train_and_save(corpus_dir: str | Path, out: str | Path, *, context: int = 3, top_n: int = 6,
-                   n_pcs: int = 20, speakers="all", progress=None, cancel=None) -> TrainingResult:
-    """Align the corpus if it lacks TextGrids, train the model and save it to ``out``.
+def train_and_save(corpus_dir: str | Path, out: str | Path, *, params: CodebookParams | None = None,
+                   progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> TrainingResult:
+    """Align the corpus if it lacks TextGrids, train the model with ``params`` (None: the
+    paper's) and save it to ``out``.
 
     Progress messages start with the stage (one of :data:`STAGES`) and `` · ``. Nothing is
     written when cancelled before the end.
     """
-    report = progress or (lambda f, m="": None)
+    report = progress or (lambda f, m: None)
     corpus_dir, out = Path(corpus_dir), Path(out)
     aligned = needs_alignment(corpus_dir)
     share = 0.4 if aligned else 0.0
     if aligned:
         out.parent.mkdir(parents=True, exist_ok=True)
         align_corpus(corpus_dir, corpus_dir, train=True, save_model=out.with_name("aligner"),
-                     cancel=cancel, progress=lambda f, m="": report(share * f, f"alignment · {m}"))
+                     cancel=cancel, progress=lambda f, m: report(share * f, f"alignment · {m}"))
 
     def stage(f: float, m: str) -> None:
         name = "PCA" if f < 0.4 else "codebook" if f < 1.0 else "similarity matrix"
         report(share + (0.98 - share) * f, f"{name} · {m}")
 
-    model = train_model(corpus_dir, context=context, top_n=top_n, n_pcs=n_pcs, speakers=speakers,
-                        progress=stage, cancel=cancel)
+    model = train_model(corpus_dir, params=params, progress=stage, cancel=cancel)
     check_cancel(cancel)
     out.parent.mkdir(parents=True, exist_ok=True)
     path = save_model(model, out)
@@ -130,7 +131,7 @@ class TrainingTab(QWidget):
         super().__init__(parent)
         self.context = context
         self.model = context.model
-        self.trained = None                 # pipeline.codebook.model.TrainedModel shown
+        self.trained: TrainedModel | None = None        # the model shown
         self.runner: JobRunner | None = None
         self._cancel_event = threading.Event()
         self._outcome = ""
@@ -157,9 +158,11 @@ class TrainingTab(QWidget):
         row.addWidget(browse)
         self.speakers = QListWidget(self)
         self.speakers.setMaximumHeight(130)
-        self.context_spin = _spin(0, MAX_CONTEXT, 3, "context level C: phones of context each side")
-        self.top_n_spin = _spin(1, 50, 6, "N: codebook entries blended per frame")
-        self.pcs_spin = _spin(1, 87, 20, "principal components kept")
+        defaults = CodebookParams()
+        self.context_spin = _spin(0, MAX_CONTEXT, defaults.context,
+                                  "context level C: phones of context each side")
+        self.top_n_spin = _spin(1, 50, defaults.top_n, "N: codebook entries blended per frame")
+        self.pcs_spin = _spin(1, 87, defaults.n_pcs, "principal components kept")
         form = QFormLayout()
         form.addRow("Corpus", row)
         form.addRow("Speakers", self.speakers)
@@ -269,8 +272,8 @@ class TrainingTab(QWidget):
     # --- corpus and study -------------------------------------------------------------------
     def _on_study(self) -> None:
         path = self.model.path
-        if path is not None and (path / "corpus" / "corpus.toml").is_file():
-            self.set_corpus(path / "corpus")
+        if path is not None and StudyLayout(path).corpus_file.is_file():
+            self.set_corpus(StudyLayout(path).corpus_dir)
         self.reload_model()
 
     def _on_study_changed(self) -> None:
@@ -307,7 +310,7 @@ class TrainingTab(QWidget):
     def reload_model(self) -> None:
         """Show the study's saved model, if any."""
         path = self.model.path
-        target = path / "results" / "model" / "codebook.json" if path is not None else None
+        target = StudyLayout(path).codebook_model.with_suffix(".json") if path is not None else None
         if target is None or not target.is_file():
             return
         try:
@@ -321,12 +324,16 @@ class TrainingTab(QWidget):
         if self.runner is not None and self.runner.is_running():
             return self.runner
         corpus = Path(self.corpus_edit.text()).expanduser()
-        if not (corpus / "corpus.toml").is_file():
+        if not (corpus / MANIFEST).is_file():
             self.log(f"Choose a corpus folder first ({corpus} has no corpus.toml).")
             return None
         out = model_path(self.model.path, corpus)
-        kwargs = {"context": self.context_spin.value(), "top_n": self.top_n_spin.value(),
-                  "n_pcs": self.pcs_spin.value(), "speakers": self.selected_speakers()}
+        try:
+            params = CodebookParams(context=self.context_spin.value(), top_n=self.top_n_spin.value(),
+                                    n_pcs=self.pcs_spin.value(), speakers=self.selected_speakers())
+        except FacelabError as error:
+            self.log(f"Cannot train: {error}")
+            return None
         self._cancel_event = threading.Event()
         self._outcome, self._stage = "", ""
         for name, label in self.stage_labels.items():
@@ -334,10 +341,11 @@ class TrainingTab(QWidget):
         self.bar.setValue(0)
         self.train_button.setEnabled(False)
         self.cancel_button.setEnabled(True)
-        self.log(f"Training on {corpus} with {kwargs}")
+        self.log(f"Training on {corpus} with context {params.context}, top {params.top_n}, "
+                 f"{params.n_pcs} PCs, speakers {', '.join(self.selected_speakers())}")
         self.runner = None
         runner = self.context.job(self._job, corpus, out, title="Training", on_success=self._on_trained,
-                                  **kwargs)
+                                  params=params)
         self.runner = runner
         if runner.is_running():
             runner.finished.connect(self._on_finished)
@@ -345,7 +353,8 @@ class TrainingTab(QWidget):
             self._on_finished()
         return runner
 
-    def _job(self, corpus, out, *, progress=None, cancel=None, **kwargs) -> TrainingResult:
+    def _job(self, corpus: Path, out: Path, *, params: CodebookParams,
+             progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> TrainingResult:
         """Runs on the worker thread: forward progress to the tab, and its cancel too."""
         def report(fraction: float, message: str = "") -> None:
             if progress is not None:
@@ -360,7 +369,7 @@ class TrainingTab(QWidget):
             return self._cancel_event.is_set() or bool(cancel is not None and cancel())
 
         try:
-            result = train_and_save(corpus, out, progress=report, cancel=stop, **kwargs)
+            result = train_and_save(corpus, out, params=params, progress=report, cancel=stop)
         except CancelledError:
             self._outcome = "cancelled"
             raise
@@ -423,11 +432,11 @@ class TrainingTab(QWidget):
         self.log_view.appendPlainText(f"{time.strftime('%H:%M:%S')}  {line}")
 
     # --- results and browser ----------------------------------------------------------------
-    def show_model(self, trained) -> None:
+    def show_model(self, trained: TrainedModel) -> None:
         """Show a :class:`pipeline.codebook.model.TrainedModel`: variance plot, counts, browser."""
         self.trained = trained
         cb = trained.codebook
-        level = int(trained.params.get("context", 3))
+        level = trained.settings.context
         self.variance.set_explained(trained.pca.explained_ratio)
         per = ", ".join(f"{s}: {n}" for s, n in cb.vectors_per_speaker().items())
         self.counts.setText(

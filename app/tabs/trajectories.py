@@ -29,9 +29,10 @@ from PySide6.QtWidgets import (
 )
 
 from app.tabs.context import TabContext
-from pipeline.codebook.model import load_model
-from pipeline.core.errors import FacelabError
+from pipeline.codebook.model import TrainedModel, load_model
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn
 from pipeline.evaluation import figures
+from pipeline.study.layout import StudyLayout
 from widgets.trajectory_plot import TrajectoryPlot
 
 log = logging.getLogger(__name__)
@@ -43,7 +44,7 @@ def model_path(study: Path | None) -> Path | None:
     """The study's trained model (``results/model/codebook.json``), or None."""
     if study is None:
         return None
-    path = Path(study) / "results" / "model" / "codebook.json"
+    path = StudyLayout(Path(study)).codebook_model.with_suffix(".json")
     return path if path.is_file() else None
 
 
@@ -60,9 +61,10 @@ def audio_output() -> tuple[object | None, str]:
     return sounddevice, ""
 
 
-def load_utterance(corpus: Path, speaker: str, uid: str, model, *, progress=None, cancel=None):
+def load_utterance(corpus: Path, speaker: str, uid: str, model: TrainedModel | str | Path, *,
+                   progress: ProgressFn | None = None, cancel: CancelFn | None = None
+                   ) -> tuple[TrainedModel, figures.UtteranceTrajectories]:
     """Job: ``(model, UtteranceTrajectories)`` (the model is loaded when a path is given)."""
-
     if isinstance(model, (str, Path)):
         model = load_model(model)
     return model, figures.utterance_trajectories(corpus, speaker, uid, model, progress=progress,
@@ -147,7 +149,7 @@ class TrajectoriesTab(QWidget):
     # --- utterances -----------------------------------------------------------------------
     @property
     def corpus(self) -> Path | None:
-        return None if self.model.path is None else self.model.path / "corpus"
+        return None if self.model.path is None else StudyLayout(self.model.path).corpus_dir
 
     def refresh(self) -> None:
         """Re-list the corpus's utterances (the study opened, changed or closed)."""
@@ -155,7 +157,7 @@ class TrajectoriesTab(QWidget):
         self.utterance_box.blockSignals(True)
         self.utterance_box.clear()
         items = []
-        if self.corpus is not None and (self.corpus / "corpus.toml").is_file():
+        if self.model.path is not None and StudyLayout(self.model.path).corpus_file.is_file():
             try:
                 items = figures.list_utterances(self.corpus)
             except FacelabError as error:
@@ -242,8 +244,8 @@ class TrajectoriesTab(QWidget):
             return
         self.plot.set_cursor(time_s)
         frame = self.frame_at(time_s)
-        context = int(self.trained.params.get("context", 3))
-        rows = figures.contributing_entries(self.data, frame, self.trained.codebook, context=context)
+        rows = figures.contributing_entries(self.data, frame, self.trained.codebook,
+                                            context=self.trained.settings.context)
         gamma = float(self.data.weights_debug.gamma[frame])
         phone = next((label for label, start, end in self.data.phones
                       if start <= self.data.times_s[frame] < end), "")

@@ -190,7 +190,8 @@ def av_entries(uid: str, alignment: Alignment, pcs_frames: np.ndarray, lsf_at, *
 def match_phones(reference: tuple[str, ...], other: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (i_reference, i_other) of phones that a sequence alignment matches (equal labels)."""
     matcher = difflib.SequenceMatcher(None, list(reference), list(other), autojunk=False)
-    ref, oth = [], []
+    ref: list[int] = []
+    oth: list[int] = []
     for block in matcher.get_matching_blocks():
         ref.extend(range(block.a, block.a + block.size))
         oth.extend(range(block.b, block.b + block.size))

@@ -31,11 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.codebook.context_codebook import PHONES, SILENCE_INDEX, Codebook
+from pipeline.codebook.params import V_DEFAULT
 from pipeline.core.errors import FacelabError
 from pipeline.formats.phoneset import SHORT_PAUSE, TR29_PHONES, VOWELS
 
-#: The paper's dynamic-range constant v of eq. 2.
-V_DEFAULT = 10.0
 #: Exponent α of the per-PC scaling σ_k^α (see the module docstring).
 WHITENING = 0.5
 

@@ -50,7 +50,7 @@ def normalised_distances(similarity: np.ndarray, *, v: float) -> np.ndarray:
     similarity : (P, P)
         Values in [0, 1] with a unit diagonal (eq. 2).
     v
-        The constant the matrix was built with (the model's ``params["v"]``).
+        The constant the matrix was built with (the model's ``settings.v``).
 
     Returns
     -------

@@ -20,12 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import BSpline, make_lsq_spline
 
+from pipeline.codebook.params import KNOT_FACTOR_M, TRANSITION_S
 from pipeline.core.errors import FacelabError
-
-#: The paper's knot spacing m (a knot every 3 video frames).
-KNOT_FACTOR_M = 3
-#: Width of the half-Hamming transitions, s.
-TRANSITION_S = 0.2
 
 
 def _check_m(knot_factor_m) -> int:

@@ -1,7 +1,8 @@
 """Trajectory synthesis from speech (the paper's section 3.5, eq. 3–8) and smoothing (3.6).
 
-Consumes a trained model (:class:`pipeline.codebook.model.TrainedModel`), an utterance's audio and its
-phone alignment; produces a :class:`SynthesisResult`: raw and smoothed PCs at the video
+Consumes a trained model (:class:`pipeline.codebook.model.TrainedModel`), an utterance's audio
+and its phone alignment, and the settings (:class:`pipeline.codebook.params.CodebookParams`, by
+default the model's); produces a :class:`SynthesisResult`: raw and smoothed PCs at the video
 frames ``k / fps`` and the head-frame marker positions they give.
 
 Per phone of the input (not per frame) every codebook context-phone j gets the context score
@@ -12,10 +13,10 @@ vector ``w`` (25 ms Hamming frame centred on the video frame) is compared with a
 vectors of the N entries — every location, every speaker — by the perceptually weighted
 distance of eq. 4–5, ``d_i = Σ_k h_k |w_k − L_ik|``, ``h_k = 1 / min(w_k − w_{k−1},
 w_{k+1} − w_k)`` with ``w_0 = 0`` and ``w_{P+1} = π``. The weights are eq. 6,
-``v_i ∝ exp(−γ d_i)``, with γ chosen per frame from :data:`GAMMAS` (0.2 to 2 in steps of 0.1,
-the incremental search) as the one whose LSF approximation ``ŵ = Σ v_i L_i`` (eq. 7) is
-closest to ``w`` in the same weighted distance; the PCs are ``Σ v_i P_i`` (eq. 8), P_i the
-visual vector stored with acoustic vector i.
+``v_i ∝ exp(−γ d_i)``, with γ chosen per frame from the settings' ``gamma_range`` in steps of
+``gamma_step`` (the paper's 0.2 to 2 in steps of 0.1, the incremental search) as the one whose
+LSF approximation ``ŵ = Σ v_i L_i`` (eq. 7) is closest to ``w`` in the same weighted distance;
+the PCs are ``Σ v_i P_i`` (eq. 8), P_i the visual vector stored with acoustic vector i.
 """
 from __future__ import annotations
 
@@ -29,21 +30,17 @@ from pipeline.codebook.context_codebook import (
     MAX_CONTEXT,
     SILENCE_INDEX,
     alignment_arrays,
-    check_context,
     context_windows,
     phone_indices,
 )
+from pipeline.codebook.model import TrainedModel
+from pipeline.codebook.params import GAMMAS, W_DEFAULT, CodebookParams
 from pipeline.codebook.pca import from_pcs
 from pipeline.codebook.smoothing import smooth_pcs
 from pipeline.core.audio import Audio, load_audio
 from pipeline.core.errors import FacelabError
 from pipeline.formats.textgrid import Alignment
 from pipeline.speech.lsf import lsf_features
-
-#: The paper's weighting constant w of eq. 3.
-W_DEFAULT = 10.0
-#: The γ values of the incremental search of eq. 6–7 (the paper's range [0.2, 2]).
-GAMMAS = np.round(np.arange(0.2, 2.0 + 1e-9, 0.1), 10)
 
 
 @dataclass(frozen=True)
@@ -164,22 +161,23 @@ def _check_positive_int(value, name: str) -> int:
     return int(value)
 
 
-def synthesize_utterance(model, audio: Audio | str | PathLike, alignment: Alignment, *,
-                         top_n: int | None = None, context: int | None = None,
-                         knot_factor_m: int | None = None, n_frames: int | None = None
+def synthesize_utterance(model: TrainedModel, audio: Audio | str | PathLike, alignment: Alignment,
+                         *, params: CodebookParams | None = None, n_frames: int | None = None
                          ) -> SynthesisResult:
     """Synthesize PC trajectories and marker positions for one utterance (eq. 3–8, section 3.6).
 
     Parameters
     ----------
-    model : pipeline.codebook.model.TrainedModel
+    model
+        The trained model.
     audio
         The utterance's audio (an :class:`Audio` or a file path).
     alignment
         Its phone alignment (tr29 ``phones`` tier).
-    top_n, context, knot_factor_m
-        N of the top-N entries, the context level C and the spline knot spacing m; None takes
-        the model's (``params``: 6, 3, 3 by default).
+    params
+        The synthesis settings used: ``context`` (C), ``top_n`` (N), ``w``, ``gamma_range``,
+        ``gamma_step``, ``knot_factor_m`` (m) and ``transition_s``; None: the model's own
+        (``model.settings``; change some with ``model.settings.override(top_n=…)``).
     n_frames
         Output frames (e.g. those of a truth ``.c3d``); None: every frame k / fps that lies
         within the audio, ``floor(duration · fps) + 1`` of them.
@@ -188,10 +186,7 @@ def synthesize_utterance(model, audio: Audio | str | PathLike, alignment: Alignm
     -------
     SynthesisResult
     """
-    params = model.params
-    top_n = _check_positive_int(params["top_n"] if top_n is None else top_n, "top_n")
-    context = check_context(params["context"] if context is None else context)
-    m = params["knot_factor_m"] if knot_factor_m is None else knot_factor_m
+    settings = model.settings if params is None else params
     if not isinstance(audio, Audio):
         audio = load_audio(Path(audio))
     fps = float(model.fps)
@@ -206,8 +201,9 @@ def synthesize_utterance(model, audio: Audio | str | PathLike, alignment: Alignm
     cb = model.codebook
     used = np.unique(owner)
     scores = context_scores(context_windows(phones)[used], cb.contexts, model.similarity,
-                            context=context, w=float(params.get("w", W_DEFAULT)))
-    best = top_entries(scores, top_n)
+                            context=settings.context, w=settings.w)
+    best = top_entries(scores, settings.top_n)
+    gammas = settings.gammas
     n_pcs = cb.visual_pcs.shape[2]
     pcs = np.zeros((n_frames, n_pcs))
     debug = WeightsDebug(entries=np.zeros((n_frames, best.shape[1]), dtype=np.int64),
@@ -217,7 +213,7 @@ def synthesize_utterance(model, audio: Audio | str | PathLike, alignment: Alignm
         frames = np.flatnonzero(owner == phone)
         entries = best[row]
         rows = np.concatenate([np.arange(cb.entry_start[e], cb.entry_start[e + 1]) for e in entries])
-        weights, gamma = gamma_search(lsf[frames], cb.audio_lsf[rows])
+        weights, gamma = gamma_search(lsf[frames], cb.audio_lsf[rows], gammas=gammas)
         visual = cb.visual_pcs[cb.audio_entry[rows], cb.audio_location[rows]]      # (A, K)
         pcs[frames] = weights @ visual
         which = np.searchsorted(entries, cb.audio_entry[rows], sorter=np.argsort(entries))
@@ -227,14 +223,14 @@ def synthesize_utterance(model, audio: Audio | str | PathLike, alignment: Alignm
         debug.entries[frames], debug.scores[frames] = entries, scores[row, entries]
         debug.entry_weights[frames], debug.gamma[frames] = per_entry, gamma
     speech = phones[owner] != SILENCE_INDEX
-    smoothed = smooth_pcs(pcs, speech, fps=fps, knot_factor_m=m,
-                          transition_s=float(params.get("transition_s", 0.2)))
+    smoothed = smooth_pcs(pcs, speech, fps=fps, knot_factor_m=settings.knot_factor_m,
+                          transition_s=settings.transition_s)
     return SynthesisResult(times_s=times, pcs_raw=pcs, pcs_smoothed=smoothed, speech=speech,
                            positions_mm=positions_from_pcs(model, smoothed),
                            positions_raw_mm=positions_from_pcs(model, pcs), weights_debug=debug)
 
 
-def positions_from_pcs(model, pcs: np.ndarray) -> np.ndarray:
+def positions_from_pcs(model: TrainedModel, pcs: np.ndarray) -> np.ndarray:
     """(T, M, 3) head-frame positions, mm, of every layout marker from PCs (T, K): speech
     markers at neutral + displacement, rigid markers at neutral."""
     disp = from_pcs(model.pca, pcs).reshape(pcs.shape[0], -1, 3)

@@ -5,7 +5,13 @@ and exit non-zero and the GUI can show it in a dialog, never as a traceback.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from os import PathLike
+
+#: A long stage's progress callback: ``progress(fraction 0–1, message)``.
+ProgressFn = Callable[[float, str], None]
+#: A long stage's cancel callback: ``cancel() -> True`` asks it to stop (:func:`check_cancel`).
+CancelFn = Callable[[], bool]
 
 
 class FacelabError(Exception):

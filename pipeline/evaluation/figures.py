@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
-from pipeline.codebook.model import load_model
-from pipeline.codebook.synthesis import synthesize_utterance
+from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES, Codebook
+from pipeline.codebook.model import TrainedModel, load_model
+from pipeline.codebook.synthesis import WeightsDebug, synthesize_utterance
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.audio import load_audio
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.evaluation.report import load_measured
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.markers import read_markers
@@ -79,7 +79,7 @@ class UtteranceTrajectories:
     phones: tuple
     marker_names: tuple[str, ...]
     fdps: tuple[str, ...]
-    weights_debug: object
+    weights_debug: WeightsDebug | None
     has_truth: bool
 
 
@@ -97,8 +97,9 @@ def list_utterances(corpus_dir: str | PathLike) -> list[tuple[str, str, bool]]:
     return out
 
 
-def utterance_trajectories(corpus_dir: str | PathLike, speaker: str, uid: str, model, *,
-                           progress=None, cancel=None) -> UtteranceTrajectories:
+def utterance_trajectories(corpus_dir: str | PathLike, speaker: str, uid: str,
+                           model: TrainedModel | str | PathLike, *, progress: ProgressFn | None = None,
+                           cancel: CancelFn | None = None) -> UtteranceTrajectories:
     """Measure and synthesize one utterance of a corpus (the paper's Figure 10).
 
     Parameters
@@ -114,7 +115,7 @@ def utterance_trajectories(corpus_dir: str | PathLike, speaker: str, uid: str, m
         An unknown speaker or utterance, or one without a TextGrid.
     """
 
-    report = progress or (lambda fraction, message="": None)
+    report = progress or (lambda fraction, message: None)
     corpus = read_corpus(corpus_dir)
     if uid not in corpus.speakers.get(speaker, ()):
         raise FacelabError(f"has no utterance {speaker}/{uid}", path=corpus.path, field="utterance")
@@ -191,7 +192,7 @@ def figure10_channels(data: UtteranceTrajectories) -> list[tuple[str, str]]:
     return out
 
 
-def contributing_entries(data: UtteranceTrajectories, frame: int, codebook, *,
+def contributing_entries(data: UtteranceTrajectories, frame: int, codebook: Codebook, *,
                          context: int = 1) -> list[dict]:
     """The codebook entries that made frame ``frame`` (eq. 3–8), by decreasing context score.
 
@@ -200,10 +201,12 @@ def contributing_entries(data: UtteranceTrajectories, frame: int, codebook, *,
     list of dict
         ``entry`` (index), ``context`` (``"l | c | r"`` with ``context`` phones each side),
         ``utterance`` and ``start_s`` (where the entry was recorded), ``score`` (eq. 3) and
-        ``weight`` (the sum of its acoustic vectors' eq. 6 weights; they sum to 1 over the list).
+        ``weight`` (the sum of its acoustic vectors' eq. 6 weights; they sum to 1 over the list);
+        empty when the synthesis kept no weights.
     """
-
     debug = data.weights_debug
+    if debug is None:
+        return []
     frame = int(np.clip(frame, 0, debug.entries.shape[0] - 1))
     rows = []
     for entry, score, weight in zip(debug.entries[frame], debug.scores[frame],

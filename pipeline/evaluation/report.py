@@ -1,15 +1,16 @@
 """Objective evaluation of synthesized trajectories (paper section 5, eq. 10, Tables 1 and 2).
 
-Consumes a corpus folder (FORMATS.md §6) and a trained model (``pipeline.codebook.model``, trained here
-on the corpus's train split when none is given); produces the evaluation report of
-FORMATS.md §9 as a ``dict`` (written by :func:`pipeline.formats.evaluation.write_evaluation`).
+Consumes a corpus folder (FORMATS.md §6), a trained model (``pipeline.codebook.model``, trained
+here on the corpus's train split when none is given) and the synthesis settings
+(:class:`pipeline.codebook.params.CodebookParams`, by default the model's); produces the
+evaluation report of FORMATS.md §9 as a ``dict`` (written by :func:`pipeline.formats.evaluation.write_evaluation`).
 
 Conventions (FORMATS.md §9):
 
 - a correlation is computed **per utterance over its speech frames** (frames inside a phone
-  other than ``sil`` of the utterance's alignment, the frames synthesis treats as speech) and then averaged over utterances,
-  weighted by the number of frames it used; frames where the measurement (or the prediction)
-  is missing (NaN) are left out; an utterance on which a signal is constant contributes
+  other than ``sil`` of the utterance's alignment, the frames synthesis treats as speech) and
+  then averaged over utterances, weighted by the number of frames it used; frames where the
+  measurement (or the prediction) is missing (NaN) are left out; an utterance on which a signal is constant contributes
   nothing to that signal's average (its correlation is undefined);
 - the measured trajectories are projected onto the model's PCs after subtracting the model's
   neutral face (``neutral.c3d``), the synthesized PCs are the model's raw and smoothed ones;
@@ -28,11 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.codebook import model as model_module
+from pipeline.codebook.model import TrainedModel, load_model, train_model
+from pipeline.codebook.params import CodebookParams
 from pipeline.codebook.pca import displacements_of, to_pcs
 from pipeline.codebook.smoothing import smooth_pcs
 from pipeline.codebook.synthesis import positions_from_pcs, synthesize_utterance
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.evaluation.baselines import KINDS, fit_phone_means, predict
 from pipeline.evaluation.diagnostics import (
     KNOT_FACTORS,
@@ -52,9 +54,9 @@ from pipeline.evaluation.metrics import (
     performance_measure,
     speech_mask,
 )
-from pipeline.formats.corpus import read_corpus
+from pipeline.formats.corpus import Corpus, read_corpus
 from pipeline.formats.markers import read_markers
-from pipeline.formats.textgrid import read_textgrid
+from pipeline.formats.textgrid import Alignment, read_textgrid
 from pipeline.formats.trajectories import read_c3d
 
 
@@ -76,14 +78,14 @@ class MeasuredUtterance:
     speaker: str
     uid: str
     audio_path: Path
-    alignment: object
+    alignment: Alignment
     times_s: np.ndarray
     positions_mm: np.ndarray
     pcs: np.ndarray
     speech: np.ndarray
 
 
-def load_measured(corpus, speaker: str, uid: str, model) -> MeasuredUtterance:
+def load_measured(corpus: Corpus, speaker: str, uid: str, model: TrainedModel) -> MeasuredUtterance:
     """Read an utterance's ``.c3d`` and TextGrid and project its displacements on ``model``'s PCs.
 
     Raises
@@ -120,14 +122,15 @@ def load_measured(corpus, speaker: str, uid: str, model) -> MeasuredUtterance:
 
 
 # ----------------------------------------------------------------------------- the report
-def resolve_model(corpus_dir, model, *, context: int, top_n: int, n_pcs: int, speakers: str,
-                  progress=None, cancel=None):
-    """A ``TrainedModel``: the one given, one loaded from a path, or one trained on the split."""
+def resolve_model(corpus_dir: str | PathLike, model: TrainedModel | str | PathLike | None, *,
+                  params: CodebookParams | None = None, progress: ProgressFn | None = None,
+                  cancel: CancelFn | None = None) -> TrainedModel:
+    """A ``TrainedModel``: the one given, one loaded from a path, or (None) one trained on the
+    corpus's train split with ``params`` (None: the paper's)."""
     if model is None:
-        return model_module.train_model(corpus_dir, context=context, top_n=top_n, n_pcs=n_pcs,
-                                        speakers=speakers, progress=progress, cancel=cancel)
+        return train_model(corpus_dir, params=params, progress=progress, cancel=cancel)
     if isinstance(model, (str, PathLike)):
-        return model_module.load_model(model)
+        return load_model(model)
     return model
 
 
@@ -135,9 +138,9 @@ def _split_label(split: str, kind: str) -> str:
     return f"{split}_{kind}"
 
 
-def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3, top_n: int = 6,
-                    n_pcs: int = 20, speakers: str = "all", knot_factor_m: int | None = None,
-                    progress=None, cancel=None) -> dict:
+def evaluate_corpus(corpus_dir: str | PathLike, *, model: TrainedModel | str | PathLike | None = None,
+                    params: CodebookParams | None = None, progress: ProgressFn | None = None,
+                    cancel: CancelFn | None = None) -> dict:
     """Evaluate codebook synthesis on a corpus (paper section 5; FORMATS.md §9).
 
     Parameters
@@ -147,16 +150,12 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
         and TextGrids for its train and test utterances.
     model
         A ``TrainedModel``, a model file path, or None: train on the corpus's train split with
-        ``context``, ``top_n``, ``n_pcs`` and ``speakers``.
-    context, top_n
-        Context level C and the number N of most similar context-phones used in synthesis.
-    n_pcs
-        PCs kept when training here (a given model keeps its own).
-    speakers
-        ``"all"`` (multi-speaker codebook) or ``"av"`` (single speaker), when training here.
-    knot_factor_m
-        Knot spacing m (frames) of the smoothing spline, for the synthesis and the smoothed
-        baselines; None: the model's (the paper's 3).
+        ``params`` (``n_pcs``, ``speakers``, ``v``).
+    params
+        The synthesis settings: context level C, the number N of most similar context-phones,
+        the knot spacing m (frames) of the smoothing spline, also used for the smoothed
+        baselines, … (:class:`pipeline.codebook.params.CodebookParams`); None: the model's own
+        (``model.settings``; the paper's when training here).
     progress, cancel
         ``progress(fraction, message)``; ``cancel() -> bool``.
 
@@ -175,12 +174,12 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
 
     corpus = read_corpus(corpus_dir)
     trained_here = model is None
-    report_progress = progress or (lambda fraction, message="": None)
-    model = resolve_model(corpus_dir, model, context=context, top_n=top_n, n_pcs=n_pcs,
-                          speakers=speakers, cancel=cancel,
-                          progress=lambda f, m="": report_progress(0.4 * f, m) if trained_here else None)
+    report_progress = progress or (lambda fraction, message: None)
+    model = resolve_model(corpus_dir, model, params=params, cancel=cancel,
+                          progress=lambda f, m: report_progress(0.4 * f, m) if trained_here else None)
     start = 0.4 if trained_here else 0.0
-    m_used = int(model.params.get("knot_factor_m", 3) if knot_factor_m is None else knot_factor_m)
+    settings = params if params is not None and not trained_here else model.settings
+    m_used = settings.knot_factor_m
     layout = read_markers(corpus.markers_path)
     face_columns = face_point_columns(model.layout_names, {m.name: m.fdp for m in layout.markers})
     speech_idx = np.asarray(model.speech_indices, dtype=int)
@@ -201,12 +200,12 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
     raw_pcs_test = CorrelationPool()
     motion = {point: MotionStats() for point in FACE_POINTS}
     speaker_pools = {s: CorrelationPool() for s in others}
-    measured_train, measured_test = [], []
+    measured_train: list[MeasuredUtterance] = []
+    measured_test: list[MeasuredUtterance] = []
     for done, (split, speaker, uid) in enumerate(jobs):
         check_cancel(cancel)
         measured = load_measured(corpus, speaker, uid, model)
-        synth = synthesize_utterance(model, measured.audio_path, measured.alignment, top_n=top_n,
-                                     context=context, knot_factor_m=m_used,
+        synth = synthesize_utterance(model, measured.audio_path, measured.alignment, params=settings,
                                      n_frames=measured.times_s.shape[0])
         if split in ("train", "test"):
             (measured_train if split == "train" else measured_test).append(measured)
@@ -216,13 +215,13 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
                     pcs_pred=pcs, pcs_meas=measured.pcs, pos_pred=pos, pos_meas=measured.positions_mm,
                     mask=measured.speech, face_columns=face_columns, speech_idx=speech_idx)
             for m in KNOT_FACTORS:
-                smoothed = _smooth_m(model, synth.pcs_raw, synth.speech, m)
+                smoothed = _smooth_m(model, settings, synth.pcs_raw, synth.speech, m)
                 knots[(split, m)].add(smoothed, measured.pcs, mask=measured.speech)
             if split == "test":
                 raw_pcs_test.add(synth.pcs_raw, measured.pcs, mask=measured.speech)
                 filled = fill_gaps(measured.pcs)
                 for m in KNOT_FACTORS:
-                    knots[("measured", m)].add(_smooth_m(model, filled, measured.speech, m),
+                    knots[("measured", m)].add(_smooth_m(model, settings, filled, measured.speech, m),
                                                measured.pcs, mask=measured.speech)
                 for point, cols in face_columns.items():
                     if cols:
@@ -237,28 +236,29 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model=None, context: int = 3,
     baseline_face = {point: CorrelationPool() for point in FACE_POINTS}
     for kind in KINDS:
         raw, smooth = CorrelationPool(), CorrelationPool()
-        for m in measured_test:
-            predicted = predict(means, m.alignment.phones, m.times_s, kind=kind)
-            raw.add(predicted, m.pcs, mask=m.speech)
-            smoothed = _smooth_m(model, predicted, m.speech, m_used)
-            smooth.add(smoothed, m.pcs, mask=m.speech)
+        for utt in measured_test:
+            predicted = predict(means, utt.alignment.phones, utt.times_s, kind=kind)
+            raw.add(predicted, utt.pcs, mask=utt.speech)
+            smoothed = _smooth_m(model, settings, predicted, utt.speech, m_used)
+            smooth.add(smoothed, utt.pcs, mask=utt.speech)
             if kind == "phone_mean":
-                add_face_points(baseline_face, positions_from_pcs(model, smoothed), m, face_columns)
+                add_face_points(baseline_face, positions_from_pcs(model, smoothed), utt, face_columns)
         baselines[kind] = {"test_raw": json_number(performance_measure(raw.mean(), eigenvalues)),
                            "test_smoothed": json_number(performance_measure(smooth.mean(), eigenvalues))}
     report_progress(1.0, "evaluated")
-    out = _report(corpus, model, context=context, top_n=top_n, scores=scores, knots=knots,
-                  speaker_pools=speaker_pools, baselines=baselines, eigenvalues=eigenvalues)
+    out = _report(corpus, model, context=settings.context, top_n=settings.top_n, scores=scores,
+                  knots=knots, speaker_pools=speaker_pools, baselines=baselines,
+                  eigenvalues=eigenvalues)
     out["knot_factor_m"] = m_used
     out["cc_pc"]["test_raw"] = [json_number(c) for c in raw_pcs_test.mean()]
     out["face_point_motion"] = face_point_motion_report(motion, baseline_face)
     return out
 
 
-def _smooth_m(model, pcs: np.ndarray, speech: np.ndarray, m: int) -> np.ndarray:
-
+def _smooth_m(model: TrainedModel, settings: CodebookParams, pcs: np.ndarray, speech: np.ndarray,
+              m: int) -> np.ndarray:
     return smooth_pcs(pcs, speech, fps=float(model.fps), knot_factor_m=m,
-                      transition_s=model.params.get("transition_s", 0.2))
+                      transition_s=settings.transition_s)
 
 
 def _report(corpus, model, *, context, top_n, scores, knots, speaker_pools, baselines,

@@ -50,9 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.codebook.context_codebook import MAX_CONTEXT, SILENCE_INDEX, check_context, phone_indices
+from pipeline.codebook.context_codebook import MAX_CONTEXT, SILENCE_INDEX, phone_indices
+from pipeline.codebook.params import W_DEFAULT
 from pipeline.codebook.synthesis import (
-    W_DEFAULT,
     SynthesisResult,
     gamma_search,
     positions_from_pcs,
@@ -172,10 +172,8 @@ class LiveSynthesizer:
             if not (np.isfinite(value) and value >= 0):
                 raise FacelabError(f"{name} is {value!r}; expected ≥ 0 s", field=name)
         self.model, self.hmm, self.rate_hz = model, hmm, RATE_HZ
-        params = model.params
-        self.top_n = int(params.get("top_n", 6) if top_n is None else top_n)
-        self.context = check_context(params.get("context", 3) if context is None else context)
-        self.w = float(params.get("w", W_DEFAULT))
+        settings = model.settings.override(top_n=top_n, context=context)
+        self.top_n, self.context, self.w = settings.top_n, settings.context, settings.w
         self.layout = layout if layout is not None else _default_layout()
         self.labels = tuple(model.layout_names)
         self.fapu = compute_fapu(model.neutral_mm, self.layout, labels=self.labels)
@@ -351,7 +349,8 @@ class LiveSynthesizer:
             raw, alpha = np.zeros(n_pcs), self._alpha[1]
         else:
             segment = self._candidates(seg)
-            weights, _ = gamma_search(lsf[None], self.model.codebook.audio_lsf[segment.rows])
+            weights, _ = gamma_search(lsf[None], self.model.codebook.audio_lsf[segment.rows],
+                                      gammas=self.model.settings.gammas)
             raw, alpha = weights[0] @ segment.visual, self._alpha[0]
         self._y = self._y + alpha * (raw - self._y)
         smoothed = self._y.copy()
@@ -448,8 +447,8 @@ def synthesize_transcript_free(model, hmm, audio, *, bigram: PhoneBigram | None 
     alignment = recognise_phones(audio, hmm, bigram=bigram, lookahead_s=lookahead_s,
                                  progress=lambda f, m: report(0.8 * f, m), cancel=cancel)
     check_cancel(cancel)
-    result = synthesize_utterance(model, audio, alignment, top_n=top_n, context=context,
-                                  knot_factor_m=knot_factor_m, n_frames=n_frames)
+    params = model.settings.override(top_n=top_n, context=context, knot_factor_m=knot_factor_m)
+    result = synthesize_utterance(model, audio, alignment, params=params, n_frames=n_frames)
     report(1.0, "synthesized")
     return TranscriptFreeResult(**{f: getattr(result, f) for f in result.__dataclass_fields__},
                                 alignment=alignment)
