@@ -1,8 +1,9 @@
 """The calibration wizard: collect board views, compute the stereo calibration, save it.
 
 Consumes board views — image pairs captured from the chosen cameras, or a folder of
-``left_NNN.png`` / ``right_NNN.png`` pairs with its ``board.toml`` (e.g. ``STUDY/rig/board``);
-produces ``RIG/calibration.yaml`` (FORMATS.md §1, written atomically by
+``left_NNN.png`` / ``right_NNN.png`` pairs with its ``board.toml`` (a study's ``rig/board``,
+:attr:`~pipeline.study.layout.StudyLayout.board_dir`); produces the calibration file it is
+given (a study's ``rig/calibration.yaml``; FORMATS.md §1, written atomically by
 :func:`pipeline.formats.calibration.write_calibration`). The calibration
 (:func:`pipeline.capture.stereo_calibration.calibrate_stereo_images`) runs as a job with progress and cancel;
 the table shows each view's RMS error (left, right, stereo) and corner count, the summary the
@@ -47,6 +48,7 @@ from pipeline.capture.stereo_calibration import (
 )
 from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import write_calibration
+from pipeline.study.layout import StudyLayout
 
 log = logging.getLogger(__name__)
 
@@ -76,8 +78,11 @@ class CalibrationWizard(QDialog):
 
     Parameters
     ----------
-    rig_dir
-        Where ``calibration.yaml`` is saved; its ``board`` subfolder is loaded when present.
+    calibration_path
+        Where the calibration is saved (a study's ``StudyLayout.calibration``).
+    board_dir
+        A folder of board views loaded at the start when it exists (a study's
+        ``StudyLayout.board_dir``); None: views come from the cameras or a chosen folder.
     choice
         The Record tab's :class:`~pipeline.capture.live_sources.CaptureChoice`, for capturing views from
         cameras; None or a virtual take: views come from a folder only.
@@ -87,11 +92,12 @@ class CalibrationWizard(QDialog):
         The quality gate of :func:`~pipeline.capture.stereo_calibration.calibrate_stereo_images`.
     """
 
-    def __init__(self, rig_dir: str | Path, *, choice=None, run_job=None, synchronous: bool = False,
-                 max_rms_px: float = 0.5, min_views: int = 8, parent: QWidget | None = None) -> None:
+    def __init__(self, calibration_path: str | Path, *, board_dir: str | Path | None = None,
+                 choice=None, run_job=None, synchronous: bool = False, max_rms_px: float = 0.5,
+                 min_views: int = 8, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.setWindowTitle("Calibrate the stereo rig")
-        self.rig_dir = Path(rig_dir)
+        self.calibration_path = Path(calibration_path)
         self.choice = choice
         self.max_rms_px, self.min_views = max_rms_px, min_views
         self.board: CalibrationBoard = CalibrationBoard()
@@ -106,9 +112,8 @@ class CalibrationWizard(QDialog):
         self.runner.failed.connect(self._on_refused)
         self.runner.finished.connect(self._on_finished)
         self._build()
-        board_dir = self.rig_dir / "board"
-        if board_dir.is_dir():
-            self.load_folder(board_dir)
+        if board_dir is not None and Path(board_dir).is_dir():
+            self.load_folder(Path(board_dir))
 
     # --- layout ---------------------------------------------------------------------------
     def _build(self) -> None:
@@ -167,7 +172,8 @@ class CalibrationWizard(QDialog):
 
     # --- views ----------------------------------------------------------------------------
     def ask_folder(self) -> None:
-        folder = QFileDialog.getExistingDirectory(self, "Folder of board image pairs", str(self.rig_dir))
+        folder = QFileDialog.getExistingDirectory(self, "Folder of board image pairs",
+                                                  str(self.calibration_path.parent))
         if folder:
             self.load_folder(folder)
 
@@ -309,11 +315,11 @@ class CalibrationWizard(QDialog):
             self.summary.setText("Cancelled.")
 
     def save(self) -> Path | None:
-        """Write ``RIG/calibration.yaml``; returns its path (None when there is nothing good)."""
+        """Write the calibration file; returns its path (None when there is nothing good)."""
 
         if self.result is None:
             return None
-        path = self.rig_dir / "calibration.yaml"
+        path = self.calibration_path
         write_calibration(self.result.calibration, path)
         self.summary.setText(self.summary.text().split("\n")[0] + f"\nSaved {path}")
         log.info("Saved %s", path)
@@ -329,11 +335,12 @@ class CalibrationWizard(QDialog):
         super().reject()
 
 
-def _demo() -> None:  # python -m app.calibration_wizard RIG_DIR
+def _demo() -> None:  # python -m app.calibration_wizard STUDY_DIR
 
 
     app = QApplication.instance() or QApplication(sys.argv)
-    wizard = CalibrationWizard(sys.argv[1] if len(sys.argv) > 1 else ".")
+    study = StudyLayout(Path(sys.argv[1] if len(sys.argv) > 1 else "."))
+    wizard = CalibrationWizard(study.calibration, board_dir=study.board_dir)
     wizard.show()
     app.exec()
 

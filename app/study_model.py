@@ -1,7 +1,8 @@
 """The open study, as one Qt object that views ask for data and listen to.
 
-Consumes a study folder (see :mod:`pipeline.study.summary`) and the user's preferences; produces the
-signals ``studyOpened(path)``, ``studyChanged()``, ``studyClosed()``, ``summaryChanged()``
+Consumes a study folder (its paths: :class:`pipeline.study.layout.StudyLayout`, kept as
+``StudyModel.layout``; its summary: :mod:`pipeline.study.summary`) and the user's preferences;
+produces the signals ``studyOpened(path)``, ``studyChanged()``, ``studyClosed()``, ``summaryChanged()``
 and ``recentChanged()``. It owns the :class:`QUndoStack` that later tabs push their edits on.
 """
 from __future__ import annotations
@@ -17,16 +18,9 @@ from PySide6.QtGui import QUndoStack
 import pipeline.study.summary
 from app import preferences as prefs
 from pipeline.core.errors import FacelabError
-from pipeline.study import layout
+from pipeline.study.layout import StudyLayout, create_study
 
 log = logging.getLogger(__name__)
-
-STUDY_FILE = "study.toml"
-
-
-def is_study_folder(path: str | os.PathLike) -> bool:
-    """Whether ``path`` holds a ``study.toml``; what is wrong inside it, the summary reports."""
-    return (Path(path) / STUDY_FILE).is_file()
 
 
 class StudyModel(QObject):
@@ -53,6 +47,7 @@ class StudyModel(QObject):
                                   else prefs.preferences_path())
         self._preferences = prefs.load_preferences(self._preferences_file)
         self._path: Path | None = None
+        self._layout: StudyLayout | None = None
         self._summary: pipeline.study.summary.StudySummary | None = None
         self.undo_stack = QUndoStack(self)
 
@@ -61,6 +56,11 @@ class StudyModel(QObject):
     def path(self) -> Path | None:
         """The open study folder, or None."""
         return self._path
+
+    @property
+    def layout(self) -> StudyLayout | None:
+        """Every path of the open study (:class:`~pipeline.study.layout.StudyLayout`), or None."""
+        return self._layout
 
     @property
     def summary(self) -> pipeline.study.summary.StudySummary | None:
@@ -96,10 +96,11 @@ class StudyModel(QObject):
         path = Path(path).expanduser().resolve()
         if not path.is_dir():
             raise FacelabError("is not a folder", path=path)
-        if not is_study_folder(path):
-            raise FacelabError(f"is not a study folder (it has no {STUDY_FILE})", path=path)
+        layout = StudyLayout(path)
+        if not layout.study_file.is_file():      # what is wrong inside it, the summary reports
+            raise FacelabError(f"is not a study folder (it has no {layout.study_file.name})", path=path)
         self.close_study()
-        self._path = path
+        self._path, self._layout = path, layout
         self._update_preferences(prefs.with_recent_study(self._preferences, path))
         log.info("Opened study %s", path)
         self.studyOpened.emit(str(path))
@@ -108,7 +109,7 @@ class StudyModel(QObject):
     def create_study(self, path: str | os.PathLike, *, name: str | None = None) -> Path:
         """Create a new study in ``path`` (through ``pipeline.study.layout.create_study``) and open it."""
         path = Path(path).expanduser().resolve()
-        layout.create_study(path, name or path.name)
+        create_study(path, name or path.name)
         return self.open_study(path)
 
     def close_study(self) -> None:
@@ -116,7 +117,7 @@ class StudyModel(QObject):
         if self._path is None:
             return
         log.info("Closed study %s", self._path)
-        self._path, self._summary = None, None
+        self._path, self._layout, self._summary = None, None, None
         self.undo_stack.clear()
         self.studyClosed.emit()
 

@@ -18,16 +18,14 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("pytestqt")
-
-from app.tabs import face_live  # noqa: E402
-from app.tabs.face import FaceTab  # noqa: E402
-from pipeline.codebook.model import save_model, train_model  # noqa: E402
-from pipeline.core.errors import FacelabError  # noqa: E402
-from pipeline.live.session import InputStatus  # noqa: E402
-from pipeline.live.streaming import LiveFrame  # noqa: E402
-from pipeline.study.layout import create_study  # noqa: E402
-from tests.test_model import make_corpus  # noqa: E402
+from app.tabs import face_live
+from app.tabs.face import FaceTab
+from pipeline.codebook.model import save_model, train_model
+from pipeline.core.errors import FacelabError
+from pipeline.live.session import InputStatus
+from pipeline.live.streaming import LiveFrame
+from pipeline.study.layout import create_study
+from tests.fixtures.av_corpus import make_corpus
 
 pytestmark = pytest.mark.gui
 RATE = 16000
@@ -181,7 +179,6 @@ def test_no_microphone_says_so_and_offers_a_file(make_tab, monkeypatch):
 
 
 def test_real_machine_without_sound_card_reports_no_microphone(make_tab):
-    pytest.importorskip("pipeline.live.session")
     import sounddevice
     if sounddevice.query_devices():
         pytest.skip("this machine has a sound device")
@@ -256,7 +253,6 @@ def test_live_needs_a_trained_model_and_aligner(qtbot, tab_context, tmp_path):
 
 def test_real_synthesizer_in_the_tab_matches_pushing_directly(make_tab, qtbot, monkeypatch,
                                                                study, tmp_path):
-    pytest.importorskip("espeakng_loader")
     from pipeline.codebook.model import load_model
     from pipeline.core.audio import load_audio
     from pipeline.live.streaming import LiveSynthesizer

@@ -15,12 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("pytestqt")
-
-from app.tabs.face import FaceTab  # noqa: E402
-from pipeline.codebook.model import save_model, train_model  # noqa: E402
-from pipeline.study.layout import create_study  # noqa: E402
-from tests.test_model import make_corpus  # noqa: E402
+from app.tabs.face import FaceTab
+from pipeline.codebook.model import save_model, train_model
+from pipeline.study.layout import create_study
+from tests.fixtures.av_corpus import make_corpus
 
 pytestmark = pytest.mark.gui
 
@@ -92,7 +90,6 @@ def test_playback_animates_and_exaggeration_scales_displacements(tab, study, qtb
 
 
 def test_typed_text_is_spoken_and_synthesized(tab, qtbot, tmp_path):
-    pytest.importorskip("espeakng_loader")
     tab.text_edit.setText("Merhaba, bu bir deneme.")
     tab.say_button.click()
     assert not tab.errors, tab.errors
@@ -109,7 +106,6 @@ def test_typed_text_is_spoken_and_synthesized(tab, qtbot, tmp_path):
 
 
 def test_text_mode_voice_rate_and_pitch_reach_the_voice(tab, qtbot):
-    pytest.importorskip("espeakng_loader")
     from pipeline.mpeg4.text_to_face import say
     assert tab.voice_combo.count() >= 13 and tab.voice_combo.currentData() == "m1"
     tab.voice_combo.setCurrentIndex(tab.voice_combo.findData("f2"))
@@ -148,7 +144,6 @@ def save_screenshot(tab, target: Path) -> None:
 
 
 def test_screenshot_text_mode(tab, qtbot, tmp_path):
-    pytest.importorskip("espeakng_loader")
     tab.show()
     tab.text_edit.setText("Merhaba, nasılsın?")
     tab.say(tab.text_edit.text())

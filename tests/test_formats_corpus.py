@@ -2,38 +2,13 @@
 from __future__ import annotations
 
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
-import soundfile
 
 from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import default_split, read_corpus, write_corpus_manifest, write_split
-from pipeline.formats.markers import write_markers
-from pipeline.formats.trajectories import Trajectories, write_c3d
-from tests.test_formats_markers import sample_layout
-
-SENTENCES = ["Çiğ köfte.", "Şu ağaç.", "Ilık su.", "Gök mavi.", "İyi günler.", "Öğle arası.", "Ne var?"]
-
-
-def make_corpus(folder: Path, *, n_utterances: int = 7, audio_only=("spk02",), seed: int = 0) -> Path:
-    """A corpus whose AV speaker spk01 has wav/txt/c3d and a neutral.c3d; others have wav/txt."""
-    rng = np.random.default_rng(seed)
-    layout = sample_layout()
-    write_markers(layout, folder / "markers.toml")
-    write_corpus_manifest(folder, av_speaker="spk01", fps=30.0)
-    for speaker in ("spk01", *audio_only):
-        (folder / speaker).mkdir(parents=True, exist_ok=True)
-        for k in range(n_utterances):
-            uid = f"u{k + 1:03d}"
-            soundfile.write(folder / speaker / f"{uid}.wav", rng.normal(0, 0.1, 1600), 16000)
-            (folder / speaker / f"{uid}.txt").write_text(SENTENCES[k % len(SENTENCES)] + "\n", encoding="utf-8")
-            if speaker == "spk01":
-                write_c3d(Trajectories(layout.names, rng.normal(0, 30, (3, 4, 3)), 30.0),
-                          folder / speaker / f"{uid}.c3d")
-    write_c3d(Trajectories(layout.names, layout.neutral_mm[None], 30.0), folder / "spk01" / "neutral.c3d")
-    return folder
+from tests.fixtures.formats import make_corpus
 
 
 def test_read_corpus_and_default_split(tmp_path):

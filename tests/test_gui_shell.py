@@ -16,16 +16,14 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("pytestqt")
-
-import pipeline.demo.build  # noqa: E402
-import pipeline.study.summary  # noqa: E402
-from app import dialogs  # noqa: E402
-from app import preferences as prefs  # noqa: E402
-from app.jobs import JobRunner  # noqa: E402
-from app.main_window import MainWindow  # noqa: E402
-from pipeline.core.errors import FacelabError, check_cancel  # noqa: E402
-from pipeline.study.summary import RecordingSummary, SpeakerSummary, StudySummary  # noqa: E402
+import pipeline.demo.build
+import pipeline.study.summary
+from app import dialogs
+from app import preferences as prefs
+from app.jobs import JobRunner
+from app.main_window import MainWindow
+from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.study.summary import RecordingSummary, SpeakerSummary, StudySummary
 
 pytestmark = pytest.mark.gui
 TIMEOUT_MS = 10_000

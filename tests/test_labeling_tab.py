@@ -10,11 +10,10 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
-pytest.importorskip("pytestqt")
-
-from app.tabs.labeling import LabelingTab  # noqa: E402
-from pipeline.formats.trajectories import read_c3d  # noqa: E402
-from pipeline.tracking import labels_store as store  # noqa: E402
+from app.tabs import labeling as labeling_tab
+from app.tabs.labeling import LabelingTab
+from pipeline.formats.trajectories import read_c3d
+from pipeline.tracking import labels_store as store
 
 pytestmark = pytest.mark.gui
 
@@ -239,7 +238,7 @@ def test_tracking_starts_from_the_labeled_frame(qtbot, tab, demo_study, monkeypa
 
     calls = []
     real = take_tracking.track_take
-    monkeypatch.setattr(take_tracking, "track_take",
+    monkeypatch.setattr(labeling_tab, "track_take",       # the name the tab calls
                         lambda *a, **k: calls.append(k.get("start_frame")) or real(*a, **k))
     tab.show_frame(FRAME)
     tab.auto_label()                                                 # Ctrl+L: label frame 40

@@ -7,19 +7,18 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
-pytest.importorskip("pytestqt")
-
-from app import tabs as app_tabs  # noqa: E402
-from app.jobs import JobRunner  # noqa: E402
-from app.study_model import StudyModel  # noqa: E402
-from app.tabs import record as record_tab  # noqa: E402
-from pipeline.capture.live_sources import VIRTUAL  # noqa: E402
-from pipeline.capture.sources import DeviceList  # noqa: E402
-from pipeline.formats.markers import read_markers  # noqa: E402
-from pipeline.formats.recording import read_frames_csv, read_recording  # noqa: E402
+from app.jobs import JobRunner
+from app.study_model import StudyModel
+from app.tabs import record as record_tab
+from app.tabs.context import TabContext
+from pipeline.capture.live_sources import VIRTUAL
+from pipeline.capture.sources import DeviceList
+from pipeline.formats.markers import read_markers
+from pipeline.formats.recording import read_frames_csv, read_recording
 
 pytestmark = pytest.mark.gui
 TIMEOUT_MS = 20_000
+NO_DEVICES = DeviceList((), ())          # no camera, no microphone (frozen: safe to share)
 
 
 @pytest.fixture
@@ -66,9 +65,9 @@ def _stop_threads():
             runner.wait(10)
 
 
-def make_tab(qtbot, model, jobs, monkeypatch, devices=DeviceList((), ()), preview=False):
+def make_tab(qtbot, model, jobs, monkeypatch, devices=NO_DEVICES, preview=False):
     monkeypatch.setattr(record_tab, "list_devices", lambda: devices)
-    tab = record_tab.RecordTab(app_tabs.TabContext(model, jobs), preview=preview)
+    tab = record_tab.RecordTab(TabContext(model, jobs), preview=preview)
     _OPEN.append((tab, jobs))
     qtbot.addWidget(tab)
     tab.resize(1400, 900)
@@ -121,6 +120,7 @@ def test_preview_draws_the_markers_and_counts_them_per_camera(qtbot, study, demo
     tab = make_tab(qtbot, model, Jobs(), monkeypatch, preview=True)
     tab.take_edit.setText(str(demo_study / "recordings" / "take01"))
     frames = []
+    monkeypatch.setattr(record_tab.PreviewThread, "taken", lambda self: None)  # one frame, then wait
     tab._choice_changed()
     assert tab._preview is not None
     tab._preview.frameReady.connect(frames.append)
@@ -132,9 +132,10 @@ def test_preview_draws_the_markers_and_counts_them_per_camera(qtbot, study, demo
     np.testing.assert_allclose(frame.candidates[0].xy_px, reference.xy_px)
     seen = sum(min(int(np.sum(reference.color == c)), sum(m.color == c for m in layout.markers))
                for c in layout.colors)
-    assert tab.counts[0].text().startswith(f"Left: {seen} of {len(layout.markers)}") or len(frames) > 1
+    assert len(frames) == 1                                      # the label shows this frame
+    assert tab.counts[0].text().startswith(f"Left: {seen} of {len(layout.markers)}")
     shown = tab.views[0].points()
-    assert len(shown) >= len(frames[-1].candidates[0])
+    assert len(shown) >= len(frame.candidates[0])
     tab.grab().save(str(tmp_path / "record.png"))
     tab.stop_preview()
     assert tab._preview is None

@@ -234,7 +234,7 @@ def _no_devices(monkeypatch):
         def __init__(self, *args):
             pass
 
-        def isOpened(self):
+        def isOpened(self):  # noqa: N802 (OpenCV API name)
             return False
 
         def release(self):

@@ -7,16 +7,13 @@ import shutil
 
 import numpy as np
 import pytest
+from PySide6.QtCore import QPoint, Qt
 
-pytest.importorskip("pytestqt")
-
-from PySide6.QtCore import QPoint, Qt  # noqa: E402
-
-from app.tabs.review import ReviewTab  # noqa: E402
-from pipeline.formats.trajectories import read_c3d  # noqa: E402
-from pipeline.tracking import corrections as C  # noqa: E402
-from pipeline.tracking.track_store import SOURCES, write_tracks  # noqa: E402
-from tests.test_corrections import truth_tracks  # noqa: E402
+from app.tabs.review import ReviewTab
+from pipeline.formats.trajectories import read_c3d
+from pipeline.tracking import corrections as C
+from pipeline.tracking.track_store import SOURCES, write_tracks
+from tests.fixtures.tracks import truth_tracks
 
 pytestmark = pytest.mark.gui
 
@@ -153,7 +150,7 @@ def test_scrubbing_shows_the_exact_frame_in_any_order(qtbot, tab, study):
     order = [int(f) for f in np.random.default_rng(9).permutation(50)[:12]] + [30, 29, 28, 31]
     for frame in order:
         tab.timeline.scrub_to(frame)
-        qtbot.waitUntil(lambda: tab.frame == frame, timeout=5_000)
+        qtbot.waitUntil(lambda frame=frame: tab.frame == frame, timeout=5_000)
         left, right = tab.frames.get(frame)
         np.testing.assert_array_equal(left, reference[0][frame], err_msg=f"left {frame}")
         np.testing.assert_array_equal(right, reference[1][frame], err_msg=f"right {frame}")

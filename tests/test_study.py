@@ -10,7 +10,7 @@ import soundfile
 from pipeline.core.errors import FacelabError
 from pipeline.study.layout import create_study, is_study
 from pipeline.study.summary import StudySummary, summarize_study
-from tests.test_validate import make_study
+from tests.fixtures.studies import make_study
 
 
 def test_create_study(tmp_path):

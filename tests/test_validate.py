@@ -1,47 +1,15 @@
 """``validate_path``: every problem of a study is reported, each naming its file."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import soundfile
 
 from pipeline.core.errors import CancelledError
-from pipeline.formats.calibration import write_calibration
-from pipeline.formats.evaluation import write_evaluation
-from pipeline.formats.markers import write_markers
 from pipeline.formats.textgrid import Alignment, Interval, write_textgrid
-from pipeline.formats.trajectories import Trajectories, write_c3d
-from pipeline.study.layout import create_study
 from pipeline.study.validate import Problem, validate_path
-from tests.test_formats_calibration import _raw_values, _write_raw, sample_calibration
-from tests.test_formats_corpus import make_corpus
-from tests.test_formats_evaluation import sample_report
-from tests.test_formats_markers import sample_layout
-from tests.test_formats_recording import make_recording, write_video
-
-
-def make_study(root: Path) -> Path:
-    """A small valid study: rig, layout, two takes, an audio-only voice, a corpus, truth, a report."""
-    study = create_study(root / "study", "Test study")
-    write_markers(sample_layout(), study / "markers.toml")
-    write_calibration(sample_calibration(), study / "rig" / "calibration.yaml")
-    make_recording(study / "recordings" / "take01", seed=1)
-    make_recording(study / "recordings" / "take02", n_frames=4, utterances=False, seed=2)
-    rng = np.random.default_rng(0)
-    voice = study / "audio_only" / "spk02"
-    voice.mkdir(parents=True)
-    for uid, text in (("u001", "Çiğ köfte."), ("u002", "Şu ağaç.")):
-        soundfile.write(voice / f"{uid}.wav", rng.normal(0, 0.1, 800), 16000)
-        (voice / f"{uid}.txt").write_text(text, encoding="utf-8")
-    make_corpus(study / "corpus", n_utterances=4)
-    alignment = Alignment((Interval(0.0, 0.04, "sil"), Interval(0.04, 0.1, "a")), None, 0.1)
-    write_textgrid(alignment, study / "truth" / "alignment" / "u001.TextGrid")
-    layout = sample_layout()
-    write_c3d(Trajectories(layout.names, rng.normal(0, 1, (2, 4, 3)), 30.0), study / "truth" / "u001.c3d")
-    write_evaluation(sample_report(), study / "results" / "evaluation.json")
-    return study
+from tests.fixtures.formats import raw_calibration_values, sample_calibration, write_raw_calibration, write_video
+from tests.fixtures.studies import make_study
 
 
 def test_a_valid_study_has_no_problems(tmp_path):
@@ -52,7 +20,8 @@ def test_every_problem_is_reported(tmp_path):
     study = make_study(tmp_path)
     # 1: NaN in the rig calibration
     cal = sample_calibration()
-    _write_raw(study / "rig" / "calibration.yaml", **_raw_values(cal, T=np.array([[np.nan], [0.0], [0.0]])))
+    values = raw_calibration_values(cal, T=np.array([[np.nan], [0.0], [0.0]]))
+    write_raw_calibration(study / "rig" / "calibration.yaml", **values)
     # 2: a take whose right stream is short; 3: its audio is stereo
     write_video(study / "recordings" / "take01" / "right.mkv", 3)
     soundfile.write(study / "recordings" / "take01" / "audio.wav", np.zeros((100, 2)), 8000)

@@ -8,9 +8,7 @@ from app.commands import progress_bar
 
 
 def run_align(args: argparse.Namespace) -> int:
-    from pipeline.speech.alignment import (
-        align_corpus,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+    from pipeline.speech.alignment import align_corpus  # deferred: CLI start-up, facelab --help loads no stage
 
     with progress_bar("aligning") as progress:
         summary = align_corpus(args.corpus, args.out, model=args.model, train=args.train,
@@ -39,9 +37,7 @@ def run_align(args: argparse.Namespace) -> int:
 
 def calibration_report(calibration, top: int = 6) -> str:
     """A few lines on a learned boundary calibration: its size and its largest class offsets."""
-    from pipeline.speech.boundary_calibration import (
-        MANNER,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+    from pipeline.speech.boundary_calibration import MANNER  # deferred: CLI start-up, facelab --help loads no stage
 
     classes = set(MANNER.values())
 
@@ -60,14 +56,14 @@ def calibration_report(calibration, top: int = 6) -> str:
 
 def run_eval(args: argparse.Namespace) -> int:
     from pipeline.speech.alignment_eval import (
-        evaluate_alignments,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+        evaluate_alignments,
+    )  # deferred: CLI start-up, facelab --help loads no stage
 
     exclude = ()
     if args.exclude_calibrated is not None:
         from pipeline.speech.boundary_calibration import (
-            BoundaryCalibration,  # deferred: CLI start-up, facelab --help loads no stage
-        )
+            BoundaryCalibration,
+        )  # deferred: CLI start-up, facelab --help loads no stage
         from pipeline.speech.hmm import load_hmm  # deferred: CLI start-up, facelab --help loads no stage
         exclude = BoundaryCalibration.from_json(load_hmm(args.exclude_calibrated).calibration).utterances
         print(f"leaving out the {len(exclude)} utterance(s) the calibration was learned from")

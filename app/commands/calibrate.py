@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from app.commands import progress_bar
@@ -34,22 +33,18 @@ def format_result(result, *, max_rms_px: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.capture.stereo_calibration import (
-        calibrate_stereo,  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.capture.stereo_calibration import (  # deferred: CLI start-up, facelab --help loads no stage
+        calibrate_stereo,
+        write_report,
     )
-    from pipeline.core.atomic import (
-        write_text_atomic,  # deferred: CLI start-up, facelab --help loads no stage
-    )
-    from pipeline.formats.calibration import (
-        write_calibration,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+    from pipeline.formats.calibration import write_calibration  # deferred: CLI start-up, facelab --help loads no stage
 
     with progress_bar("detecting board") as progress:
         result = calibrate_stereo(args.images_dir, board=args.board, max_rms_px=args.max_rms,
                                   min_views=args.min_views, drop=args.drop, progress=progress)
     write_calibration(result.calibration, args.out)
     if args.report is not None:
-        write_text_atomic(args.report, json.dumps(result.report(), indent=2) + "\n")
+        write_report(result, args.report)
     print(format_result(result, max_rms_px=args.max_rms))
     print(f"wrote {args.out}" + (f" and {args.report}" if args.report is not None else ""))
     return 0

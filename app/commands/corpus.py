@@ -7,14 +7,22 @@ from pathlib import Path
 from app.commands import progress_bar
 
 
+def default_tracks_dir(recording_dir: Path) -> Path:
+    """Where ``facelab track`` output for a take is looked for: the study's results/tracking
+    when the take sits in a study's recordings/ folder, else the recording folder itself."""
+    from pipeline.study.layout import StudyLayout  # deferred: CLI start-up, facelab --help loads no stage
+
+    study = StudyLayout.of_recording(recording_dir)
+    return study.tracking_dir if study is not None else Path(recording_dir).resolve()
+
+
 def run(args: argparse.Namespace) -> int:
     from pipeline.formats.corpus import read_corpus  # deferred: CLI start-up, facelab --help loads no stage
-    from pipeline.tracking.corpus_builder import (
-        build_corpus,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+    from pipeline.tracking.corpus_builder import build_corpus  # deferred: CLI start-up, facelab --help loads no stage
 
+    tracks = args.tracks if args.tracks is not None else [default_tracks_dir(r) for r in args.recordings]
     with progress_bar("corpus") as progress:
-        out = build_corpus(args.recordings, args.out, tracks_dir=args.tracks,
+        out = build_corpus(args.recordings, args.out, tracks_dir=tracks,
                            audio_only=args.audio_only or (), overwrite=args.force,
                            progress=progress)
     corpus = read_corpus(out)

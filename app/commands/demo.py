@@ -8,22 +8,19 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.demo.build import (  # deferred: CLI start-up, facelab --help loads no stage
-        build_demo,
-        describe_demo,
-    )
-    from pipeline.study.workflow import (
-        run_all_stages,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+    from pipeline.demo.build import build_demo, describe_demo  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.study.layout import StudyLayout  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.study.workflow import run_all_stages  # deferred: CLI start-up, facelab --help loads no stage
 
     with progress_bar("demo lab") as progress:
         study = build_demo(args.out, utterances=args.utterances, voices=args.voices,
                            seed=args.seed, progress=progress, overwrite=args.force)
     if not args.no_stages:
+        layout = StudyLayout(study)
         with progress_bar("pipeline") as progress:
             result = run_all_stages(study, progress=progress)
         missing = sum(t.missing_fraction for t in result.tracking) / len(result.tracking)
-        print(f"Tracked {len(result.tracking)} takes into {study / 'results' / 'tracking'} "
+        print(f"Tracked {len(result.tracking)} takes into {layout.tracking_dir} "
               f"({100 * missing:.1f} % of samples missing); corpus in {result.corpus}")
         a = result.alignment
         print(f"Aligned {a.n_aligned} of {a.n_utterances} utterances with an HMM aligner trained "
@@ -40,10 +37,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"Codebook (context {result.evaluation['context_level']}, top "
                   f"{result.evaluation['top_n']}): PM train {pm['train_smoothed']:.3f}, test "
                   f"{pm['test_smoothed']:.3f} smoothed; per-phone baseline "
-                  f"{base['test_smoothed']:.3f}; {study / 'results' / 'evaluation.json'}, "
-                  f"Figure 9 in {study / 'results' / 'sweep.json'}")
+                  f"{base['test_smoothed']:.3f}; {layout.evaluation_report}, "
+                  f"Figure 9 in {layout.sweep_report}")
         if result.video is not None:
-            print(f"MPEG-4: {len(result.fap_files)} .fap files in {study / 'results' / 'fap'}; "
+            print(f"MPEG-4: {len(result.fap_files)} .fap files in {layout.fap_dir}; "
                   f"Mike speaking a test sentence: {result.video}")
     print(describe_demo(study))
     return 0

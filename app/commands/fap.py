@@ -13,10 +13,7 @@ _CORPUS_DEPTH = 3
 def corpus_layout_path(c3d: Path) -> Path:
     """The ``markers.toml`` of the corpus that ``c3d`` sits in (FORMATS.md §6)."""
     from pipeline.core.errors import FacelabError  # deferred: CLI start-up, facelab --help loads no stage
-    from pipeline.formats.common import (  # deferred: CLI start-up, facelab --help loads no stage
-        get_field,
-        load_toml,
-    )
+    from pipeline.formats.common import get_field, load_toml  # deferred: CLI start-up, facelab --help loads no stage
 
     folder = Path(c3d).resolve().parent
     for _ in range(_CORPUS_DEPTH):
@@ -32,13 +29,11 @@ def corpus_layout_path(c3d: Path) -> Path:
 def run_fap(args: argparse.Namespace) -> int:
     from pipeline.formats.fap import write_fap  # deferred: CLI start-up, facelab --help loads no stage
     from pipeline.formats.markers import read_markers  # deferred: CLI start-up, facelab --help loads no stage
-    from pipeline.formats.trajectories import (
-        read_c3d,  # deferred: CLI start-up, facelab --help loads no stage
-    )
-    from pipeline.mpeg4.fap_encoder import (  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.formats.trajectories import read_c3d  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.mpeg4.fap_encoder import (
         encode_faps,
         neutral_positions,
-    )
+    )  # deferred: CLI start-up, facelab --help loads no stage
     from pipeline.mpeg4.fapu import compute_fapu  # deferred: CLI start-up, facelab --help loads no stage
 
     layout = read_markers(args.markers or corpus_layout_path(args.trajectories))

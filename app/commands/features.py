@@ -35,8 +35,8 @@ def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
         extractor = mfcc.mfcc_features
     else:
         from pipeline.speech.lsf import (
-            lsf_features as extractor,  # deferred: CLI start-up, facelab --help loads no stage
-        )
+            lsf_features as extractor,
+        )  # deferred: CLI start-up, facelab --help loads no stage
     audio = load_audio(audio_path)
     if fps is None:
         return extractor(audio)

@@ -10,8 +10,8 @@ from app.commands import progress_bar
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.speech.textgrid_import import (
-        import_textgrids,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+        import_textgrids,
+    )  # deferred: CLI start-up, facelab --help loads no stage
 
     with progress_bar("import") as progress:
         summary = import_textgrids(args.src, args.out, mapping=args.mapping,

@@ -17,7 +17,9 @@ def default_model(model: Path | None) -> Path:
     """--model, or ``results/model/codebook`` of the study in the current folder."""
     if model is not None:
         return model
-    guess = Path("results") / "model" / "codebook"
+    from pipeline.study.layout import StudyLayout  # deferred: CLI start-up, facelab --help loads no stage
+
+    guess = StudyLayout(Path()).codebook_model
     if guess.with_suffix(".json").is_file():
         return guess
     raise FacelabError("give --model (a model from `facelab train`, e.g. "
@@ -39,12 +41,12 @@ def load_aligner(aligner: Path | None, model: Path):
 def load_or_train_bigram(bigram: Path | None, model: Path, hmm=None):
     """--bigram FILE.json, or --bigram CORPUS (counted from its train TextGrids and saved as
     ``phone_bigram.json`` beside the model), or that file when it exists; else None."""
-    from pipeline.speech.phone_recognition import (  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.speech.phone_recognition import (
         bigram_beside,
         load_bigram,
         save_bigram,
         train_bigram,
-    )
+    )  # deferred: CLI start-up, facelab --help loads no stage
 
     beside = Path(model).parent / BIGRAM_NAME
     if bigram is not None and bigram.is_dir():
@@ -57,10 +59,7 @@ def load_or_train_bigram(bigram: Path | None, model: Path, hmm=None):
 
 
 def _source(args, session):
-    from pipeline.live.session import (  # deferred: CLI start-up, facelab --help loads no stage
-        VirtualInput,
-        open_input,
-    )
+    from pipeline.live.session import VirtualInput, open_input  # deferred: CLI start-up, facelab --help loads no stage
 
     if args.file is not None:
         return VirtualInput(args.file, realtime=not args.fast, block_s=args.block,
@@ -78,13 +77,11 @@ def status_line(frame) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.codebook.model import load_model  # deferred: CLI start-up, facelab --help loads no stage
-    from pipeline.live.session import (  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.live.session import (
         LiveSession,
         save_live_take,
-    )
-    from pipeline.live.streaming import (
-        LiveSynthesizer,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+    )  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.live.streaming import LiveSynthesizer  # deferred: CLI start-up, facelab --help loads no stage
 
     model_path = default_model(args.model)
     model = load_model(model_path)

@@ -18,11 +18,11 @@ def _relative(path: Path | None, folder: Path, default: str) -> str:
 
 
 def _sources(args: argparse.Namespace):
-    from pipeline.capture.sources import (  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.capture.sources import (
         OpenCVCamera,
         SoundDeviceMicrophone,
         VirtualTake,
-    )
+    )  # deferred: CLI start-up, facelab --help loads no stage
 
     if args.virtual is not None:
         take = VirtualTake(args.virtual, realtime=not args.fast)
@@ -38,10 +38,10 @@ def _sources(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.capture.recorder import Recorder  # deferred: CLI start-up, facelab --help loads no stage
-    from pipeline.capture.sources import (  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.capture.sources import (
         describe_devices,
         list_devices,
-    )
+    )  # deferred: CLI start-up, facelab --help loads no stage
 
     if args.list_devices:
         print(describe_devices(list_devices()))

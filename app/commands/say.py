@@ -9,10 +9,10 @@ from app.commands import progress_bar
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.core.errors import FacelabError  # deferred: CLI start-up, facelab --help loads no stage
-    from pipeline.mpeg4.text_to_face import (  # deferred: CLI start-up, facelab --help loads no stage
+    from pipeline.mpeg4.text_to_face import (
         say_outputs,
         write_say,
-    )
+    )  # deferred: CLI start-up, facelab --help loads no stage
     from pipeline.speech.tts import make_voice, speak  # deferred: CLI start-up, facelab --help loads no stage
 
     say_outputs(args.out)                               # check everything before working
@@ -23,9 +23,7 @@ def run(args: argparse.Namespace) -> int:
                            "STUDY/results/model/codebook); a .wav needs none", field="--model")
     model = None
     if not wav_only:
-        from pipeline.codebook.model import (
-            load_model,  # deferred: CLI start-up, facelab --help loads no stage
-        )
+        from pipeline.codebook.model import load_model  # deferred: CLI start-up, facelab --help loads no stage
         model = load_model(args.model)
     with progress_bar("say") as progress:
         progress(0.02, f"voice {spec.name}")
@@ -33,13 +31,13 @@ def run(args: argparse.Namespace) -> int:
         progress(0.2, f"{speech.duration_s:.2f} s of speech")
         if wav_only:
             from pipeline.mpeg4.video_export import (
-                FaceAnimation,  # deferred: CLI start-up, facelab --help loads no stage
-            )
+                FaceAnimation,
+            )  # deferred: CLI start-up, facelab --help loads no stage
             animation = FaceAnimation({}, speech.audio, speech.sample_rate, args.out.stem)
         else:
             from pipeline.mpeg4.text_to_face import (
-                animation_from_speech,  # deferred: CLI start-up, facelab --help loads no stage
-            )
+                animation_from_speech,
+            )  # deferred: CLI start-up, facelab --help loads no stage
             animation = animation_from_speech(speech, model, fps=args.fps)
         progress(0.35, "synthesized")
         written = write_say(animation, args.out, speech=speech, view=args.view,

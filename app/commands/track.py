@@ -8,9 +8,7 @@ from app.commands import progress_bar
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.tracking.take_tracking import (
-        track_takes,  # deferred: CLI start-up, facelab --help loads no stage
-    )
+    from pipeline.tracking.take_tracking import track_takes  # deferred: CLI start-up, facelab --help loads no stage
 
     with progress_bar("tracking") as progress:
         results = track_takes(args.recordings, args.out, progress=progress,

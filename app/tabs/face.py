@@ -237,8 +237,8 @@ class FaceTab(QWidget):
         """The open study's trained model (``results/model/codebook``), or None."""
         if self.trained is not None:
             return self.trained
-        path = self.context.model.path
-        target = None if path is None else Path(path) / "results" / "model" / "codebook"
+        study = self.context.model.layout
+        target = None if study is None else study.codebook_model
         if target is None or not target.with_suffix(".json").is_file():
             return None
         self.trained = load_model(target)

@@ -34,7 +34,7 @@ from pipeline.live.session import LiveSession, VirtualInput, open_input, save_li
 from pipeline.live.streaming import LiveSynthesizer
 from pipeline.mpeg4.fap_encoder import ENCODED_FAPS
 from pipeline.speech.hmm import load_hmm
-from pipeline.speech.phone_recognition import bigram_beside
+from pipeline.speech.phone_recognition import load_bigram
 from widgets.face_view import FaceView
 from widgets.level_meter import LevelMeter
 
@@ -84,7 +84,7 @@ def close_input(source) -> None:
     """Stop an input; errors of a device that is already gone are logged only."""
     try:
         source.stop()
-    except Exception:  # noqa: BLE001 - a vanished device may fail to stop
+    except Exception:
         log.warning("stopping the live input failed", exc_info=True)
 
 
@@ -180,7 +180,7 @@ class LiveRunner(QObject):
             self._publish(session.finish(), None)
         except FacelabError as error:
             self.failed.emit(str(error))
-        except Exception as error:  # noqa: BLE001 - shown in the tab, traceback logged
+        except Exception as error:
             log.error("live synthesis failed", exc_info=True)
             self.failed.emit(f"live synthesis failed ({type(error).__name__}: {error})")
         finally:
@@ -253,8 +253,8 @@ class LiveMode(QObject):
     def _models(self):
         """(codebook model, aligner HMM) of the open study; FacelabError when missing."""
         model = self.tab.study_model()
-        path = self.tab.context.model.path
-        aligner = None if path is None else Path(path) / "results" / "model" / "aligner"
+        study = self.tab.context.model.layout
+        aligner = None if study is None else study.aligner_model
         if model is None or aligner is None or not aligner.with_suffix(".json").is_file():
             raise FacelabError("Live needs a trained model and its aligner "
                                "(results/model/codebook and aligner): train one in the "
@@ -266,9 +266,9 @@ class LiveMode(QObject):
     def _default_synthesizer(self, model, hmm):
         """:func:`default_synthesizer` with the study's ``results/model/phone_bigram.json``
         when there is one (FacelabError when that file is unreadable)."""
-        path = self.tab.context.model.path
-        bigram = None if path is None else bigram_beside(
-            Path(path) / "results" / "model" / "codebook")
+        study = self.tab.context.model.layout
+        bigram = None if study is None or not study.phone_bigram.is_file() else \
+            load_bigram(study.phone_bigram)
         return default_synthesizer(model, hmm, bigram=bigram)
 
     def _say(self, text: str, *, note: str | None = None) -> None:
@@ -432,8 +432,8 @@ class LiveMode(QObject):
 
     # --- saving --------------------------------------------------------------------------------
     def ask_save(self) -> None:
-        base = self.tab.context.model.path
-        start = str(Path(base) / "live") if base else ""
+        study = self.tab.context.model.layout
+        start = str(study.live_dir) if study is not None else ""
         folder = QFileDialog.getExistingDirectory(self.tab, "Save the live take in", start)
         if folder:
             self.save(Path(folder) / time.strftime("live-%Y%m%d-%H%M%S"))

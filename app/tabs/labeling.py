@@ -51,6 +51,7 @@ from pipeline.core.video_frames import VideoFrames
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
+from pipeline.study.layout import StudyLayout
 from pipeline.tracking import labels_store as store
 from pipeline.tracking.auto_labeling import label_markers
 from pipeline.tracking.detection import detect_candidates
@@ -232,9 +233,8 @@ class LabelingTab(QWidget):
         self._refresh_takes()
 
     def _refresh_takes(self) -> None:
-        study = self.model.path
-        takes = sorted(p.name for p in (study / "recordings").glob("*")
-                       if (p / "recording.toml").is_file()) if study else []
+        study = self.model.layout
+        takes = [p.name for p in study.recordings()] if study is not None else []
         current = self.take.currentText()
         self.take.blockSignals(True)
         self.take.clear()
@@ -249,11 +249,17 @@ class LabelingTab(QWidget):
             self.status.setText("Open a study with recordings to label them." if study is None
                                 else "The study has no recordings.")
 
+    def _study(self) -> StudyLayout:
+        if self.model.layout is None:
+            raise FacelabError("no study is open")
+        return self.model.layout
+
     def recording_dir(self, take: str | None = None) -> Path:
-        return self.model.path / "recordings" / (take or self.take.currentText())
+        return self._study().recording(take or self.take.currentText())
 
     def out_dir(self) -> Path:
-        return self.model.path / "results" / "tracking"
+        """Where the take's labels and tracking go: the study's ``results/tracking``."""
+        return self._study().tracking_dir
 
     def labels_file(self, take: str | None = None) -> Path:
         return store.labels_path(self.out_dir(), take or self.take.currentText())

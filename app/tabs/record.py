@@ -56,6 +56,7 @@ from pipeline.capture.sources import DeviceList, list_devices
 from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import read_markers
 from pipeline.speech.sentences import load_sentences
+from pipeline.study.layout import StudyLayout
 from pipeline.tracking.detection import detect_candidates
 from resources import resource_path
 from widgets.frame_view import FrameView
@@ -320,30 +321,32 @@ class RecordTab(QWidget):
     # --- study ----------------------------------------------------------------------------
     def _load_study(self) -> None:
 
-        study = self.model.path
-        markers = study / "markers.toml" if study and (study / "markers.toml").is_file() else \
+        study = self.model.layout
+        markers = study.markers if study is not None and study.markers.is_file() else \
             resource_path("markers.toml")
         self.layout_markers = read_markers(markers)
         self._colors = marker_colors(self.layout_markers)
-        sentences = study / "sentences.txt" if study and (study / "sentences.txt").is_file() else None
-        done = sorted(p.name for p in (study / "recordings").glob("*")) if study and \
-            (study / "recordings").is_dir() else []
+        sentences = study.sentences if study is not None and study.sentences.is_file() else None
+        done = sorted(p.name for p in study.recordings_dir.glob("*")) if study is not None else []
         self.prompt.set_sentences(load_sentences(sentences), done=done)
         if study is not None and not self.take_edit.text():
-            takes = sorted(p for p in (study / "recordings").glob("*") if (p / "frames.csv").is_file())
+            takes = sorted(p for p in study.recordings_dir.glob("*") if (p / "frames.csv").is_file())
             if takes:
                 self.take_edit.setText(str(takes[0]))
         self.message.setText("" if study else "Open a study to record into it.")
         self._choice_changed()
 
-    def recordings_dir(self) -> Path:
-        return self.model.path / "recordings"
+    def _study(self) -> StudyLayout:
+        """The open study's layout; a FacelabError when none is open."""
+        if self.model.layout is None:
+            raise FacelabError("open a study to record into it")
+        return self.model.layout
 
-    def _manifest_paths(self, folder: Path) -> dict[str, str]:
-        study = self.model.path
+    @staticmethod
+    def _manifest_paths(study: StudyLayout, folder: Path) -> dict[str, str]:
+        """The manifest's calibration and markers: the study's, relative to the take ``folder``."""
         out = {}
-        for key, path in (("calibration", study / "rig" / "calibration.yaml"),
-                          ("markers", study / "markers.toml")):
+        for key, path in (("calibration", study.calibration), ("markers", study.markers)):
             out[key] = Path(os.path.relpath(path, folder)).as_posix()
         return out
 
@@ -400,18 +403,17 @@ class RecordTab(QWidget):
     def start_recording(self, *, realtime: bool = True, duration_s: float | None = None):
         """Record the current sentence's take as a job; returns the job runner."""
 
-        if self.model.path is None:
-            raise FacelabError("open a study to record into it")
+        study = self._study()
         problems = self.device_problems()
         if problems:
             raise FacelabError(" ".join(problems), field="devices")
         self.stop_preview()
         cameras, microphone = self.choice().make_sources(realtime=realtime)
         self._taps = tuple(TapCamera(c) for c in cameras)
-        folder = self.recordings_dir() / self.prompt.current_take()
+        folder = study.recording(self.prompt.current_take())
         self.recorder = Recorder(folder, cameras=self._taps, microphone=microphone,
                                  text=self.prompt.current_text(), duration_s=duration_s,
-                                 **self._manifest_paths(folder))
+                                 **self._manifest_paths(study, folder))
         self._recording_index = self.prompt.current()
         self.start_button.setText("Stop (F9)")
         self.message.setText(f"Recording {folder.name}: “{self.prompt.current_text()}”")
@@ -462,12 +464,13 @@ class RecordTab(QWidget):
 
     def open_calibration_wizard(self) -> None:
 
-        if self.model.path is None:
+        study = self.model.layout
+        if study is None:
             self.message.setText("Open a study to calibrate its rig.")
             return
         self.stop_preview()
-        wizard = CalibrationWizard(self.model.path / "rig", run_job=self.context.job,
-                                   choice=self.choice(), parent=self)
+        wizard = CalibrationWizard(study.calibration, board_dir=study.board_dir,
+                                   run_job=self.context.job, choice=self.choice(), parent=self)
         wizard.exec()
         self.restart_preview()
 

@@ -38,6 +38,7 @@ from pipeline.core.video_frames import StereoFrames
 from pipeline.formats.calibration import read_calibration
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
+from pipeline.study.layout import StudyLayout
 from pipeline.tracking import corrections
 from pipeline.tracking.suspects import find_suspects, review_metrics, update_metrics
 from pipeline.tracking.track_store import SOURCES
@@ -53,13 +54,12 @@ METRICS = ("NCC score", "reprojection px", "rigid residual mm")
 MAX_SUSPECTS = 500
 
 
-def list_takes(study: Path | None) -> list[Path]:
-    """Stems (``OUT/NAME``) of the tracked takes of a study."""
+def list_takes(study: StudyLayout | None) -> list[Path]:
+    """Stems (``OUT/NAME``) of the tracked takes of a study (in its ``results/tracking``)."""
     if study is None:
         return []
-    folder = Path(study) / "results" / "tracking"
     return sorted(p.with_name(p.name[:-len(".tracks2d.json")])
-                  for p in folder.glob("*.tracks2d.json"))
+                  for p in study.tracking_dir.glob("*.tracks2d.json"))
 
 
 class ReviewTab(QWidget):
@@ -153,7 +153,7 @@ class ReviewTab(QWidget):
 
     # --- takes ----------------------------------------------------------------------------
     def refresh_takes(self) -> None:
-        stems = list_takes(self.model.path)
+        stems = list_takes(self.model.layout)
         current = self.editor.stem if self.editor is not None else None
         self.take_box.blockSignals(True)
         self.take_box.clear()

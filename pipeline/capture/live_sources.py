@@ -15,7 +15,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.capture.sources import OpenCVCamera, SoundDeviceMicrophone, VirtualTake
+from pipeline.capture.sources import (
+    AudioBlock,
+    AudioSource,
+    CameraSource,
+    FrameRead,
+    OpenCVCamera,
+    SoundDeviceMicrophone,
+    VirtualTake,
+)
 from pipeline.core.errors import FacelabError
 
 log = logging.getLogger(__name__)
@@ -34,7 +42,7 @@ class CaptureChoice:
     take: str = ""
     fps: float = 30.0
 
-    def make_sources(self, *, realtime: bool = True):
+    def make_sources(self, *, realtime: bool = True) -> tuple[tuple[CameraSource, ...], AudioSource]:
         """(cameras, microphone) for a recorder or a preview."""
         if self.mode == VIRTUAL:
             if not self.take:
@@ -60,9 +68,9 @@ def split_pair(frames) -> tuple[np.ndarray, np.ndarray]:
 class TapCamera:
     """A camera source that keeps a copy of the latest frame it delivered, for the preview."""
 
-    def __init__(self, camera) -> None:
+    def __init__(self, camera: CameraSource) -> None:
         self.camera, self.name = camera, camera.name
-        self._latest = None
+        self._latest: np.ndarray | None = None
         self._lock = threading.Lock()
 
     @property
@@ -72,14 +80,14 @@ class TapCamera:
     def open(self) -> None:
         self.camera.open()
 
-    def read(self):
+    def read(self) -> FrameRead:
         ok, frame, t = self.camera.read()
         if ok:
             with self._lock:
                 self._latest = frame
         return ok, frame, t
 
-    def latest(self):
+    def latest(self) -> np.ndarray | None:
         with self._lock:
             return self._latest
 
@@ -93,27 +101,31 @@ class LiveSources:
     def __init__(self, choice: CaptureChoice) -> None:
         self.choice = choice
         self.level_dbfs = -math.inf
-        self._cameras, self._microphone = (), None
+        self._cameras: tuple[CameraSource, ...] = ()
+        self._microphone: AudioSource | None = None
 
     def open(self) -> None:
-        self._cameras, self._microphone = self.choice.make_sources(realtime=True)
+        self._cameras, microphone = self.choice.make_sources(realtime=True)
+        self._microphone = microphone
         for camera in self._cameras:
             camera.open()
         try:
-            self._microphone.start(self._on_block)
+            microphone.start(self._on_block)
         except FacelabError as error:      # preview without audio; recording will say why
             log.info("Preview without audio: %s", error)
             self._microphone = None
 
-    def _on_block(self, block) -> None:
+    def _on_block(self, block: AudioBlock) -> None:
         rms = float(np.sqrt(np.mean(np.square(block.samples, dtype=np.float64))))
         self.level_dbfs = 20 * math.log10(rms) if rms > 0 else -math.inf
 
-    def read_pair(self):
+    def read_pair(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The next (left, right) frame pair; None when a camera gave none (a played take that
+        ran out then starts again)."""
         frames = []
         for camera in self._cameras:
             ok, frame, _ = camera.read()
-            if not ok:
+            if not ok or frame is None:
                 if camera.ended:            # the played take ran out: play it again
                     self.close()
                     self.open()

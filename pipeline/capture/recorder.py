@@ -121,15 +121,16 @@ class VideoPairWriter:
     def __init__(self, folder: Path, *, fps: float) -> None:
 
         self.folder, self.fps = Path(folder), float(fps)
-        self._writers = None
-        self._size = None
+        self._writers: list[cv2.VideoWriter] | None = None
+        self._size: tuple[int, int] | None = None        # (width, height) of the first pair
         self._helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="encoder-right")
 
     def write(self, left: np.ndarray, right: np.ndarray) -> None:
 
         if self._writers is None:
             self._size = (left.shape[1], left.shape[0])
-            fourcc = cv2.VideoWriter_fourcc(*"FFV1")
+            # cv2's stubs lack VideoWriter_fourcc (it is there at run time, as in every OpenCV 4)
+            fourcc = cv2.VideoWriter_fourcc(*"FFV1")  # type: ignore[attr-defined]
             self._writers = [cv2.VideoWriter(str(self.folder / name), fourcc, self.fps, self._size)
                              for name in VIDEO_NAMES]
             if not all(w.isOpened() for w in self._writers):
@@ -418,7 +419,7 @@ class Recorder:
                     if time.monotonic() >= next_flush:
                         audio_file.flush()
                         next_flush = time.monotonic() + self.flush_interval_s
-        except Exception as exc:  # disk full, device error: stop, keep what is written
+        except Exception as exc:  # noqa: BLE001 - disk full, device error: stop, keep what is written
             self._finish(False, f"writing audio.wav failed: {exc}")
 
     # ------------------------------------------------------------------ video
@@ -427,7 +428,7 @@ class Recorder:
         camera, last_t, delivered = self.cameras[side], -math.inf, 0
         while not self._stopping.is_set():
             ok, frame, t_capture = camera.read()
-            if not ok:
+            if not ok or frame is None:      # a source gives a frame exactly when ok
                 if camera.ended:
                     break
                 self._finish(False, f"{camera.name} was lost after {delivered} frames (read failed)")
@@ -493,7 +494,7 @@ class Recorder:
                 if time.monotonic() >= next_flush:
                     write_frames_csv(self.folder / "frames.csv", np.array(self._times))
                     next_flush = time.monotonic() + self.flush_interval_s
-        except Exception as exc:  # disk full, a changed frame size: stop, keep what is written
+        except Exception as exc:  # noqa: BLE001 - disk full, a changed frame size: stop, keep what is written
             self._finish(False, f"writing video failed: {exc}")
         finally:
             writer.close()

@@ -7,11 +7,16 @@ Layout (written by ``facelab demo``, and by hand in a real lab)::
       markers.toml               the marker layout (FORMATS.md §2)
       sentences.txt              optional: the sentences the Record tab prompts
       rig/calibration.yaml       stereo calibration (FORMATS.md §1)
-      rig/board/left_NNN.png, right_NNN.png   calibration board views; rig/board/board.toml
+      rig/board/                 calibration board views left_NNN.png, right_NNN.png
+        board.toml                 the board they show (facelab-board/1)
       recordings/<take>/         recording folders (FORMATS.md §3) of the audio-visual speaker
       audio_only/<speaker>/<utt>.wav + <utt>.txt   other voices reading the same sentences
       corpus/                    training corpus (FORMATS.md §6), once built
+        corpus.toml                its manifest
+      live/                      live takes saved from the Face tab (facelab live --save DIR)
       truth/                     demo ground truth only (never read by the pipeline stages)
+        takes/<take>/              per take: rig.c3d, head.c3d, points2d.csv, phones.TextGrid ...
+        speakers/<speaker>/        per speaker: <utt>.c3d, <utt>.TextGrid
       results/                   products of later stages:
         tracking/                  ``facelab track`` of every take (FORMATS.md §4)
         alignment/                 alignments made outside the corpus
@@ -25,7 +30,9 @@ Layout (written by ``facelab demo``, and by hand in a real lab)::
         video/UID.mp4
 
 Consumes a folder path; produces :class:`StudyLayout`, whose attributes are those paths (they
-need not exist), and creates new study folders (:func:`create_study`).
+need not exist), and creates new study folders (:func:`create_study`). Paths inside a recording
+folder (``frames.csv``, ``left.mkv`` ...) are :mod:`pipeline.formats.recording`'s, inside the
+corpus :mod:`pipeline.formats.corpus`'s.
 """
 from __future__ import annotations
 
@@ -38,6 +45,8 @@ import tomli_w
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
+from pipeline.formats import corpus as corpus_format
+from pipeline.formats import recording as recording_format
 from pipeline.formats.common import format_string, load_toml, parse_format
 
 STUDY_FILE = "study.toml"
@@ -78,6 +87,10 @@ class StudyLayout:
         return self.rig_dir / "board"
 
     @property
+    def board_file(self) -> Path:
+        return self.board_dir / "board.toml"
+
+    @property
     def recordings_dir(self) -> Path:
         return self.root / "recordings"
 
@@ -87,7 +100,8 @@ class StudyLayout:
 
     def recordings(self) -> list[Path]:
         """The study's take folders (each with a ``recording.toml``), sorted by name."""
-        return sorted(p for p in self.recordings_dir.glob("*") if (p / "recording.toml").is_file())
+        return sorted(p for p in self.recordings_dir.glob("*")
+                      if (p / recording_format.MANIFEST).is_file())
 
     @property
     def audio_only_dir(self) -> Path:
@@ -99,11 +113,26 @@ class StudyLayout:
 
     @property
     def corpus_file(self) -> Path:
-        return self.corpus_dir / "corpus.toml"
+        return self.corpus_dir / corpus_format.MANIFEST
+
+    @property
+    def live_dir(self) -> Path:
+        """Where the Face tab offers to save live takes (``live-YYYYmmdd-HHMMSS/`` folders)."""
+        return self.root / "live"
 
     @property
     def truth_dir(self) -> Path:
         return self.root / "truth"
+
+    @property
+    def truth_takes_dir(self) -> Path:
+        """The demo's truth of each take, in ``<take>/`` folders."""
+        return self.truth_dir / "takes"
+
+    @property
+    def truth_speakers_dir(self) -> Path:
+        """The demo's truth of each voice's utterances, in ``<speaker>/`` folders."""
+        return self.truth_dir / "speakers"
 
     # --- what the stages compute
     @property

@@ -20,7 +20,7 @@ from pathlib import Path
 from pipeline.core.errors import FacelabError
 from pipeline.formats import recording as recording_format
 from pipeline.formats.common import check_audio_file, load_toml, parse_format
-from pipeline.study.layout import KIND, STUDY_FILE
+from pipeline.study.layout import KIND, StudyLayout
 from pipeline.study.validate import validate_path
 
 
@@ -99,15 +99,16 @@ def _is_eval_report(path: Path) -> bool:
     return isinstance(obj, dict) and (parse_format(obj.get("format")) or ("",))[0] == "eval"
 
 
-def _computed(path: Path) -> dict[str, bool]:
-    results = path / "results"
+def _computed(layout: StudyLayout) -> dict[str, bool]:
+    results = layout.results_dir
     return {
-        "calibration": (path / "rig" / "calibration.yaml").is_file(),
-        "tracking": any(path.glob("recordings/*/*.c3d")) or any((results / "tracking").rglob("*.c3d")),
-        "corpus": (path / "corpus" / "corpus.toml").is_file(),
-        "alignment": any((path / "corpus").rglob("*.TextGrid"))
-        or any((results / "alignment").rglob("*.TextGrid")),
-        "model": any(p.is_file() for p in (results / "model").rglob("*")),
+        "calibration": layout.calibration.is_file(),
+        "tracking": any(layout.recordings_dir.glob("*/*.c3d"))
+        or any(layout.tracking_dir.rglob("*.c3d")),
+        "corpus": layout.corpus_file.is_file(),
+        "alignment": any(layout.corpus_dir.rglob("*.TextGrid"))
+        or any(layout.alignment_dir.rglob("*.TextGrid")),
+        "model": any(p.is_file() for p in layout.model_dir.rglob("*")),
         "evaluation": any(_is_eval_report(p) for p in results.rglob("*.json")),
     }
 
@@ -123,21 +124,25 @@ def summarize_study(path: str | PathLike, *, progress=None, cancel=None) -> Stud
     """
 
     path = Path(path)
-    if not (path / STUDY_FILE).is_file():
-        raise FacelabError("is not a study folder (no study.toml)", path=path)
+    layout = StudyLayout(path)
+    if not layout.study_file.is_file():
+        raise FacelabError(f"is not a study folder (no {layout.study_file.name})", path=path)
     try:
-        meta = load_toml(path / STUDY_FILE, kind=KIND)
+        meta = load_toml(layout.study_file, kind=KIND)
     except FacelabError:
         meta = {}
-    takes = sorted(p for p in (path / "recordings").glob("*") if p.is_dir())
-    recordings, sentence_ids, speakers = [], set(), {}
+    takes = sorted(p for p in layout.recordings_dir.glob("*") if p.is_dir())
+    recordings: list[RecordingSummary] = []
+    sentence_ids: set[str] = set()
+    # (speaker, kind) -> (utterances, seconds of audio)
+    speakers: dict[tuple[str, str], tuple[int, float]] = {}
     for take in takes:
         summary, ids = _summarize_recording(take)
         recordings.append(summary)
         sentence_ids.update(ids)
         n, d = speakers.get((summary.speaker, "audio-visual"), (0, 0.0))
         speakers[(summary.speaker, "audio-visual")] = (n + summary.n_utterances, d + summary.duration_s)
-    for folder in sorted(p for p in (path / "audio_only").glob("*") if p.is_dir()):
+    for folder in sorted(p for p in layout.audio_only_dir.glob("*") if p.is_dir()):
         wavs = sorted(folder.glob("*.wav"))
         sentence_ids.update(w.stem for w in wavs)
         speakers[(folder.name, "audio-only")] = (len(wavs), sum(_audio_s(w) for w in wavs))
@@ -147,6 +152,6 @@ def summarize_study(path: str | PathLike, *, progress=None, cancel=None) -> Stud
     return StudySummary(
         path=path, name=str(meta.get("name", path.name)), recordings=tuple(recordings),
         speakers=speaker_summaries, n_utterances=len(sentence_ids),
-        total_audio_s=sum(s.duration_s for s in speaker_summaries), computed=_computed(path),
-        problems=tuple(str(p) for p in problems), has_truth=(path / "truth").is_dir(),
+        total_audio_s=sum(s.duration_s for s in speaker_summaries), computed=_computed(layout),
+        problems=tuple(str(p) for p in problems), has_truth=layout.truth_dir.is_dir(),
         extra={k: v for k, v in meta.items() if k not in ("format", "name")})

@@ -9,14 +9,18 @@ Each item is checked on its own, so one broken file never hides the problems of 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
+from typing import Any, TypeVar
 
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats import calibration, corpus, evaluation, markers, recording, textgrid, trajectories
 from pipeline.formats.common import check_audio_file, load_toml, parse_format
-from pipeline.study.layout import STUDY_FILE
+from pipeline.study.layout import STUDY_FILE, StudyLayout
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -42,7 +46,8 @@ class _Checker:
         self.seen: set[Path] = set()
         self.cancel = cancel
 
-    def run(self, check, path: Path, *args) -> object:
+    def run(self, check: Callable[..., T], path: Path, *args: Any) -> T | None:
+        """``check(path, *args)``'s result, or None when it failed (the problem is kept)."""
         check_cancel(self.cancel)
         try:
             return check(path, *args)
@@ -166,26 +171,27 @@ def _results_json(checker: _Checker, path: Path) -> None:
 
 
 def _study(checker: _Checker, folder: Path, progress=None) -> None:
-    checker.run(lambda p: load_toml(p, kind="study"), folder / STUDY_FILE)
-    checker.seen.add((folder / STUDY_FILE).resolve())
-    for optional in ("markers.toml", "rig/calibration.yaml", "rig/board/board.toml"):
-        if (folder / optional).is_file():
-            checker.file(folder / optional)
-    takes = sorted(p for p in (folder / "recordings").glob("*") if p.is_dir())
+    layout = StudyLayout(folder)
+    checker.run(lambda p: load_toml(p, kind="study"), layout.study_file)
+    checker.seen.add(layout.study_file.resolve())
+    for optional in (layout.markers, layout.calibration, layout.board_file):
+        if optional.is_file():
+            checker.file(optional)
+    takes = sorted(p for p in layout.recordings_dir.glob("*") if p.is_dir())
     for i, take in enumerate(takes):
         if progress is not None:
             progress(0.1 + 0.6 * i / max(len(takes), 1), f"recording {take.name}")
         _recording(checker, take)
-    if (folder / "audio_only").is_dir():
-        _audio_only(checker, folder / "audio_only")
+    if layout.audio_only_dir.is_dir():
+        _audio_only(checker, layout.audio_only_dir)
     if progress is not None:
         progress(0.75, "corpus")
-    if (folder / "corpus").is_dir():
-        _corpus(checker, folder / "corpus")
-    for path in sorted((folder / "truth").rglob("*")):
+    if layout.corpus_dir.is_dir():
+        _corpus(checker, layout.corpus_dir)
+    for path in sorted(layout.truth_dir.rglob("*")):
         if path.suffix in (".TextGrid", ".c3d") and path.is_file():
             checker.file(path)
-    for path in sorted((folder / "results").rglob("*.json")):
+    for path in sorted(layout.results_dir.rglob("*.json")):
         _results_json(checker, path)
 
 
@@ -212,7 +218,7 @@ def validate_path(path: str | PathLike, *, progress=None, cancel=None) -> list[P
     if path.is_file() and path.name in (STUDY_FILE, corpus.MANIFEST, recording.MANIFEST):
         path = path.parent
     if path.is_dir():
-        if (path / STUDY_FILE).is_file():
+        if StudyLayout(path).study_file.is_file():
             _study(checker, path, progress)
         elif (path / corpus.MANIFEST).is_file():
             _corpus(checker, path)

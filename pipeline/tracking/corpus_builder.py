@@ -10,6 +10,8 @@ of FORMATS.md §6: the last 25 % of the sorted ids are the test set).
 from __future__ import annotations
 
 import shutil
+from collections.abc import Sequence
+from os import PathLike
 from pathlib import Path
 
 import numpy as np
@@ -20,16 +22,6 @@ from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.corpus import default_split, read_corpus, write_corpus_manifest, write_split
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import Trajectories, read_c3d, write_c3d
-
-
-def default_tracks_dir(recording_dir: Path) -> Path:
-    """Where ``facelab track`` output for a take is looked for: the study's results/tracking
-    when the take sits in a study's recordings/ folder, else the recording folder itself."""
-    recording_dir = Path(recording_dir).resolve()
-    study = recording_dir.parent.parent
-    if recording_dir.parent.name == "recordings" and (study / "study.toml").is_file():
-        return study / "results" / "tracking"
-    return recording_dir
 
 
 def sample_at(positions_mm: np.ndarray, rate_hz: float, times_s: np.ndarray) -> np.ndarray:
@@ -90,8 +82,24 @@ def _audio_only_speakers(folders) -> list[Path]:
     return speakers
 
 
-def build_corpus(recording_dirs, out: str | Path, *, tracks_dir=None, audio_only=(),
-                 overwrite: bool = False, progress=None, cancel=None) -> Path:
+def _tracks_dirs(recording_dirs: Sequence[str | PathLike],
+                 tracks_dir: str | PathLike | Sequence[str | PathLike] | None) -> list[Path]:
+    """The folder holding ``NAME.c3d`` of each take: ``tracks_dir`` for all of them, one folder
+    per take, or (None) each take's recording folder itself."""
+    if tracks_dir is None:
+        return [Path(d) for d in recording_dirs]
+    if isinstance(tracks_dir, (str, PathLike)):
+        return [Path(tracks_dir)] * len(recording_dirs)
+    tracks = [Path(d) for d in tracks_dir]
+    if len(tracks) != len(recording_dirs):
+        raise FacelabError(f"{len(tracks)} tracks folders for {len(recording_dirs)} recording "
+                           "folders; give one, or one per take", field="tracks_dir")
+    return tracks
+
+
+def build_corpus(recording_dirs: Sequence[str | PathLike], out: str | PathLike, *,
+                 tracks_dir: str | PathLike | Sequence[str | PathLike] | None = None,
+                 audio_only=(), overwrite: bool = False, progress=None, cancel=None) -> Path:
     """Write a corpus from tracked takes (see the module docstring); return its path.
 
     Parameters
@@ -101,7 +109,9 @@ def build_corpus(recording_dirs, out: str | Path, *, tracks_dir=None, audio_only
     out
         Corpus folder to create (refused when it exists, unless ``overwrite``).
     tracks_dir
-        Folder holding ``NAME.c3d`` per take; by default :func:`default_tracks_dir`.
+        Where ``facelab track`` wrote each take's ``NAME.c3d``: one folder for every take, or a
+        sequence of one folder per take (a study's caller gives its ``results/tracking``);
+        None: each take's recording folder itself.
     audio_only
         Speaker folders (``uNNN.wav`` + ``uNNN.txt``) or folders of speaker folders.
     """
@@ -112,6 +122,7 @@ def build_corpus(recording_dirs, out: str | Path, *, tracks_dir=None, audio_only
                            path=out)
     if not recording_dirs:
         raise FacelabError("no recording folders given")
+    tracks_dirs = _tracks_dirs(recording_dirs, tracks_dir)
     with atomic_folder(out) as work:
         recs = [read_recording(d) for d in recording_dirs]
         speakers = {r.manifest.speaker for r in recs}
@@ -120,13 +131,11 @@ def build_corpus(recording_dirs, out: str | Path, *, tracks_dir=None, audio_only
                                "a corpus has one audio-visual speaker")
         seen: dict = {}
         fps = 30.0
-        for i, (folder, rec) in enumerate(zip(recording_dirs, recs)):
+        for i, (folder, rec, tracks) in enumerate(zip(recording_dirs, recs, tracks_dirs)):
             check_cancel(cancel)
-            tracks = Path(tracks_dir) if tracks_dir else default_tracks_dir(folder)
             av, fps = _cut_take(Path(folder), rec, tracks, work, seen, report)
             report(0.8 * (i + 1) / len(recs), f"cutting {Path(rec.folder).name}")
-        _write_neutral(recs[0], Path(tracks_dir) if tracks_dir else default_tracks_dir(recording_dirs[0]),
-                       work / av)
+        _write_neutral(recs[0], tracks_dirs[0], work / av)
         shutil.copyfile(recs[0].markers_path, work / "markers.toml")
         for spk in _audio_only_speakers(audio_only):
             check_cancel(cancel)
