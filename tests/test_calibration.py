@@ -19,7 +19,7 @@ from pipeline.capture import stereo_calibration as C
 from pipeline.core.errors import CancelledError, FacelabError
 from pipeline.demo import rig
 from pipeline.formats.calibration import read_calibration
-from tests.conftest import SEED
+from tests.fixtures.seed import SEED
 
 N_VIEWS = 12
 
@@ -65,8 +65,10 @@ def views_copy(charuco_dir, tmp_path):
 
 
 # ----------------------------------------------------------------------------- accuracy
-def test_charuco_folder_recovers_the_true_rig(charuco_dir, truth):
+def test_charuco_folder_recovers_the_true_rig(charuco_dir, truth, tmp_path):
     result = C.calibrate_stereo(charuco_dir)
+    report = json.loads(C.write_report(result, tmp_path / "report.json").read_text(encoding="utf-8"))
+    assert report == result.report() and report["format"] == "facelab-calibration-report/1"
     cal = result.calibration
     err = _errors(cal, truth)
     assert err["baseline"] <= 0.005 and err["focal"] <= 0.01 and err["angle_deg"] < 0.2
@@ -328,7 +330,9 @@ def test_cli_writes_the_calibration_and_the_report(charuco_dir, truth, tmp_path,
     fs.release()
     data = json.loads(report.read_text(encoding="utf-8"))
     assert data["rms_px"] == pytest.approx(cal.rms_px) and len(data["views"]) == N_VIEWS
-    assert data["repeatability"]["baseline_spread_mm"] >= 0
+    halves = data["repeatability"]                   # the half-split check, as the CLI printed it
+    assert halves["baseline_spread_mm"] == pytest.approx(abs(halves["baseline_mm"][0] - halves["baseline_mm"][1]))
+    assert halves["baseline_spread_mm"] <= 0.005 * truth.baseline_mm
 
 
 def test_cli_errors_leave_no_output(views_copy, tmp_path, capsys):

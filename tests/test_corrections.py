@@ -12,18 +12,9 @@ from hypothesis import strategies as st
 from pipeline.core.errors import FacelabError
 from pipeline.tracking import corrections as C
 from pipeline.tracking.track_store import SOURCES, Tracks2D
-
-N, M = 12, 5
-
-
-def make_tracks(seed: int = 0) -> Tracks2D:
-    rng = np.random.default_rng(seed)
-    px = rng.uniform(0, 640, (2, N, M, 2))
-    px[0, 4:6, 2] = np.nan
-    px[1, 9, 0] = np.nan
-    score = rng.uniform(0.5, 1.0, (2, N, M))
-    source = np.where(np.isfinite(px).all(axis=3), 0, 3).astype(np.uint8)
-    return Tracks2D(tuple(f"m{i}" for i in range(M)), px, score, source, np.ones(M))
+from tests.fixtures.tracks import N_FRAMES as N
+from tests.fixtures.tracks import N_MARKERS as M
+from tests.fixtures.tracks import make_tracks, truth_tracks
 
 
 def same(a: Tracks2D, b: Tracks2D) -> bool:
@@ -130,26 +121,20 @@ def test_a_log_for_other_tracks_is_refused(tmp_path):
         C.open_log(tmp_path / "t", make_tracks(5))
 
 
-def truth_tracks(study, take: str) -> Tracks2D:
-    """Tracks2D of the demo generator's true 2-D points (NaN where a marker is hidden)."""
-    import csv
-
-    from pipeline.formats.markers import read_markers
-
-    folder = study / "recordings" / take
-    names = read_markers(study / "markers.toml").names
-    index = {n: i for i, n in enumerate(names)}
-    with open(study / "truth" / "takes" / take / "points2d.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    n = max(int(r["frame"]) for r in rows) + 1
-    px = np.full((2, n, len(names), 2), np.nan)
-    for r in rows:
-        if r["visible"] == "1":
-            px[0 if r["camera"] == "left" else 1, int(r["frame"]), index[r["marker"]]] = (
-                float(r["x_px"]), float(r["y_px"]))
-    source = np.where(np.isfinite(px).all(axis=3), 0, 3).astype(np.uint8)
-    score = np.where(source == 0, 0.95, np.nan)
-    return Tracks2D(names, px, score, source, np.ones(len(names)), str(folder.resolve()))
+@pytest.mark.parametrize("header, message", [
+    ({"format": "facelab-corrections/2"}, "version 2"),
+    ({"format": "facelab-labels/1"}, "facelab-labels file, not facelab-corrections"),
+    (["not", "an", "object"], "has no format key"),
+])
+def test_a_log_of_another_format_is_refused_naming_the_file(tmp_path, header, message):
+    path = C.log_path(tmp_path / "t")
+    C.open_log(tmp_path / "t", make_tracks(0))
+    first = json.loads(path.read_text(encoding="utf-8").splitlines()[0])
+    assert first["format"] == "facelab-corrections/1" and first["names"] == list(make_tracks(0).names)
+    path.write_text(json.dumps(header) + "\n", encoding="utf-8")
+    with pytest.raises(FacelabError, match=message) as info:
+        C.open_log(tmp_path / "t", make_tracks(0))
+    assert info.value.path == str(path) and info.value.field == "format"
 
 
 def test_retrack_follows_the_true_markers_and_rejoins(demo_study):

@@ -158,6 +158,16 @@ def test_feature_point_outside_the_mesh_is_an_error(tmp_path):
         load_face(tmp_path / "t.toml")
 
 
+@pytest.mark.parametrize("fmt, message", [('format = "facelab-fdp/2"', "version 2"),
+                                          ('format = "facelab-labels/1"', "not facelab-fdp"),
+                                          ('name = "no format"', "has no format key")])
+def test_feature_point_file_of_another_format_is_refused(tmp_path, fmt, message):
+    (tmp_path / "t.toml").write_text(f'{fmt}\nmesh = "t.obj"\n', encoding="utf-8")
+    with pytest.raises(FacelabError, match=message) as info:
+        load_face(tmp_path / "t.toml")
+    assert info.value.path == str(tmp_path / "t.toml") and info.value.field == "format"
+
+
 def test_xface_fdp_xml(tmp_path, mike):
     from tools.build_mike import write
     write({"vertices_mm": mike.vertices_mm, "triangles": mike.triangles,

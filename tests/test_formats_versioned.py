@@ -115,3 +115,18 @@ def test_missing_or_broken_arrays_file(tmp_path):
     (tmp_path / "m.npz").unlink()
     with pytest.raises(FacelabError, match="arrays file does not exist"):
         read_json_with_arrays(path, "thing")
+
+
+def test_a_header_from_before_array_shapes_is_read_without_the_shape_check(tmp_path):
+    path = write_json_with_arrays(tmp_path / "m", "thing", {"n": 1}, {"a": np.arange(3.0)})
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    del doc["array_shapes"]
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    header, arrays = read_json_with_arrays(path, "thing")
+    assert header == {"format": "facelab-thing/1", "n": 1}
+    np.testing.assert_array_equal(arrays["a"], np.arange(3.0))
+    doc["array_shapes"] = [3]
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    with pytest.raises(FacelabError, match="expected an object of array shapes") as info:
+        read_json_with_arrays(path, "thing")
+    assert info.value.field == "array_shapes"

@@ -10,7 +10,6 @@ import pytest
 
 from pipeline.core.errors import FacelabError
 from pipeline.speech.hmm import (
-    MODEL_FORMAT,
     MODELS,
     TrainingUtterance,
     build_network,
@@ -170,7 +169,7 @@ def test_model_file_round_trips_and_refuses_another_version(tmp_path, tiny_hmm):
     path = save_hmm(hmm, tmp_path / "model")
     assert path.name == "model.json" and (tmp_path / "model.npz").is_file()
     header = json.loads(path.read_text())
-    assert header["format"] == MODEL_FORMAT and header["models"] == list(MODELS)
+    assert header["format"] == "facelab-hmm/1" and header["models"] == list(MODELS)
     back = load_hmm(path)
     for name in ("means", "variances", "weights", "transitions", "sp_transitions", "variance_floor"):
         np.testing.assert_array_equal(getattr(back, name), getattr(hmm, name))
@@ -181,6 +180,23 @@ def test_model_file_round_trips_and_refuses_another_version(tmp_path, tiny_hmm):
         load_hmm(path)
     with pytest.raises(FacelabError, match="does not exist"):
         load_hmm(tmp_path / "absent.json")
+
+
+def test_model_file_from_before_array_shapes_is_read(tmp_path, tiny_hmm):
+    """A header as save_hmm wrote it before the arrays' shapes were listed (and a newer minor
+    version) still loads, with the same arrays; its shapes are checked all the same."""
+    path = save_hmm(tiny_hmm, tmp_path / "m")
+    header = json.loads(path.read_text())
+    del header["array_shapes"]
+    header["format"] = "facelab-hmm/1.1"
+    path.write_text(json.dumps(header))
+    back = load_hmm(tmp_path / "m.npz")
+    for name in ("means", "variances", "weights", "transitions", "sp_transitions", "variance_floor"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(tiny_hmm, name))
+    np.savez(tmp_path / "m.npz", means=np.zeros((3, 1, 2)))
+    with pytest.raises(FacelabError, match="lacks the model's arrays variances") as info:
+        load_hmm(path)
+    assert info.value.path == str(tmp_path / "m.npz")
 
 
 def test_model_file_with_wrong_arrays_is_refused(tmp_path, tiny_hmm):

@@ -119,8 +119,19 @@ def test_read_refuses_foreign_files_with_the_reason(tmp_path, rng):
     path.write_text("{", encoding="utf-8")
     with pytest.raises(FacelabError, match="JSON"):
         L.read_labels(path)
-    with pytest.raises(FacelabError, match="not found"):
+    with pytest.raises(FacelabError, match="labels file does not exist"):
         L.read_labels(tmp_path / "missing.json")
+
+
+def test_read_accepts_a_newer_minor_version(tmp_path):
+    path = tmp_path / "x.labels.json"
+    doc = {"format": "facelab-labels/1.2", "recording": "rec", "frame": 3,
+           "markers": [{"name": "a", "left": [1.0, 2.0], "right": None, "confidence": 0.5,
+                        "manual": [True, False]}]}
+    path.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    back = L.read_labels(path)
+    assert back.names == ("a",) and back.frame == 3 and back.manual.tolist() == [[True], [False]]
+    np.testing.assert_array_equal(back.px[:, 0], [[1.0, 2.0], [np.nan, np.nan]])
 
 
 def test_to_labeling_keeps_positions_and_names_the_unlabeled(rng):

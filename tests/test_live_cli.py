@@ -16,7 +16,7 @@ from pipeline.formats.corpus import read_corpus
 from pipeline.formats.textgrid import check_alignment, read_textgrid
 from pipeline.formats.trajectories import read_c3d
 from pipeline.speech.hmm import save_hmm
-from tests.test_phone_recognition import small_setup
+from tests.fixtures.recognition import small_setup
 
 
 @pytest.fixture(scope="module")

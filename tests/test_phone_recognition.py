@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,11 +12,9 @@ from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.phoneset import TR29_LABELS
 from pipeline.formats.textgrid import check_alignment, read_textgrid
-from pipeline.speech.alignment import FEATURES, viterbi, words_of_alignment
-from pipeline.speech.hmm import TrainingUtterance, state_log_likelihoods, train_hmm
-from pipeline.speech.mfcc import mfcc_features
+from pipeline.speech.alignment import viterbi
+from pipeline.speech.hmm import state_log_likelihoods
 from pipeline.speech.phone_recognition import (
-    BIGRAM_FORMAT,
     StreamingRecogniser,
     bigram_from_sequences,
     labels_to_alignment,
@@ -28,32 +25,8 @@ from pipeline.speech.phone_recognition import (
     train_bigram,
     unit_labels,
 )
-from tests.test_model import make_corpus
-
-
-def features_of(audio, **overrides):
-    """MFCC features with the aligner's settings (:data:`pipeline.speech.alignment.FEATURES`)."""
-    settings = {k: v for k, v in FEATURES.items() if k != "kind"} | overrides
-    return mfcc_features(audio, **settings)
-
-
-def small_setup(root: Path):
-    """(corpus folder, trained model, HMMs trained on its train split): a synthetic corpus of
-    formant voices (tests/test_model.make_corpus), 12 utterances, 2 speakers."""
-    from pipeline.codebook.model import train_model
-
-    corpus_dir = make_corpus(root / "corpus", n_utts=12, n_speakers=2, seed=5)
-    corpus = read_corpus(corpus_dir)
-    utts = []
-    for speaker in corpus.speakers:
-        for uid in corpus.train_ids:
-            paths = corpus.utterance_paths(speaker, uid)
-            alignment = read_textgrid(paths.textgrid)
-            feats = features_of(load_audio(paths.wav))
-            utts.append(TrainingUtterance(feats.values, words_of_alignment(alignment)[1],
-                                          feats.times_s, alignment=alignment, name=uid))
-    hmm = train_hmm(utts, schedule=((1, 2), (2, 2)), features=FEATURES)
-    return corpus_dir, train_model(corpus_dir), hmm
+from tests.fixtures.av_corpus import make_corpus
+from tests.fixtures.recognition import features_of, small_setup
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +114,7 @@ def test_recognised_phones_match_the_true_ones_on_unseen_utterances(setup):
         paths = corpus.utterance_paths("spk01", uid)
         hyp = recognise_phones(load_audio(paths.wav), hmm)
         t = feats.times_s
-        lab = lambda al: np.array([al.phones[i].label for i in frame_phones(al, t)])  # noqa: E731
+        lab = lambda al, t=t: np.array([al.phones[i].label for i in frame_phones(al, t)])  # noqa: E731
         same = lambda a: np.where(a == "sp", "sil", a)  # noqa: E731
         accuracy.append(np.mean(same(lab(hyp)) == same(lab(truth))))
     chance = 1.0 / 29
@@ -178,7 +151,7 @@ def test_bigram_file_round_trip_and_refusals(tmp_path, setup):
     path = save_bigram(bigram, tmp_path / "phone_bigram")
     assert path.suffix == ".json"
     doc = json.loads(path.read_text())
-    assert doc["format"] == BIGRAM_FORMAT and len(doc["counts"]) == 31
+    assert doc["format"] == "facelab-phone-bigram/1" and len(doc["counts"]) == 31
     back = load_bigram(path)
     np.testing.assert_allclose(back.log_probs, bigram.log_probs)
     paths = [corpus.utterance_paths(s, u).wav for s in corpus.speakers for u in corpus.train_ids]

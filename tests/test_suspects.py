@@ -8,7 +8,7 @@ import numpy as np
 from pipeline.formats.markers import read_markers
 from pipeline.tracking import corrections as C
 from pipeline.tracking.suspects import find_suspects
-from tests.test_corrections import make_tracks, truth_tracks
+from tests.fixtures.tracks import make_tracks, truth_tracks
 
 
 def test_finds_the_markers_the_pen_hides_in_take02(demo_study):

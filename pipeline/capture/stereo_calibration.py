@@ -4,7 +4,8 @@ Consumes a folder of ``left_NNN.png`` / ``right_NNN.png`` image pairs with a ``b
 (format ``facelab-board/1``), or image pairs in memory; produces a :class:`CalibrationResult`:
 the :class:`~pipeline.formats.calibration.StereoCalibration` (FORMATS.md §1), the RMS
 reprojection error of every view (left camera, right camera, stereo), the repeatability of the
-calibration (two calibrations from the two halves of the views) and warnings.
+calibration (two calibrations from the two halves of the views) and warnings; its JSON report
+(:func:`write_report`, ``format = "facelab-calibration-report/1"``).
 
 Method: corners per image (``CharucoDetector.detectBoard`` → ``board.matchImagePoints``, or
 ``findChessboardCornersSB``), intrinsics per camera (``cv2.calibrateCamera``, OpenCV's
@@ -16,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -27,9 +27,13 @@ import numpy as np
 
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.calibration import StereoCalibration
-from pipeline.formats.common import check_format
+from pipeline.formats.common import format_string, load_toml
+from pipeline.formats.versioned import write_json_document
 
+#: The kind of ``board.toml``: ``format = "facelab-board/1"``.
 BOARD_KIND = "board"
+#: The kind of the calibration report (:func:`write_report`): ``"facelab-calibration-report/1"``.
+REPORT_KIND = "calibration-report"
 IMAGE_SUFFIXES = (".png", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg")
 MIN_CORNERS = 6                  # fewer corners in a view than this: the view is not usable
 _VIEW_RE = re.compile(r"^(left|right)_(\d+)$")
@@ -139,11 +143,7 @@ def read_board(path: str | PathLike) -> CalibrationBoard:
     path = Path(path)
     if not path.is_file():
         raise FacelabError("board description not found (give one with --board)", path=path)
-    try:
-        table = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise FacelabError(f"is not valid TOML: {exc}", path=path) from None
-    check_format(table.get("format"), BOARD_KIND, path=path)
+    table = load_toml(path, kind=BOARD_KIND)
     kind = table.get("kind", "charuco")
     keys = {"squares_x": int, "squares_y": int, "square_mm": float}
     if kind == "charuco":
@@ -196,7 +196,7 @@ def detect_corners(image: np.ndarray, board: CalibrationBoard, *, _detector=None
         corners, ids, _, _ = detector.detectBoard(grey)
         if ids is None or len(ids) < MIN_CORNERS:
             return None
-        ids = ids.reshape(-1).astype(int)
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         return Corners(ids=ids, image_px=corners.reshape(-1, 2).astype(np.float32),
                        board_mm=board.corner_points_mm()[ids])
     cols, rows = board.inner_corners
@@ -323,7 +323,7 @@ class CalibrationResult:
         """A JSON-serialisable summary (the ``--report`` file)."""
         cal = self.calibration
         rep = self.repeatability
-        out = {"format": "facelab-calibration-report/1", "board": cal.board,
+        out = {"format": format_string(REPORT_KIND), "board": cal.board,
                "image_size": list(cal.image_size), "rms_px": cal.rms_px,
                "baseline_mm": cal.baseline_mm,
                "focal_px": {"fx1": cal.K1[0, 0], "fy1": cal.K1[1, 1],
@@ -344,6 +344,12 @@ class CalibrationResult:
         return _plain(out)
 
 
+def write_report(result: CalibrationResult, path: str | PathLike) -> Path:
+    """Write :meth:`CalibrationResult.report` as JSON (``facelab-calibration-report/1``),
+    atomically; return the path."""
+    return write_json_document(path, REPORT_KIND, result.report())
+
+
 def _plain(value):
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
@@ -357,9 +363,18 @@ def _plain(value):
 # ----------------------------------------------------------------------------- calibration
 @dataclass(frozen=True)
 class _View:
+    """The corners found in one view's images (None: the board was not found)."""
     name: str
     left: Corners | None
     right: Corners | None
+
+
+@dataclass(frozen=True)
+class _Pair:
+    """A view whose board both cameras see."""
+    name: str
+    left: Corners
+    right: Corners
 
     def common(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(obj (N,3), left_px (N,2), right_px (N,2)) of the corners both cameras see."""
@@ -371,12 +386,13 @@ def _calibrate_camera(views: Sequence[Corners], image_size, flags: int):
     """(rms, K, D (5,), per-view rms (V,)) of one camera from its views' corners."""
     obj = [c.board_mm for c in views]
     img = [c.image_px for c in views]
-    rms, K, D, _, _, _, _, per_view = cv2.calibrateCameraExtended(
+    rms, K, D, _, _, _, _, per_view = cv2.calibrateCameraExtended(  # type: ignore[call-overload]
+        # (OpenCV's stubs want arrays for the output K and D; None lets OpenCV allocate them)
         obj, img, image_size, None, None, flags=flags, criteria=_CRITERIA)
     return rms, K, D.reshape(-1)[:5], per_view.reshape(-1)
 
 
-def _solve(views: Sequence[_View], image_size, flags: int):
+def _solve(views: Sequence[_Pair], image_size, flags: int):
     """Intrinsics per camera, then the stereo calibration of ``views`` (all seen by both).
 
     Returns (StereoCalibration without board, (V, 3) per-view rms).
@@ -384,7 +400,8 @@ def _solve(views: Sequence[_View], image_size, flags: int):
     left = _calibrate_camera([v.left for v in views], image_size, flags)
     right = _calibrate_camera([v.right for v in views], image_size, flags)
     obj, pl, pr = zip(*(v.common() for v in views))
-    rms, K1, D1, K2, D2, R, T, _, _, _, _, per_view = cv2.stereoCalibrateExtended(
+    rms, K1, D1, K2, D2, R, T, _, _, _, _, per_view = cv2.stereoCalibrateExtended(  # type: ignore[call-overload]
+        # (OpenCV's stubs want arrays for the output R and T; None lets OpenCV allocate them)
         list(obj), list(pl), list(pr), left[1], left[2], right[1], right[2], image_size,
         None, None, flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS, criteria=_CRITERIA)
     stereo = np.sqrt(np.mean(np.asarray(per_view, float).reshape(-1, 2) ** 2, axis=1))
@@ -393,7 +410,7 @@ def _solve(views: Sequence[_View], image_size, flags: int):
     return cal, np.stack([left[3], right[3], stereo], axis=1)
 
 
-def _halves(views: Sequence[_View], image_size, flags: int) -> tuple[Repeatability | None, str | None]:
+def _halves(views: Sequence[_Pair], image_size, flags: int) -> tuple[Repeatability | None, str | None]:
     halves = (views[0::2], views[1::2])
     if min(len(h) for h in halves) < MIN_HALF_VIEWS:
         return None, (f"repeatability not checked: {len(views)} views make halves of fewer than "
@@ -402,7 +419,8 @@ def _halves(views: Sequence[_View], image_size, flags: int) -> tuple[Repeatabili
         cals = [_solve(h, image_size, flags)[0] for h in halves]
     except cv2.error as exc:
         return None, f"repeatability not checked: a half of the views did not calibrate ({exc.err})"
-    rep = Repeatability(halves=tuple(tuple(v.name for v in h) for h in halves),
+    first, second = (tuple(v.name for v in h) for h in halves)
+    rep = Repeatability(halves=(first, second),
                         baseline_mm=np.array([c.baseline_mm for c in cals]),
                         focal_px=np.array([[c.K1[0, 0], c.K1[1, 1], c.K2[0, 0], c.K2[1, 1]]
                                            for c in cals]),
@@ -432,7 +450,8 @@ def _gate_rms(views: ViewErrors, rms: float, max_rms_px: float) -> None:
 
 def _calibrate_views(views: list[_View], board: CalibrationBoard, image_size, *, max_rms_px: float,
                      min_views: int, drop: set[str], fix_k3: bool, progress, cancel) -> CalibrationResult:
-    skipped, usable = [], []
+    skipped: list[tuple[str, str]] = []
+    usable: list[_Pair] = []
     for v in views:
         if v.name in drop:
             skipped.append((v.name, "dropped"))
@@ -443,7 +462,7 @@ def _calibrate_views(views: list[_View], board: CalibrationBoard, image_size, *,
         elif len(np.intersect1d(v.left.ids, v.right.ids)) < MIN_CORNERS:
             skipped.append((v.name, f"fewer than {MIN_CORNERS} corners seen by both cameras"))
         else:
-            usable.append(v)
+            usable.append(_Pair(v.name, v.left, v.right))
     warnings = [f"view {n}: {r}; left out" for n, r in skipped if r != "dropped"]
     if len(usable) < min_views:
         listing = "; ".join(f"{n}: {r}" for n, r in skipped if r != "dropped")

@@ -79,7 +79,8 @@ def write_json_with_arrays(path: str | PathLike, kind: str, header: dict[str, An
         raise FacelabError(f"array {bad[0]!r} holds Python objects; only numeric arrays are saved",
                            path=arrays_path, field=bad[0])
     with atomic_write(arrays_path, "wb") as handle:
-        (np.savez_compressed if compressed else np.savez)(handle, **arrays)
+        # mypy also matches the **arrays unpacking against savez's own `allow_pickle: bool` keyword
+        (np.savez_compressed if compressed else np.savez)(handle, **arrays)  # type: ignore[arg-type]
     content = {"arrays": arrays_path.name,
                "array_shapes": {name: list(value.shape) for name, value in arrays.items()}}
     content |= {k: v for k, v in header.items() if k not in ("format", "arrays", "array_shapes")}
@@ -90,7 +91,8 @@ def read_json_with_arrays(path: str | PathLike, kind: str, *, what: str = "file"
                           ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read what :func:`write_json_with_arrays` wrote (give ``NAME``, ``NAME.json`` or ``NAME.npz``).
 
-    Returns the header (without ``arrays`` and ``array_shapes``) and the arrays by name.
+    Returns the header (without ``arrays`` and ``array_shapes``) and the arrays by name. A header
+    without ``array_shapes`` (written before they were listed) is read without the shape check.
 
     Raises
     ------
@@ -112,9 +114,12 @@ def read_json_with_arrays(path: str | PathLike, kind: str, *, what: str = "file"
         raise FacelabError(f"the {what}'s arrays file does not exist", path=arrays_path) from None
     except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
         raise FacelabError(f"cannot be read as the {what}'s arrays: {exc}", path=arrays_path) from None
-    expected = header.pop("array_shapes", None)
+    if "array_shapes" not in header:      # written before headers listed their arrays' shapes:
+        return header, arrays             # the caller's own checks of the arrays are all there is
+    expected = header.pop("array_shapes")
     if not isinstance(expected, dict):
-        raise FacelabError("is missing or not an object", path=header_path, field="array_shapes")
+        raise FacelabError(f"is {expected!r}; expected an object of array shapes", path=header_path,
+                           field="array_shapes")
     shapes = {key: list(value.shape) for key, value in arrays.items()}
     if shapes != {key: list(value) if isinstance(value, list) else value for key, value in expected.items()}:
         missing = sorted(set(expected) - set(shapes))

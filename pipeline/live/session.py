@@ -35,14 +35,15 @@ import tomli_w
 from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError
+from pipeline.formats.common import format_string
 from pipeline.formats.fap import write_fap
 from pipeline.formats.faps import FapSequence
 from pipeline.formats.trajectories import Trajectories, write_c3d
-from pipeline.live.streaming import frames_to_arrays
+from pipeline.live.streaming import LiveFrame, frames_to_arrays
 
-LIVE_TAKE_FORMAT = "facelab-live-take/1"
+#: The kind of the take manifest: ``format = "facelab-live-take/1"``.
+KIND = "live-take"
 RATE_HZ = 16000
-STATUS_KINDS = ("overflow", "lost", "ended")
 
 
 @dataclass(frozen=True)
@@ -289,7 +290,7 @@ class LiveSession:
     def __init__(self, synthesizer, *, max_seconds: float | None = None) -> None:
         self.synthesizer = synthesizer
         self.max_samples = None if max_seconds is None else int(round(max_seconds * synthesizer.rate_hz))
-        self.frames: list = []
+        self.frames: list[LiveFrame] = []
         self.statuses: list[InputStatus] = []
         self.ended = False
         self._blocks: list[np.ndarray] = []
@@ -315,10 +316,10 @@ class LiveSession:
             self.ended = True
 
     # called on the consumer's thread ----------------------------------------------------
-    def process(self, *, timeout_s: float = 0.0) -> list:
+    def process(self, *, timeout_s: float = 0.0) -> list[LiveFrame]:
         """Synthesize every queued block (waiting up to ``timeout_s`` for the first); return the
         new frames."""
-        out = []
+        out: list[LiveFrame] = []
         try:
             block = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
         except queue.Empty:
@@ -333,7 +334,7 @@ class LiveSession:
         self.frames += out
         return out
 
-    def finish(self) -> list:
+    def finish(self) -> list[LiveFrame]:
         """Process what is queued and flush the synthesizer (once); return the new frames."""
         if self._finished:
             return []
@@ -388,7 +389,7 @@ def save_live_take(session: LiveSession, out_dir: str | PathLike, model, *, name
         files |= {"fap": fap.name, "c3d": c3d.name}
     overflows = sum(s.kind == "overflow" for s in session.statuses)
     lost = any(s.kind == "lost" for s in session.statuses)
-    manifest = {"format": LIVE_TAKE_FORMAT, "kind": "synthesized",
+    manifest = {"format": format_string(KIND), "kind": "synthesized",
                 "description": "live take: audio captured and the face synthesized from it "
                                "(recognised phones, causal smoothing); not a measurement",
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S"),

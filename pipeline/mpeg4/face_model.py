@@ -12,7 +12,6 @@ the video export share. :func:`load_mike` loads facelab's own face from resource
 """
 from __future__ import annotations
 
-import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from os import PathLike
@@ -21,10 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.common import load_toml
 from pipeline.mpeg4.fapu import FAPU, fapu_from_feature_points
 from resources import resource_path
 
-FDP_FORMAT = "facelab-fdp/1"
+#: The kind of facelab's feature-point file: ``format = "facelab-fdp/1"``.
+KIND = "fdp"
 #: Display colour of the skin, 8-bit RGB.
 SKIN_RGB = (225, 180, 150)
 #: Display colours of named regions, 8-bit RGB, applied in this order (later ones win) to the
@@ -176,7 +177,8 @@ def read_ply(path: str | PathLike) -> tuple[np.ndarray, np.ndarray]:
         raise FacelabError("not a PLY file (no 'ply' … 'end_header')", path=path)
     header = data[:end].decode("ascii", errors="replace").splitlines()
     body = data[data.index(b"\n", end) + 1:]
-    fmt, elements = "ascii", []
+    fmt = "ascii"
+    elements: list[tuple[str, int, list[list[str]]]] = []   # (name, count, properties)
     for line in header[1:]:
         tokens = line.split()
         if not tokens:
@@ -225,7 +227,7 @@ class _PlyAscii:
         return self.tokens[self.at - 1]
 
     def row(self, props, path) -> list:
-        out = []
+        out: list[float | list[float]] = []
         for p in props:
             if p[0] == "list":
                 n = int(self._next(path))
@@ -287,13 +289,7 @@ def read_feature_points(path: str | PathLike) -> dict:
 
 
 def _read_toml(path: Path) -> dict:
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as error:
-        raise FacelabError(f"cannot read: {error}", path=path) from error
-    if doc.get("format") != FDP_FORMAT:
-        raise FacelabError(f"format is {doc.get('format')!r}; expected {FDP_FORMAT!r}", path=path,
-                           field="format")
+    doc = load_toml(path, kind=KIND)
     points = doc.get("feature_points", {})
     for key, value in points.items():
         if not isinstance(value, int) or isinstance(value, bool):

@@ -33,11 +33,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.common import check_format, format_string
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval
 from pipeline.speech.alignment_eval import matched_boundaries
 
-CALIBRATION_FORMAT = "facelab-boundary-calibration/1"
+#: The kind of the calibration object: ``format = "facelab-boundary-calibration/1"``.
+KIND = "boundary-calibration"
 SHRINK = 5.0
 MIN_COUNT = 3
 MAX_SHIFT_S = 0.040
@@ -92,7 +94,7 @@ class BoundaryCalibration:
         return 0.0
 
     def to_json(self) -> dict:
-        return {"format": CALIBRATION_FORMAT, "n_boundaries": self.n_boundaries,
+        return {"format": format_string(KIND), "n_boundaries": self.n_boundaries,
                 "utterances": list(self.utterances),
                 "offsets_ms": {k: round(1000 * v, 3) for k, v in sorted(self.offsets.items())},
                 "counts": {k: int(v) for k, v in sorted(self.counts.items())}}
@@ -104,13 +106,18 @@ class BoundaryCalibration:
         Raises
         ------
         FacelabError
-            Another format version or offsets that are not numbers.
+            Not an object, another kind or a newer major version, or offsets that are not
+            numbers.
         """
         if not data:
             return cls()
-        if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
-            got = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise FacelabError(f"is {got!r}; expected {CALIBRATION_FORMAT!r}", field=where)
+        if not isinstance(data, dict):
+            raise FacelabError(f"is a {type(data).__name__}; expected an object with format = "
+                               f"{format_string(KIND)!r}", field=where)
+        try:
+            check_format(data.get("format"), KIND, path=None)
+        except FacelabError as exc:
+            raise FacelabError(exc.message, field=f"{where}.format") from None
         try:
             offsets = {str(k): float(v) / 1000.0 for k, v in dict(data.get("offsets_ms", {})).items()}
             counts = {str(k): int(v) for k, v in dict(data.get("counts", {})).items()}

@@ -23,10 +23,12 @@ forward–backward, vectorised over states; the likelihoods of a state set come 
 product), with mixture splitting 1 → 2 → 4 → 6 and re-estimation after each split. Variances are
 floored at ``VARIANCE_FLOOR`` × the global variance.
 
-Model file (:func:`save_hmm`, :func:`load_hmm`): ``NAME.json`` holds ``format =
-"facelab-hmm/1"``, the model names, the topology, the feature settings, the training report and
-the name of the array file ``NAME.npz`` beside it (numpy arrays only, read with
-``allow_pickle=False``): ``means`` (S, M, D), ``variances`` (S, M, D), ``weights`` (S, M),
+Model file (:func:`save_hmm`, :func:`load_hmm`; a JSON header with npz arrays of
+:mod:`pipeline.formats.versioned`): ``NAME.json`` holds ``format = "facelab-hmm/1"``, the model
+names, the topology, the feature settings, the training report, the name of the array file
+``NAME.npz`` beside it and the arrays' shapes (numpy arrays only, read with
+``allow_pickle=False``; a header without ``array_shapes``, from before they were listed, is
+still read): ``means`` (S, M, D), ``variances`` (S, M, D), ``weights`` (S, M),
 ``transitions`` (n_models, 5, 5), ``sp_transitions`` (3, 3), ``variance_floor`` (D,); state s of
 model m is row ``3 m + s``. An optional ``boundary_calibration`` object in the json holds the
 boundary offsets learned from labelled utterances (:mod:`pipeline.speech.boundary_calibration`,
@@ -34,21 +36,27 @@ boundary offsets learned from labelled utterances (:mod:`pipeline.speech.boundar
 """
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from os import PathLike
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.special import logsumexp
 
-from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_PHONES
+from pipeline.formats.textgrid import Alignment
+from pipeline.formats.versioned import (
+    pair_paths,
+    read_json_with_arrays,
+    write_json_with_arrays,
+)
 from pipeline.speech.boundary_calibration import BoundaryCalibration
 
-MODEL_FORMAT = "facelab-hmm/1"
+#: The kind of the model file: ``format = "facelab-hmm/1"``.
+KIND = "hmm"
 N_STATES = 3
 MODELS: tuple[str, ...] = TR29_PHONES + (SILENCE,)
 VARIANCE_FLOOR = 0.01
@@ -189,8 +197,8 @@ def build_network(hmm: HMMSet, phones_per_word: Sequence[Sequence[str]], *,
         _entries(arcs, seq, starts, k + 1, starts[k] + size - 1, leave, tp, n)
     states = np.array([hmm.state(lab, s) for lab, _ in seq for s in range(size_of(lab))])
     params = np.full((len(arcs), 3), one)
-    for a, (_, _, p) in enumerate(arcs):
-        params[a, :len(p)] = p
+    for a, arc in enumerate(arcs):
+        params[a, :len(arc[2])] = arc[2]
     instances = tuple((lab, w, starts[k], size_of(lab)) for k, (lab, w) in enumerate(seq))
     min_frames = sum(2 if lab == SILENCE else 0 if lab == SHORT_PAUSE else N_STATES for lab, _ in seq)
     return Network(states=states, arc_from=np.array([a[0] for a in arcs]),
@@ -343,7 +351,7 @@ class TrainingUtterance:
     features: np.ndarray
     phones_per_word: tuple[tuple[str, ...], ...]
     times_s: np.ndarray | None = None
-    alignment: object | None = None
+    alignment: Alignment | None = None
     name: str = ""
 
 
@@ -354,7 +362,8 @@ class _Accumulator:
         s, m, d = hmm.means.shape
         self.occ, self.first, self.second = np.zeros((s, m)), np.zeros((s, m, d)), np.zeros((s, m, d))
         self.trans = np.zeros(transition_parameters(hmm).size)
-        self.log_likelihood, self.frames, self.failed = 0.0, 0, []
+        self.log_likelihood, self.frames = 0.0, 0
+        self.failed: list[str] = []
 
     def add(self, hmm: HMMSet, x: np.ndarray, network: Network, name: str) -> None:
         uniq, inverse = np.unique(network.states, return_inverse=True)
@@ -470,13 +479,17 @@ def _initial_states(hmm: HMMSet, u: TrainingUtterance) -> np.ndarray | None:
         if t_len < states.size:
             return None
         return states[(np.arange(t_len) * states.size) // t_len]
+    times_s = u.times_s
+    if times_s is None:
+        raise FacelabError("has an alignment but no frame times (give times_s with an alignment)",
+                           field=f"utterance {u.name!r}")
     out = np.full(t_len, -1)
     for iv in u.alignment.phones:
-        inside = np.flatnonzero((u.times_s >= iv.start_s) & (u.times_s < iv.end_s))
+        inside = np.flatnonzero((times_s >= iv.start_s) & (times_s < iv.end_s))
         if inside.size and iv.label in hmm.models + (SHORT_PAUSE,):
             n = 1 if iv.label == SHORT_PAUSE else N_STATES
             part = (np.arange(inside.size) * n) // inside.size
-            out[inside] = [hmm.state(iv.label, k) for k in part]
+            out[inside] = [hmm.state(iv.label, int(k)) for k in part]
     return out if np.all(out >= 0) else None
 
 
@@ -541,20 +554,16 @@ _ARRAYS = ("means", "variances", "weights", "transitions", "sp_transitions", "va
 
 def save_hmm(hmm: HMMSet, path: str | PathLike) -> Path:
     """Write ``NAME.json`` and ``NAME.npz`` (see the module docstring); return the json path."""
-    path = Path(path).with_suffix(".json")
-    arrays = path.with_suffix(".npz")
-    with atomic_path(arrays) as tmp:
-        np.savez(tmp, **{name: np.asarray(getattr(hmm, name), dtype=np.float64) for name in _ARRAYS})
-    header = {"format": MODEL_FORMAT, "arrays": arrays.name, "models": list(hmm.models),
-              "sp_tied_to": [SILENCE, 1],
-              "topology": {"states_per_model": N_STATES, "mixtures": hmm.n_mixtures,
-                           "dim": hmm.dim, "covariance": "diagonal",
-                           "transitions": "HTK layout: entry, emitting states, exit"},
-              "features": hmm.features, "report": hmm.report}
+    header: dict[str, Any] = {
+        "models": list(hmm.models), "sp_tied_to": [SILENCE, 1],
+        "topology": {"states_per_model": N_STATES, "mixtures": hmm.n_mixtures, "dim": hmm.dim,
+                     "covariance": "diagonal",
+                     "transitions": "HTK layout: entry, emitting states, exit"},
+        "features": hmm.features, "report": hmm.report}
     if hmm.calibration:
         header["boundary_calibration"] = hmm.calibration
-    write_text_atomic(path, json.dumps(header, indent=2, ensure_ascii=False) + "\n")
-    return path
+    arrays = {name: np.asarray(getattr(hmm, name), dtype=np.float64) for name in _ARRAYS}
+    return write_json_with_arrays(Path(path).with_suffix(".json"), KIND, header, arrays)
 
 
 def load_hmm(path: str | PathLike) -> HMMSet:
@@ -563,25 +572,15 @@ def load_hmm(path: str | PathLike) -> HMMSet:
     Raises
     ------
     FacelabError
-        Missing or unreadable files, another format version, or arrays of the wrong shape.
+        Missing or unreadable files, another kind or a newer major version, or arrays of the
+        wrong shape.
     """
-    path = Path(path).with_suffix(".json")
-    try:
-        header = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FacelabError("does not exist", path=path) from None
-    except (OSError, ValueError) as exc:
-        raise FacelabError(f"cannot be read as a facelab model header: {exc}", path=path) from None
-    version = header.get("format") if isinstance(header, dict) else None
-    if version != MODEL_FORMAT:
-        raise FacelabError(f"is {version!r}; this facelab reads {MODEL_FORMAT!r} model files",
-                           path=path, field="format")
-    arrays_path = path.parent / str(header.get("arrays", path.with_suffix(".npz").name))
-    try:
-        with np.load(arrays_path, allow_pickle=False) as data:
-            arrays = {name: np.array(data[name], dtype=np.float64) for name in _ARRAYS}
-    except (OSError, KeyError, ValueError) as exc:
-        raise FacelabError(f"cannot be read as the model's arrays: {exc}", path=arrays_path) from None
+    header_path, arrays_path = pair_paths(Path(path).with_suffix(".json"))
+    header, arrays = read_json_with_arrays(header_path, KIND, what="model")
+    missing = [name for name in _ARRAYS if name not in arrays]
+    if missing:
+        raise FacelabError(f"lacks the model's arrays {', '.join(missing)}", path=arrays_path)
+    arrays = {name: np.asarray(arrays[name], dtype=np.float64) for name in _ARRAYS}
     models = tuple(header.get("models", ()))
     s, m, d = arrays["means"].shape
     expected = {"variances": (s, m, d), "weights": (s, m), "transitions": (len(models), 5, 5),
@@ -595,6 +594,6 @@ def load_hmm(path: str | PathLike) -> HMMSet:
     try:
         BoundaryCalibration.from_json(calibration, where="boundary_calibration")
     except FacelabError as exc:
-        raise FacelabError(exc.message, path=path, field=exc.field) from None
+        raise FacelabError(exc.message, path=header_path, field=exc.field) from None
     return HMMSet(models=models, features=dict(header.get("features", {})),
                   report=dict(header.get("report", {})), calibration=dict(calibration), **arrays)

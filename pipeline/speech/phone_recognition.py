@@ -30,24 +30,24 @@ only with HMMs of the same settings).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.atomic import write_text_atomic
 from pipeline.core.audio import load_audio
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_PHONES
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid
+from pipeline.formats.versioned import read_json_document, write_json_document
 from pipeline.speech.alignment import FEATURES, RATE_HZ, model_features
 from pipeline.speech.hmm import N_STATES, HMMSet
 from pipeline.speech.mfcc import mfcc_features
 
-BIGRAM_FORMAT = "facelab-phone-bigram/1"
+#: The kind of the bigram file: ``format = "facelab-phone-bigram/1"``.
+KIND = "phone-bigram"
 #: The bigram's file name beside a study's model (``STUDY/results/model/phone_bigram.json``).
 BIGRAM_FILE = "phone_bigram.json"
 #: Log score added at every phone entry (balances insertions against deletions).
@@ -200,13 +200,12 @@ def save_bigram(bigram: PhoneBigram, path: str | PathLike) -> Path:
     path = Path(path)
     if path.suffix != ".json":
         path = path.with_name(path.name + ".json")
-    doc = {"format": BIGRAM_FORMAT, "labels": list(bigram.labels), "smoothing": bigram.smoothing,
+    doc = {"labels": list(bigram.labels), "smoothing": bigram.smoothing,
            "utterances": bigram.utterances, "source": bigram.source,
            "counts": np.asarray(bigram.counts).astype(int).tolist(),
            "feature_mean": None if bigram.feature_mean is None else
            [float(v) for v in bigram.feature_mean], "feature_settings": bigram.feature_settings}
-    write_text_atomic(path, json.dumps(doc, ensure_ascii=False) + "\n")
-    return path
+    return write_json_document(path, KIND, doc)
 
 
 def load_bigram(path: str | PathLike) -> PhoneBigram:
@@ -214,16 +213,7 @@ def load_bigram(path: str | PathLike) -> PhoneBigram:
     path = Path(path)
     if path.suffix != ".json" and not path.is_file():
         path = path.with_name(path.name + ".json")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FacelabError("phone bigram file does not exist", path=path) from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FacelabError(f"is not a phone bigram file (not JSON: {exc})", path=path) from None
-    found = doc.get("format") if isinstance(doc, dict) else None
-    if found != BIGRAM_FORMAT:
-        raise FacelabError(f"is format {found!r}; expected {BIGRAM_FORMAT!r}", path=path,
-                           field="format")
+    doc = read_json_document(path, KIND, what="phone bigram file")
     try:
         labels = tuple(doc["labels"])
         counts = np.asarray(doc["counts"], dtype=float)
@@ -283,7 +273,9 @@ def loop_network(hmm: HMMSet, *, bigram: PhoneBigram | None = None,
     labels = unit_labels(hmm)
     lm = np.zeros((len(labels), len(labels))) if bigram is None else \
         lm_weight * bigram.for_labels(labels)
-    blocks, states, unit_of = [], [], []
+    blocks: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+    states: list[int] = []
+    unit_of: list[int] = []
     for u, label in enumerate(labels):
         if label == SHORT_PAUSE:
             t = hmm.sp_transitions
@@ -300,7 +292,7 @@ def loop_network(hmm: HMMSet, *, bigram: PhoneBigram | None = None,
     log_t = np.full((n, n), -np.inf)
     start = np.full(n, -np.inf)
     sil = labels.index(SILENCE)
-    for u, (first, inner, _, _) in enumerate(blocks):
+    for first, inner, _, _ in blocks:
         size = inner.shape[0]
         log_t[first:first + size, first:first + size] = inner
     for u, (first_u, inner_u, _, leave_u) in enumerate(blocks):

@@ -18,8 +18,7 @@ redo — each written with one ``write`` and fsynced. Replaying every line in or
 automatic tracks gives the state the session had, so a crash loses at most the edit being
 written; a torn last line is dropped (and cut off) on open.
 
-Frame pairs for reviewing are read by :class:`pipeline.core.video_frames.StereoFrames` (re-exported
-here).
+Frame pairs for reviewing are read by :class:`pipeline.core.video_frames.StereoFrames`.
 """
 from __future__ import annotations
 
@@ -29,6 +28,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -36,13 +36,15 @@ import numpy as np
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.core.video_frames import read_frame
+from pipeline.formats.common import check_format, format_string
 from pipeline.formats.recording import read_recording
 from pipeline.tracking.camera_tracker import CameraTracker, membership_luts
 from pipeline.tracking.params import TrackingParams
 from pipeline.tracking.take_tracking import write_products
-from pipeline.tracking.track_store import SOURCES, Tracks2D, read_tracks
+from pipeline.tracking.track_store import SOURCES, Tracks2D
 
-KIND = "facelab-corrections/1"
+#: The kind of the log's header line: ``format = "facelab-corrections/1"``.
+KIND = "corrections"
 TRACKED, MANUAL, INTERPOLATED, MISSING = (SOURCES.index(s) for s in SOURCES)
 
 
@@ -153,7 +155,8 @@ def _resolve(tracks: Tracks2D, c) -> SetSamples:
         return c.samples
     if isinstance(c, MoveMarker):
         cams = _cams(c.camera)
-        _check_index(c.frame, n, "frame"), _check_index(c.marker, m, "marker")
+        _check_index(c.frame, n, "frame")
+        _check_index(c.marker, m, "marker")
         if not (np.isfinite(c.x) and np.isfinite(c.y)):
             raise FacelabError(f"is ({c.x}, {c.y}); a moved marker needs a finite position",
                                field="position")
@@ -174,7 +177,8 @@ def _resolve(tracks: Tracks2D, c) -> SetSamples:
         cams = _cams(c.camera)
         for f in c.frames:
             _check_index(f, n, "frame")
-        _check_index(c.a, m, "marker"), _check_index(c.b, m, "marker")
+        _check_index(c.a, m, "marker")
+        _check_index(c.b, m, "marker")
         if c.a == c.b:
             raise FacelabError(f"swaps marker {c.a} with itself", field="markers")
         block = _block(tracks, cams, c.frames, (c.a, c.b))
@@ -326,8 +330,12 @@ def retrack(tracks: Tracks2D, layout, *, from_frame: int, cameras=(0, 1), marker
 
 # ------------------------------------------------------------------------------ JSON
 
-def _array_json(a: np.ndarray):
-    return np.where(np.isfinite(a), a, None).tolist() if a.dtype.kind == "f" else a.tolist()
+def _array_json(a: np.ndarray) -> list:
+    if a.dtype.kind != "f":
+        return a.tolist()
+    out = a.astype(object)
+    out[~np.isfinite(a)] = None
+    return out.tolist()
 
 
 def _array(value, dtype) -> np.ndarray:
@@ -347,7 +355,7 @@ def to_json(correction) -> dict:
                 "markers": list(correction.markers), "samples": to_json(correction.samples)}
     if type(correction) not in CORRECTIONS:
         raise FacelabError(f"is a {type(correction).__name__}, not a correction")
-    out = {"type": type(correction).__name__}
+    out: dict[str, Any] = {"type": type(correction).__name__}
     for f in dataclasses.fields(correction):
         value = getattr(correction, f.name)
         out[f.name] = list(value) if isinstance(value, tuple) else value
@@ -370,8 +378,8 @@ def from_json(data: dict):
     if kind not in types:
         raise FacelabError(f"has an entry of type {kind!r}", field="type")
     cls = types[kind]
-    kwargs = {f.name: tuple(data[f.name]) if isinstance(data[f.name], list) else data[f.name]
-              for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {f.name: tuple(data[f.name]) if isinstance(data[f.name], list)
+                              else data[f.name] for f in dataclasses.fields(cls)}
     return cls(**kwargs)
 
 
@@ -432,7 +440,7 @@ def open_log(stem: str | Path, base: Tracks2D) -> tuple[CorrectionLog, Tracks2D,
     path = log_path(stem)
     mark = fingerprint(base)
     if not path.is_file():
-        write_text_atomic(path, json.dumps({"format": KIND, "base_sha256": mark,
+        write_text_atomic(path, json.dumps({"format": format_string(KIND), "base_sha256": mark,
                                             "names": list(base.names)}) + "\n")
         return CorrectionLog(path, 0), base, 0
     raw = path.read_bytes()
@@ -442,9 +450,9 @@ def open_log(stem: str | Path, base: Tracks2D) -> tuple[CorrectionLog, Tracks2D,
         header = json.loads(lines[0]) if lines else {}
     except ValueError:
         header = {}
-    if header.get("format") != KIND:
-        raise FacelabError(f"has format {header.get('format')!r}; this facelab reads {KIND}",
-                           path=path, field="format")
+    if not isinstance(header, dict):
+        header = {}
+    check_format(header.get("format"), KIND, path=path)
     if header.get("base_sha256") != mark:
         raise FacelabError("was made for other automatic tracks (the take was tracked again "
                            "since); move it aside to start over", path=path)
@@ -459,15 +467,6 @@ def open_log(stem: str | Path, base: Tracks2D) -> tuple[CorrectionLog, Tracks2D,
     if dropped:
         os.truncate(path, end)
     return CorrectionLog(path, len(lines) - 1), tracks, dropped
-
-
-def load_corrected(stem: str | Path) -> Tracks2D:
-    """The tracks of ``stem`` with its corrections log replayed (none: the automatic tracks)."""
-
-    base = read_tracks(stem)
-    if not log_path(stem).is_file():
-        return base
-    return open_log(stem, base)[1]
 
 
 def export(tracks: Tracks2D, out_dir: str | Path, *, recording_dir=None, progress=None,

@@ -26,18 +26,18 @@ Pixel positions are distorted image pixels (OpenCV convention); ``null`` means a
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
+from pipeline.formats.versioned import read_json_document, write_json_document
 from pipeline.tracking.auto_labeling import Labeling
 
-KIND = "facelab-labels/1"
+#: The kind of the labels file: ``format = "facelab-labels/1"``.
+KIND = "labels"
 CAMERAS = ("left", "right")
 
 
@@ -117,7 +117,8 @@ def to_labeling(labels: FrameLabels):
 
     m = len(labels.names)
     labeled = labels.labeled
-    unlabeled = tuple(n for n, ok in zip(labels.names, labeled.all(axis=0)) if not ok)
+    seen_by_both = np.all(labeled, axis=0)
+    unlabeled = tuple(n for n, ok in zip(labels.names, seen_by_both) if not ok)
     conf = np.where(labeled.any(axis=0), labels.confidence, 0.0)
     return Labeling(left_px=labels.px[0].copy(), right_px=labels.px[1].copy(), confidence=conf,
                     unlabeled=unlabeled, R_head=np.full((3, 3), np.nan), t_head_mm=np.full(3, np.nan),
@@ -231,9 +232,8 @@ def write_labels(labels: FrameLabels, path: str | Path) -> None:
                 "confidence": float(labels.confidence[m]),
                 "manual": [bool(labels.manual[0, m]), bool(labels.manual[1, m])]}
                for m, n in enumerate(labels.names)]
-    write_text_atomic(path, json.dumps({"format": KIND, "recording": labels.recording,
-                                        "frame": int(labels.frame), "markers": markers},
-                                       indent=1, ensure_ascii=False) + "\n")
+    write_json_document(path, KIND, {"recording": labels.recording, "frame": int(labels.frame),
+                                     "markers": markers})
 
 
 def _read_point(value, path: Path, field: str) -> tuple[float, float]:
@@ -248,19 +248,10 @@ def _read_point(value, path: Path, field: str) -> tuple[float, float]:
 def read_labels(path: str | Path, *, names=None) -> FrameLabels:
     """Read what :func:`write_labels` wrote; ``names`` (the layout's) must match when given."""
     path = Path(path)
-    if not path.is_file():
-        raise FacelabError("not found", path=path)
-    try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as error:
-        raise FacelabError(f"is not readable JSON ({error})", path=path) from None
-    fmt = str(info.get("format", "")) if isinstance(info, dict) else ""
-    kind, _, version = fmt.rpartition("/")
-    if kind != KIND.split("/")[0] or not version.isdigit() or int(version) > 1:
-        raise FacelabError(f"has format {fmt!r}; this facelab reads {KIND}", path=path, field="format")
+    info = read_json_document(path, KIND, what="labels file")
     entries = info.get("markers")
-    if not isinstance(entries, list) or not entries:
-        raise FacelabError("has no marker list", path=path, field="markers")
+    if not isinstance(entries, list) or not entries or not all(isinstance(e, dict) for e in entries):
+        raise FacelabError("has no marker list (a list of objects)", path=path, field="markers")
     found = tuple(str(e.get("name", "")) for e in entries)
     if names is not None and tuple(names) != found:
         raise FacelabError(f"labels markers {', '.join(found)}; the layout has "

@@ -2,7 +2,8 @@
 
 Consumes a :class:`pipeline.tracking.stereo_tracker.TrackResult` (and the first-frame labeling confidence);
 produces ``NAME.tracks2d.npz`` (arrays; loaded with ``allow_pickle=False``) and
-``NAME.tracks2d.json`` (format ``facelab-tracks2d/1``, marker names, recording folder, shapes).
+``NAME.tracks2d.json`` (format ``facelab-tracks2d/1``, marker names, recording folder, the
+arrays' shapes; a JSON header with npz arrays of :mod:`pipeline.formats.versioned`).
 This is facelab's own working file, not an interchange format: the C3D and quality CSV files
 are what other tools read.
 
@@ -12,18 +13,25 @@ Arrays (N frames, M markers, camera 0 = left, 1 = right):
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.core.errors import FacelabError
+from pipeline.formats.versioned import (
+    pair_paths,
+    read_json_with_arrays,
+    write_json_with_arrays,
+)
 
-KIND = "facelab-tracks2d/1"
+#: The kind of the tracks file: ``format = "facelab-tracks2d/1"``.
+KIND = "tracks2d"
 #: Quality sources of FORMATS.md §4, in the order of their uint8 codes.
 SOURCES = ("tracked", "manual", "interpolated", "missing")
+_ARRAYS = ("px", "score", "source", "confidence")
+#: Header keys that are not :attr:`Tracks2D.extra`.
+_HEADER_KEYS = ("format", "arrays", "array_shapes", "names", "recording", "n_frames", "sources")
 
 
 @dataclass(frozen=True)
@@ -40,10 +48,6 @@ class Tracks2D:
     def n_frames(self) -> int:
         return int(self.px.shape[1])
 
-    def source_names(self) -> np.ndarray:
-        """(2, N, M) array of source strings."""
-        return np.array(SOURCES)[self.source]
-
 
 def from_track_result(result, *, confidence=None, recording: str = "") -> Tracks2D:
     """Tracks2D of a :class:`pipeline.tracking.stereo_tracker.TrackResult`."""
@@ -58,21 +62,23 @@ def from_track_result(result, *, confidence=None, recording: str = "") -> Tracks
 
 def paths(stem: str | Path) -> tuple[Path, Path]:
     """(npz, json) paths of the tracks of ``stem`` (``OUT/NAME``)."""
+    header, arrays = pair_paths(_name(stem))
+    return arrays, header
+
+
+def _name(stem: str | Path) -> Path:
+    """``OUT/NAME.tracks2d``, the name both files share."""
     stem = Path(stem)
-    return stem.with_name(stem.name + ".tracks2d.npz"), stem.with_name(stem.name + ".tracks2d.json")
+    return stem.with_name(stem.name + ".tracks2d")
 
 
 def write_tracks(tracks: Tracks2D, stem: str | Path) -> None:
-    """Write ``STEM.tracks2d.npz`` and ``STEM.tracks2d.json`` atomically."""
-    npz, meta = paths(stem)
-    with atomic_path(npz) as tmp:
-        with open(tmp, "wb") as handle:
-            np.savez_compressed(handle, px=tracks.px, score=tracks.score, source=tracks.source,
-                                confidence=tracks.confidence)
-    write_text_atomic(meta, json.dumps({"format": KIND, "names": list(tracks.names),
-                                        "recording": tracks.recording,
-                                        "n_frames": tracks.n_frames, "sources": list(SOURCES),
-                                        **tracks.extra}, indent=2, ensure_ascii=False))
+    """Write ``STEM.tracks2d.npz`` then ``STEM.tracks2d.json``, each atomically."""
+    header = {"names": list(tracks.names), "recording": tracks.recording,
+              "n_frames": tracks.n_frames, "sources": list(SOURCES), **tracks.extra}
+    arrays = {"px": tracks.px, "score": tracks.score, "source": tracks.source,
+              "confidence": tracks.confidence}
+    write_json_with_arrays(_name(stem), KIND, header, arrays, compressed=True)
 
 
 def read_tracks(stem: str | Path) -> Tracks2D:
@@ -81,21 +87,16 @@ def read_tracks(stem: str | Path) -> Tracks2D:
     for p in (npz, meta):
         if not p.is_file():
             raise FacelabError("not found (run `facelab track` on the take first)", path=p)
-    try:
-        info = json.loads(meta.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as error:
-        raise FacelabError(f"is not readable JSON ({error})", path=meta) from None
-    fmt = info.get("format", "")
-    kind, _, version = str(fmt).rpartition("/")
-    if kind != KIND.split("/")[0] or not version.isdigit() or int(version) > 1:
-        raise FacelabError(f"has format {fmt!r}; this facelab reads {KIND}", path=meta,
-                           field="format")
-    with np.load(npz, allow_pickle=False) as data:
-        px, score, source, conf = (data[k] for k in ("px", "score", "source", "confidence"))
-    names = tuple(info["names"])
-    if px.shape[2] != len(names):
-        raise FacelabError(f"holds {px.shape[2]} markers but its JSON names {len(names)}",
-                           path=npz)
-    extra = {k: v for k, v in info.items()
-             if k not in ("format", "names", "recording", "n_frames", "sources")}
-    return Tracks2D(names, px, score, source, conf, info.get("recording", ""), extra)
+    info, arrays = read_json_with_arrays(meta, KIND, what="tracks file")
+    missing = [k for k in _ARRAYS if k not in arrays]
+    if missing:
+        raise FacelabError(f"lacks the tracks' arrays {', '.join(missing)}", path=npz)
+    names = info.get("names")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise FacelabError(f"is {names!r}; expected a list of marker names", path=meta, field="names")
+    px, score, source, conf = (arrays[k] for k in _ARRAYS)
+    if px.ndim != 4 or px.shape[2] != len(names):
+        raise FacelabError(f"px has shape {px.shape}; its JSON names {len(names)} markers, so "
+                           f"(2, frames, {len(names)}, 2) was expected", path=npz, field="px")
+    extra = {k: v for k, v in info.items() if k not in _HEADER_KEYS}
+    return Tracks2D(tuple(names), px, score, source, conf, str(info.get("recording", "")), extra)
