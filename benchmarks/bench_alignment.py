@@ -10,8 +10,8 @@ engine's tr29 phone timings (a stop's closure counted in the stop: pipeline/spee
 Then the boundary calibration (pipeline/speech/boundary_calibration.py): the truth of the first
 ``CALIBRATION_SENTENCES`` sentences of every voice (a lab's hand-labelled utterances) calibrates
 the boundaries, and the *other* sentences are scored, with and without the calibration.
-Targets (issue 5): alignment ≥ 50× real time; training on the default demo corpus < 5 minutes; ≥ 85 % of boundaries within 20 ms given the true phones
-(stretch 91 %), ≥ 80 % from the transcripts.
+Targets (issue 5): alignment ≥ 50× real time; training on the default demo corpus < 5 minutes;
+≥ 85 % of boundaries within 20 ms given the true phones (stretch 91 %), ≥ 80 % from the transcripts.
 """
 from __future__ import annotations
 
@@ -94,7 +94,7 @@ def run(quick: bool) -> list[Row]:
 
     started = time.perf_counter()
     utts = []
-    for text, _speech, audio in items:
+    for text, _, audio in items:
         f = mfcc_features(audio, **settings)
         utts.append(TrainingUtterance(f.values, transcript_phones(text)[1], f.times_s))
     hmm = train_hmm(utts, features=FEATURES)

@@ -7,7 +7,8 @@ Playback: a fresh Python starts its own Xvfb (PyVirtualDisplay), opens a
 software OpenGL), and plays a 60 s animation (``--quick``: 10 s) in the Face tab's loop
 (``interpolated``; the older nearest-frame loop, ``tab``, a 30 ms coarse timer showing the
 nearest 25 fps FAP frame, is kept in the child for comparison): a 20 ms precise timer shows
-the face at the clock's position plus the view's :attr:`~widgets.face_view.FaceView.render_latency_s`, interpolated between FAP frames
+the face at the clock's position plus the view's
+:attr:`~widgets.face_view.FaceView.render_latency_s`, interpolated between FAP frames
 (:func:`pipeline.mpeg4.video_export.frames_between`). Two clocks: the timer clock (this machine has
 no sound card) and the audio clock fed by a simulated sound device, a thread that pulls
 512-sample blocks from the clock's callback at the real sample rate and plays each one block

@@ -4,7 +4,7 @@ throughout).
 Runs the Training tab's job (alignment excluded: the corpus has its TextGrids) on a worker
 thread with a real :class:`app.jobs.JobRunner`, while a 10 ms ``QTimer`` on the GUI thread
 records when it fires; latency is each gap minus the 10 ms period. The corpus is a synthetic one
-(``tests.test_model.make_corpus``, 12 utterances × 3 voices) with ``--quick``; otherwise the aligned
+(``tests.fixtures.av_corpus.make_corpus``, 12 utterances × 3 voices) with ``--quick``; otherwise the aligned
 corpus of the demo study at ``$FACELAB_BENCH_STUDY`` (default .bench/demo60: 60 sentences, 4 voices)
 when there is one, else a synthetic 40 × 4. Trained in a fresh Python on the ``offscreen`` Qt
 platform; the model goes to a temporary study.
@@ -31,7 +31,7 @@ from app.study_model import StudyModel
 from app.tabs.context import TabContext
 from app.tabs.training import TrainingTab
 from pipeline.study.summary import create_study
-from tests.test_model import make_corpus
+from tests.fixtures.av_corpus import make_corpus
 
 root = Path(tempfile.mkdtemp(prefix="bench-gui-latency-"))
 create_study(root / "study", "latency")

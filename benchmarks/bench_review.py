@@ -32,7 +32,7 @@ TARGET_MS = 50.0
 def _study(folder: Path) -> Path:
     from pipeline.demo.build import build_demo
     from pipeline.tracking.track_store import write_tracks
-    from tests.test_corrections import truth_tracks
+    from tests.fixtures.tracks import truth_tracks
 
     study = folder / "study"
     build_demo(study, utterances=3, voices=0, seed=5)

@@ -13,7 +13,7 @@ import tempfile
 import numpy as np
 import pytest
 
-SEED = 20240229
+from tests.fixtures.seed import SEED
 
 _session_dir: str | None = None
 
@@ -65,28 +65,30 @@ def config_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.Mon
 
 
 @pytest.fixture(scope="session")
-def demo_study(tmp_path_factory: pytest.TempPathFactory):
+def demo_progress() -> list[float]:
+    """The progress fractions that the session's :func:`demo_study` build reported, in order."""
+    return []
+
+
+@pytest.fixture(scope="session")
+def demo_study(tmp_path_factory: pytest.TempPathFactory, demo_progress: list[float]):
     """A small demo study (6 sentences in two takes, one audio-only voice), built once.
 
     Seed 11 is not one any stage was tuned on. Tests that write into it write only under
-    ``results/`` and ``corpus/``; the progress fractions it reported are kept as an attribute.
+    ``results/`` and ``corpus/``; the progress fractions it reported are in ``demo_progress``.
     """
-    from pipeline.demo.build import build_demo
+    from pipeline.demo.build import build_demo  # deferred: only sessions that need the demo build it
 
     out = tmp_path_factory.mktemp("demo") / "study"
     build_demo(out, utterances=6, voices=1, seed=11,
-               progress=lambda f, m="": DEMO_PROGRESS.append(f))
+               progress=lambda f, m="": demo_progress.append(f))
     return out
-
-
-#: The progress fractions the session's demo build reported.
-DEMO_PROGRESS: list[float] = []
 
 
 class SyncTabContext:
     """A study model and a synchronous job runner for testing one tab on its own.
 
-    ``context`` is the :class:`app.tabs.TabContext` to give the tab; the messages of failed
+    ``context`` is the :class:`app.tabs.context.TabContext` to give the tab; the messages of failed
     jobs are collected in ``errors``.
     """
 

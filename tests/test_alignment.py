@@ -23,6 +23,7 @@ from pipeline.speech.alignment import (
 )
 from pipeline.speech.alignment_eval import boundary_errors, evaluate_alignments, summarize_errors
 from pipeline.speech.espeak import VoiceSpec, synthesize
+from pipeline.speech.g2p import turkish_lower
 from pipeline.speech.hmm import TrainingUtterance, flat_start, save_hmm, train_hmm
 from pipeline.speech.mfcc import mfcc_features
 from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
@@ -124,7 +125,8 @@ def test_alignment_tiers_cover_the_audio_and_sp_is_skipped_or_used(speech_set):
         assert labels.count("sp") < n_words - 1 or n_words == 1     # most word joins skip sp
         found_sp += labels.count("sp")
     truth_sp = sum(1 for s, _, _ in items for p in s.phones if p.label == "sp")
-    assert truth_sp == 0 or found_sp > 0
+    joins = sum(len(s.words) - 1 for s, _, _ in items)
+    assert abs(found_sp - truth_sp) <= 0.1 * joins        # sp where the voice paused, and only there
 
 
 def test_align_utterance_from_a_transcript(speech_set):
@@ -132,8 +134,7 @@ def test_align_utterance_from_a_transcript(speech_set):
     speech, audio, _ = items[0]
     text = " ".join(w.text for w in speech.words) + "."
     got = align_utterance(audio, hmm, transcript=text)
-    assert [w.label for w in got.words] == [w.text.lower().replace("i̇", "i") for w in speech.words] \
-        or len(got.words) == len(speech.words)
+    assert [w.label for w in got.words] == [turkish_lower(w.text) for w in speech.words]   # the transcript
     with pytest.raises(FacelabError, match="too short"):
         align_utterance(Audio(audio.samples[:1600], 16000), hmm, transcript=text)
     with pytest.raises(FacelabError):

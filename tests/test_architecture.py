@@ -37,11 +37,6 @@ def python_files(root: Path, dirs=SOURCE_DIRS) -> list[Path]:
     return sorted(p for d in dirs for p in (root / d).glob("**/*.py"))
 
 
-def module_name(root: Path, path: Path) -> str:
-    parts = path.relative_to(root).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-
-
 # ------------------------------------------------------------------------- import contracts
 def lint_imports(root: Path, config: Path) -> subprocess.CompletedProcess:
     exe = Path(sys.executable).with_name("lint-imports")
@@ -202,7 +197,7 @@ def deferred_imports(root: Path, dirs=PACKAGES) -> list[str]:
                 continue
             for inner in ast.walk(node):
                 if isinstance(inner, (ast.Import, ast.ImportFrom)) \
-                        and "#" not in lines[inner.end_lineno - 1]:
+                        and not any("#" in line for line in lines[inner.lineno - 1:inner.end_lineno]):
                     found.append(f"{path.relative_to(root)}:{inner.lineno}")
     return sorted(set(found))
 

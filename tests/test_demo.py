@@ -31,9 +31,8 @@ def study(demo_study) -> Path:
     return demo_study
 
 
-def test_progress_rises_to_one(demo_study):
-    from tests.conftest import DEMO_PROGRESS as seen
-
+def test_progress_rises_to_one(demo_study, demo_progress):
+    seen = demo_progress
     assert seen[-1] == 1.0 and all(b >= a - 1e-9 for a, b in zip(seen, seen[1:]))
 
 

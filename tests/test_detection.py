@@ -6,67 +6,19 @@ known sub-pixel centres with OpenCV.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from pathlib import Path
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
-from pipeline.demo import rig
-from pipeline.demo.articulation import SpeakerStyle, phones_from_text, simulate_articulation
-from pipeline.demo.head_motion import base_pose
-from pipeline.demo.render import StereoRenderer
-from pipeline.formats.markers import ColorClass, MarkerLayout, read_markers
+from pipeline.formats.markers import ColorClass, read_markers
 from pipeline.tracking.detection import Candidates, DetectionParams, detect_candidates, face_mask
-from tests.conftest import SEED
+from tests.fixtures.scenes import LAYOUT_PATH, Scene, make_scene, seen_whole
+from tests.fixtures.seed import SEED
 
-LAYOUT_PATH = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
 FAR_AWAY = np.array([0.0, 0.0, -2000.0])       # behind the rig: an empty frame
-
-
-@dataclass(frozen=True)
-class Scene:
-    """A random demo rig and renderer, and random frames: head poses and speech displacements."""
-    calibration: object
-    layout: MarkerLayout
-    renderer: StereoRenderer
-    poses: list          # (R_head (3, 3), t_head (3,), markers_head_mm (M, 3))
-
-
-def speech_frames(layout: MarkerLayout, rng: np.random.Generator, n: int, *,
-                  max_mm: float = 4.0) -> np.ndarray:
-    """(n, M, 3) head-frame positions of speech frames whose largest displacement is at most
-    ``max_mm`` (and at least 1.5 mm); the speaker's frames are scaled down where there are too few."""
-    phones = phones_from_text("bu sabah ofise gitmeden önce bir bardak kahve içtim", rng=rng)
-    times = np.arange(0.3, phones[-1].end_s - 0.3, 1 / 30)
-    disp = simulate_articulation(phones, times_s=times, layout=layout,
-                                 style=SpeakerStyle.random(rng), rng=rng).displacement_mm
-    size = np.linalg.norm(disp, axis=2).max(axis=1)
-    speaking = np.flatnonzero((size >= 1.5) & (size <= max_mm))
-    if len(speaking) >= n:
-        return layout.neutral_mm + disp[rng.choice(speaking, size=n, replace=False)]
-    pick = rng.choice(np.flatnonzero(size >= 1.5), size=n, replace=False)   # scaled down
-    return layout.neutral_mm + disp[pick] * np.minimum(max_mm / size[pick], 1.0)[:, None, None]
-
-
-def random_pose(rng: np.random.Generator, calibration, *,
-                max_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
-    """A face looking at the rig, turned by up to ±max_deg about each rig axis, moved ±15 mm."""
-    R_base, t_base = base_pose(calibration=calibration)
-    turn = cv2.Rodrigues(rng.uniform(-1, 1, 3) * np.radians(max_deg))[0]
-    return turn @ R_base, t_base + rng.uniform(-15, 15, 3)
-
-
-def make_scene(seed: int, n_frames: int) -> Scene:
-    rng = np.random.default_rng(seed)
-    calibration = rig.true_rig(rng)
-    layout = read_markers(LAYOUT_PATH)
-    renderer = StereoRenderer(calibration, layout, rng=rng)
-    markers = speech_frames(layout, rng, n_frames)
-    poses = [(*random_pose(rng, calibration), markers[k]) for k in range(n_frames)]
-    return Scene(calibration, layout, renderer, poses)
 
 
 @pytest.fixture(scope="module")
@@ -77,26 +29,6 @@ def scene() -> Scene:
 def _render(scene: Scene, k: int, rng, **kwargs):
     R, t, markers = scene.poses[k]
     return scene.renderer.render(R, t, markers, rng=rng, **kwargs)
-
-
-def seen_whole(scene: Scene, k: int, pair) -> np.ndarray:
-    """(2, M) bool: stickers the cameras see whole, by geometry alone: visible, within 60° of the
-    view direction, and no other sticker's centre within 10 px (speech folds the lips and chin
-    over neighbouring stickers, and the renderer's skin surface does not deform)."""
-    R, t, markers = scene.poses[k]
-    from pipeline.demo import head_surface
-    neutral = scene.layout.neutral_mm
-    _, normals = head_surface.front_surface(neutral[:, 0], neutral[:, 1])
-    X = markers @ R.T + t
-    cal = scene.calibration
-    out = np.zeros(pair.visible.shape, bool)
-    for camera, centre in enumerate((np.zeros(3), -cal.R.T @ cal.T_mm)):
-        view = (centre - X) / np.linalg.norm(centre - X, axis=1, keepdims=True)
-        frontal = np.einsum("ij,ij->i", np.nan_to_num(normals) @ R.T, view) > 0.5
-        d = np.linalg.norm(pair.points_px[camera][:, None] - pair.points_px[camera][None], axis=2)
-        np.fill_diagonal(d, np.inf)
-        out[camera] = pair.visible[camera] & frontal & (d.min(axis=1) >= 10.0)
-    return out
 
 
 def _silhouette(image, empty) -> np.ndarray:

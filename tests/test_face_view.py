@@ -11,12 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("pytestqt")
-
-from pipeline.mpeg4.face_model import load_mike, triangle_colors_rgb  # noqa: E402
-from pipeline.mpeg4.fap_decoder import FapDecoder  # noqa: E402
-from pipeline.mpeg4.video_export import render_frame, vertex_colors  # noqa: E402
-from widgets.face_view import FaceView, VertexNormals  # noqa: E402
+from pipeline.mpeg4.face_model import load_mike, triangle_colors_rgb
+from pipeline.mpeg4.fap_decoder import FapDecoder
+from pipeline.mpeg4.video_export import render_frame, vertex_colors
+from widgets.face_view import FaceView, VertexNormals
 
 pytestmark = pytest.mark.gui
 

@@ -86,7 +86,7 @@ def test_open_jaw_is_a_rotation_that_drops_the_chin_by_fap_times_mns(decoder, mi
                                atol=1e-9)
     above = mike.vertices_mm[:, 1] > mike.vertices_mm[mike.feature_points["8.2"], 1]
     np.testing.assert_allclose(out[above], mike.vertices_mm[above], atol=1e-12)  # upper face
-    assert theta > 0 and decoder.jaw_angle_rad(0) == 0
+    assert theta > 0 and decoder.jaw_angle_rad(0) == pytest.approx(0, abs=1e-12)
 
 
 def test_lips_closed_when_the_lip_faps_say_closed(decoder, mike):

@@ -7,37 +7,7 @@ import pytest
 
 from pipeline.core.errors import FacelabError
 from pipeline.formats.calibration import StereoCalibration, read_calibration, write_calibration
-
-
-def sample_calibration(seed: int = 0) -> StereoCalibration:
-    """A plausible rig: 640×480, f ≈ 820 px, baseline ≈ 120 mm, a small toe-in rotation."""
-    rng = np.random.default_rng(seed)
-
-    def camera():
-        f = 820 + rng.normal(0, 10)
-        return np.array([[f, 0, 320 + rng.normal(0, 5)], [0, f * 1.001, 240 + rng.normal(0, 5)], [0, 0, 1]])
-
-    R, _ = cv2.Rodrigues(np.array([0.002, -0.04, 0.001]) + rng.normal(0, 1e-3, 3))
-    return StereoCalibration(image_size=(640, 480), K1=camera(), D1=np.array([-0.2, 0.05, 1e-4, -1e-4, 0.0]),
-                             K2=camera(), D2=np.array([-0.15, 0.03, -1e-4, 1e-4, 0.0]), R=R,
-                             T_mm=np.array([-120.0, 0.5, 1.0]) + rng.normal(0, 0.5, 3),
-                             rms_px=0.21, board="charuco 7x5 30mm DICT_5X5_100")
-
-
-def _write_raw(path, **values):
-    """Write a FileStorage YAML with exactly ``values`` (our writer would refuse bad ones)."""
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
-    for key, value in values.items():
-        fs.write(key, value)
-    fs.release()
-
-
-def _raw_values(cal: StereoCalibration, **override):
-    values = {"format": "facelab-calibration/1", "image_width": 640, "image_height": 480,
-              "K1": cal.K1, "D1": cal.D1.reshape(1, 5), "K2": cal.K2, "D2": cal.D2.reshape(1, 5),
-              "R": cal.R, "T": cal.T_mm.reshape(3, 1)}
-    values.update(override)
-    return values
+from tests.fixtures.formats import raw_calibration_values, sample_calibration, write_raw_calibration
 
 
 def test_round_trip_and_opencv_reads_it(tmp_path):
@@ -88,7 +58,7 @@ def test_missing_file(tmp_path):
                                         ("opencv", "not a facelab format")])
 def test_wrong_format_or_higher_version(tmp_path, fmt, words):
     path = tmp_path / "calibration.yaml"
-    _write_raw(path, **_raw_values(sample_calibration(), format=fmt))
+    write_raw_calibration(path, **raw_calibration_values(sample_calibration(), format=fmt))
     with pytest.raises(FacelabError, match=words) as info:
         read_calibration(path)
     assert info.value.path == str(path) and info.value.field == "format" and fmt in str(info.value)
@@ -96,7 +66,7 @@ def test_wrong_format_or_higher_version(tmp_path, fmt, words):
 
 def test_wrong_matrix_shape(tmp_path):
     path = tmp_path / "calibration.yaml"
-    _write_raw(path, **_raw_values(sample_calibration(), K1=np.eye(3)[:2]))
+    write_raw_calibration(path, **raw_calibration_values(sample_calibration(), K1=np.eye(3)[:2]))
     with pytest.raises(FacelabError, match="2×3; expected 3×3") as info:
         read_calibration(path)
     assert info.value.field == "K1" and str(path) in str(info.value)
@@ -107,7 +77,7 @@ def test_nan_refused_on_read_and_write(tmp_path):
     path = tmp_path / "calibration.yaml"
     D = cal.D1.reshape(1, 5).copy()
     D[0, 2] = np.nan
-    _write_raw(path, **_raw_values(cal, D1=D))
+    write_raw_calibration(path, **raw_calibration_values(cal, D1=D))
     with pytest.raises(FacelabError, match="NaN") as info:
         read_calibration(path)
     assert info.value.field == "D1"
@@ -120,13 +90,13 @@ def test_nan_refused_on_read_and_write(tmp_path):
 def test_missing_key_and_not_a_rotation(tmp_path):
     cal = sample_calibration()
     path = tmp_path / "calibration.yaml"
-    values = _raw_values(cal)
+    values = raw_calibration_values(cal)
     del values["R"]
-    _write_raw(path, **values)
+    write_raw_calibration(path, **values)
     with pytest.raises(FacelabError, match="missing") as info:
         read_calibration(path)
     assert info.value.field == "R"
-    _write_raw(path, **_raw_values(cal, R=2 * np.eye(3)))
+    write_raw_calibration(path, **raw_calibration_values(cal, R=2 * np.eye(3)))
     with pytest.raises(FacelabError, match="not a rotation") as info:
         read_calibration(path)
     assert info.value.field == "R"
@@ -136,5 +106,5 @@ def test_distortion_as_column_is_accepted(tmp_path):
     """Other tools write D as 5×1; the values are the same."""
     cal = sample_calibration()
     path = tmp_path / "calibration.yaml"
-    _write_raw(path, **_raw_values(cal, D2=cal.D2.reshape(5, 1)))
+    write_raw_calibration(path, **raw_calibration_values(cal, D2=cal.D2.reshape(5, 1)))
     np.testing.assert_array_equal(read_calibration(path).D2, cal.D2)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
-from pipeline.formats.markers import ColorClass, Marker, MarkerLayout, read_markers, write_markers
+from pipeline.formats.markers import MarkerLayout, read_markers, write_markers
+from tests.fixtures.formats import sample_layout
 
 LAYOUT_TOML = """\
 format = "facelab-markers/1"
@@ -49,16 +50,6 @@ rigid = false
 fdp = "8.1"
 neutral = [0.0, -32.0, 12.0]
 """
-
-
-def sample_layout() -> MarkerLayout:
-    """Three rigid markers and one lip marker (the layout of LAYOUT_TOML)."""
-    colors = {"blue": ColorClass("blue", (190.0, 250.0), 0.35), "red": ColorClass("red", (340.0, 20.0), 0.4)}
-    markers = (Marker("forehead_left", "blue", True, "", np.array([30.0, 60.0, 5.0])),
-               Marker("forehead_right", "blue", True, "", np.array([-30.0, 60.0, 5.0])),
-               Marker("nose_bridge", "blue", True, "9.4", np.array([0.0, 35.0, 20.0])),
-               Marker("lip_upper_mid", "red", False, "8.1", np.array([0.0, -32.0, 12.0])))
-    return MarkerLayout(colors=colors, markers=markers)
 
 
 def _write(tmp_path, text: str):

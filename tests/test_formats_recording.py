@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import csv
 import tomllib
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,55 +12,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.core.errors import FacelabError
-from pipeline.formats.calibration import write_calibration
-from pipeline.formats.markers import write_markers
 from pipeline.formats.recording import (
     RecordingManifest,
-    Utterance,
     check_recording,
     read_frames_csv,
     read_recording,
     video_frame_count,
     write_frames_csv,
     write_manifest,
-    write_utterances_csv,
 )
-from tests.test_formats_calibration import sample_calibration
-from tests.test_formats_markers import sample_layout
-
-RATE_HZ = 8000
-
-
-def write_video(path: Path, n_frames: int, *, seed: int = 0) -> None:
-    """A few 64×48 FFV1 frames."""
-    rng = np.random.default_rng(seed)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (64, 48))
-    assert writer.isOpened()
-    for _ in range(n_frames):
-        writer.write(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
-    writer.release()
-
-
-def make_recording(folder: Path, *, n_frames: int = 5, n_right: int | None = None, channels: int = 1,
-                   audio_s: float = 1.0, utterances: bool = True, seed: int = 0) -> np.ndarray:
-    """Write a valid recording folder (with its own calibration and markers); return frame times."""
-    folder.mkdir(parents=True, exist_ok=True)
-    write_calibration(sample_calibration(seed), folder / "calibration.yaml")
-    write_markers(sample_layout(), folder / "markers.toml")
-    write_manifest(RecordingManifest(speaker="spk01", fps=30.0, text="Çiğ köfte yiyoruz."), folder)
-    write_video(folder / "left.mkv", n_frames, seed=seed)
-    write_video(folder / "right.mkv", n_frames if n_right is None else n_right, seed=seed + 1)
-    rng = np.random.default_rng(seed)
-    n_samples = int(audio_s * RATE_HZ)
-    audio = rng.normal(0, 0.1, (n_samples, channels)) if channels > 1 else rng.normal(0, 0.1, n_samples)
-    soundfile.write(folder / "audio.wav", audio, RATE_HZ, subtype="PCM_16")
-    times = np.arange(n_frames)[:, None] / 30.0 + np.array([0.01, 0.0113])
-    write_frames_csv(folder / "frames.csv", times)
-    if utterances:
-        write_utterances_csv(folder / "utterances.csv",
-                             [Utterance("u001", 0.05, 0.45, "Şoför ığdırlı güzel bir öğün yedi."),
-                              Utterance("u002", 0.5, 0.95, "İstanbul'da yağmur")])
-    return times
+from tests.fixtures.formats import make_recording, write_video
 
 
 def test_round_trip(tmp_path):

@@ -5,12 +5,9 @@ import gc
 
 import numpy as np
 import pytest
+from PySide6.QtGui import QPixmap
 
-pytest.importorskip("pytestqt")
-
-from PySide6.QtGui import QPixmap  # noqa: E402
-
-from widgets.frame_view import FrameView, PointItem, bgr_to_qimage  # noqa: E402
+from widgets.frame_view import FrameView, PointItem, bgr_to_qimage
 
 pytestmark = pytest.mark.gui
 

@@ -16,8 +16,8 @@ from pipeline.demo import head_surface
 from pipeline.formats.markers import Marker
 from pipeline.tracking.auto_labeling import LabelingParams, fit_similarity, label_markers, stereo_pairs
 from pipeline.tracking.detection import Candidates, detect_candidates
-from tests.conftest import SEED
-from tests.test_detection import make_scene, seen_whole
+from tests.fixtures.scenes import make_scene, seen_whole
+from tests.fixtures.seed import SEED
 
 
 @pytest.fixture(scope="module")

@@ -23,10 +23,10 @@ def _reference_mfcc(x: np.ndarray, rate: int, n_mels: int = 26, n_ceps: int = 13
     freqs = np.arange(n_fft // 2 + 1) * rate / n_fft
     fb = np.zeros((n_mels, freqs.size))
     for m in range(n_mels):
-        l, c, r = centres_hz[m:m + 3]
+        left, c, r = centres_hz[m:m + 3]
         for k, f in enumerate(freqs):
-            if l <= f <= c:
-                fb[m, k] = (f - l) / (c - l)
+            if left <= f <= c:
+                fb[m, k] = (f - left) / (c - left)
             elif c < f <= r:
                 fb[m, k] = (r - f) / (r - c)
     out = []

@@ -12,7 +12,7 @@ from pipeline.demo import head_surface, rig
 from pipeline.demo.head_motion import base_pose
 from pipeline.demo.render import StereoRenderer
 from pipeline.formats.markers import read_markers
-from tests.conftest import SEED
+from tests.fixtures.seed import SEED
 
 LAYOUT = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
 # The head as the demo places it (head_motion.base_pose) in front of this module's rig, 60 mm

@@ -9,7 +9,7 @@ import pytest
 
 from pipeline.demo import rig
 from pipeline.demo.head_motion import base_pose
-from tests.conftest import SEED
+from tests.fixtures.seed import SEED
 
 
 @pytest.fixture(scope="module")

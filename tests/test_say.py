@@ -14,17 +14,15 @@ import numpy as np
 import pytest
 import soundfile
 
-pytest.importorskip("espeakng_loader")
-
-from app.cli import main  # noqa: E402
-from pipeline.codebook.model import load_model, save_model, train_model  # noqa: E402
-from pipeline.core.errors import CancelledError, FacelabError  # noqa: E402
-from pipeline.formats.fap import read_fap  # noqa: E402
-from pipeline.formats.textgrid import read_textgrid  # noqa: E402
+from app.cli import main
+from pipeline.codebook.model import load_model, save_model, train_model
+from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.formats.fap import read_fap
+from pipeline.formats.textgrid import read_textgrid
 from pipeline.mpeg4.text_to_face import animation_from_speech, say, write_say
-from pipeline.speech.g2p import transcribe  # noqa: E402
+from pipeline.speech.g2p import transcribe
 from pipeline.speech.tts import make_voice, speak, text_words, voice_names
-from tests.test_model import make_corpus  # noqa: E402
+from tests.fixtures.av_corpus import make_corpus
 
 TEXT = "Merhaba, bugün 3 kitap okudum."
 

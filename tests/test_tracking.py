@@ -6,7 +6,6 @@ and analytic clips of discs at known sub-pixel positions.
 """
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import cv2
@@ -14,11 +13,12 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import CancelledError, FacelabError
-from pipeline.formats.markers import ColorClass, Marker, MarkerLayout, read_markers
+from pipeline.formats.markers import read_markers
 from pipeline.tracking.camera_tracker import class_images, membership_luts
 from pipeline.tracking.params import TrackingParams
 from pipeline.tracking.stereo_tracker import TrackResult, track_recording
 from resources import resource_path
+from tests.fixtures.tracking import disc_frames, disc_layout, read_truth, write_frames
 
 BUILD_SEED = 913
 CLIP_SEED = 4711
@@ -27,31 +27,8 @@ MAX_VALID_ERROR_PX = 2.0
 
 # ------------------------------------------------------------------------------ helpers
 
-def _read_truth(path: Path, names) -> tuple[np.ndarray, np.ndarray]:
-    """points2d.csv → positions (2, N, M, 2) and visible (2, N, M)."""
-    with open(path, newline="") as file:
-        rows = list(csv.DictReader(file))
-    n = max(int(r["frame"]) for r in rows) + 1
-    index = {name: i for i, name in enumerate(names)}
-    points = np.full((2, n, len(names), 2), np.nan)
-    visible = np.zeros((2, n, len(names)), bool)
-    for r in rows:
-        c, k, m = (0 if r["camera"] == "left" else 1), int(r["frame"]), index[r["marker"]]
-        points[c, k, m] = float(r["x_px"]), float(r["y_px"])
-        visible[c, k, m] = r["visible"] == "1"
-    return points, visible
-
-
 def _initial(points, visible):
     return [np.where(visible[c, 0][:, None], points[c, 0], np.nan) for c in range(2)]
-
-
-def _write_video(path: Path, frames) -> None:
-    h, w = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (w, h))
-    for frame in frames:
-        writer.write(frame)
-    writer.release()
 
 
 def _errors(result: TrackResult, points: np.ndarray) -> np.ndarray:
@@ -94,8 +71,8 @@ def demo_take(tmp_path_factory):
                        seed=BUILD_SEED, workers=1)
     layout = read_markers(study / "markers.toml")
     take = study / "recordings" / "take01"
-    points, visible = _read_truth(study / "truth" / "takes" / "take01" / "points2d.csv",
-                                  layout.names)
+    points, visible = read_truth(study / "truth" / "takes" / "take01" / "points2d.csv",
+                                 layout.names)
     return take, layout, points, visible
 
 
@@ -134,42 +111,13 @@ def _pen_clip(folder: Path, *, n_frames: int = 48, first: int = PEN_FIRST,
         visible.append(pair.visible)
     paths = folder / "left.mkv", folder / "right.mkv"
     for path, video in zip(paths, frames):
-        _write_video(path, video)
+        write_frames(path, video)
     return paths, layout, np.stack(points, axis=1), np.stack(visible, axis=1)
 
 
 @pytest.fixture(scope="module")
 def pen_clip(tmp_path_factory):
     return _pen_clip(tmp_path_factory.mktemp("pen"))
-
-
-def _disc_layout() -> MarkerLayout:
-    colors = {"blue": ColorClass("blue", (190.0, 250.0), 0.35),
-              "green": ColorClass("green", (90.0, 160.0), 0.35)}
-    markers = tuple(Marker(name=f"m{i}", color=("blue", "green")[i % 2], rigid=i < 3, fdp="",
-                           neutral_mm=np.zeros(3)) for i in range(4))
-    return MarkerLayout(colors=colors, markers=markers)
-
-
-def _disc_frames(rng, centres_px: np.ndarray, *, radius_px=3.6, size=(160, 120)):
-    """Skin-coloured noisy frames with blue/green anti-aliased discs at (N, M, 2) centres."""
-    w, h = size
-    colours = [(230, 120, 40), (60, 190, 50)]                   # BGR: blue, green stickers
-    s = 8                                # coverage from 8×8 samples per pixel (exact to ~1/64)
-    offsets = (np.arange(s) + 0.5) / s - 0.5
-    grid_y, grid_x = np.mgrid[0:h, 0:w].astype(float)
-    fine_x = (grid_x[:, :, None, None] + offsets[None, None, None, :])
-    fine_y = (grid_y[:, :, None, None] + offsets[None, None, :, None])
-    frames = []
-    for centres in centres_px:
-        image = np.empty((h, w, 3))
-        image[:] = (120.0, 150.0, 200.0)                       # skin-like
-        for m, (x, y) in enumerate(centres):
-            cover = (((fine_x - x) ** 2 + (fine_y - y) ** 2) <= radius_px ** 2).mean(axis=(2, 3))
-            image += cover[..., None] * (np.array(colours[m % 2], float) - image)
-        noise = rng.normal(0, 3.0, image.shape)
-        frames.append(np.clip(image + noise, 0, 255).astype(np.uint8))
-    return frames
 
 
 # ------------------------------------------------------------------------------ tests
@@ -229,11 +177,11 @@ def test_known_subpixel_motion(tmp_path):
     phase = np.linspace(0, 2 * np.pi, n)[:, None, None]
     centres = base + np.concatenate([3.0 * np.sin(phase), 2.0 * np.cos(phase)], axis=2) \
         * np.array([1.0, -0.5, 0.7, 1.2])[None, :, None]
-    frames = _disc_frames(rng, centres)
-    layout = _disc_layout()
+    frames = disc_frames(rng, centres)
+    layout = disc_layout()
     tmp = tmp_path
-    _write_video(tmp / "l.mkv", frames)
-    _write_video(tmp / "r.mkv", frames[::-1])
+    write_frames(tmp / "l.mkv", frames)
+    write_frames(tmp / "r.mkv", frames[::-1])
     result = track_recording(tmp / "l.mkv", tmp / "r.mkv", centres[0], centres[-1], layout)
     assert not result.lost_left.any() and not result.lost_right.any()
     for tracked, truth in ((result.left_px, centres), (result.right_px, centres[::-1])):
@@ -247,15 +195,15 @@ def test_disappearing_disc_is_missing_not_wrong(tmp_path):
     n = 30
     base = np.array([[40.0, 40.0], [80.0, 50.0], [60.0, 90.0], [110.0, 70.0]])
     centres = base + np.linspace(0, 6, n)[:, None, None] * np.array([1.0, 0.4])
-    frames = _disc_frames(rng, centres)
+    frames = disc_frames(rng, centres)
     hidden = range(12, 17)
     for k in hidden:                               # paint marker 1 over with skin
         x, y = np.rint(centres[k, 1]).astype(int)
         frames[k][y - 6:y + 7, x - 6:x + 7] = (120, 150, 200)
-    _write_video(tmp_path / "l.mkv", frames)
-    _write_video(tmp_path / "r.mkv", frames)
+    write_frames(tmp_path / "l.mkv", frames)
+    write_frames(tmp_path / "r.mkv", frames)
     result = track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[0], centres[0],
-                             _disc_layout())
+                             disc_layout())
     lost = result.lost_left[:, 1]
     assert lost[list(hidden)].all() and not lost[:12].any() and not lost[17:].any()
     assert np.linalg.norm(result.left_px[17:, 1] - centres[17:, 1], axis=1).max() < 0.25
@@ -304,7 +252,7 @@ def test_bad_input(demo_take, tmp_path):
     cap = cv2.VideoCapture(str(take / "left.mkv"))
     frames = [cap.read()[1] for _ in range(5)]
     cap.release()
-    _write_video(tmp_path / "short.mkv", frames)
+    write_frames(tmp_path / "short.mkv", frames)
     with pytest.raises(FacelabError, match="short.mkv.*same number of frames"):
         track_recording(tmp_path / "short.mkv", take / "right.mkv", init[0], init[1], layout)
     with pytest.raises(FacelabError, match="search_radius_px"):

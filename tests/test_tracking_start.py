@@ -24,14 +24,14 @@ from pipeline.core.errors import FacelabError
 from pipeline.formats.markers import read_markers
 from pipeline.tracking.params import TrackingParams
 from pipeline.tracking.stereo_tracker import track_recording
-from tests.test_tracking import _disc_frames, _disc_layout, _read_truth, _write_video
+from tests.fixtures.tracking import disc_frames, disc_layout, read_truth, write_frames
 
 START = 40
 SEED = 5150
 
 
 def _truth(study, take, names):
-    return _read_truth(study / "truth" / "takes" / take / "points2d.csv", names)
+    return read_truth(study / "truth" / "takes" / take / "points2d.csv", names)
 
 
 @pytest.fixture(scope="module")
@@ -82,17 +82,17 @@ def _disc_clip(tmp_path, n=37):
     phase = np.linspace(0, 2 * np.pi, n)[:, None, None]
     centres = base + np.concatenate([3.0 * np.sin(phase), 2.0 * np.cos(phase)], axis=2) \
         * np.array([1.0, -0.5, 0.7, 1.2])[None, :, None]
-    frames = _disc_frames(rng, centres)
-    _write_video(tmp_path / "l.mkv", frames)
-    _write_video(tmp_path / "r.mkv", frames)
+    frames = disc_frames(rng, centres)
+    write_frames(tmp_path / "l.mkv", frames)
+    write_frames(tmp_path / "r.mkv", frames)
     return frames, centres
 
 
 def test_backward_pass_equals_forward_tracking_of_the_reversed_video(tmp_path, monkeypatch):
     frames, centres = _disc_clip(tmp_path)
     k = 23
-    _write_video(tmp_path / "rev.mkv", frames[k::-1])       # frames k, k-1, ..., 0
-    layout = _disc_layout()
+    write_frames(tmp_path / "rev.mkv", frames[k::-1])       # frames k, k-1, ..., 0
+    layout = disc_layout()
     monkeypatch.setattr(tracking, "BACKWARD_CHUNK_FRAMES", 5)   # several chunks and seeks
     result = track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[k], centres[k],
                              layout, start_frame=k, parallel=False)
@@ -110,7 +110,7 @@ def test_backward_pass_equals_forward_tracking_of_the_reversed_video(tmp_path, m
 def test_inexact_seek_falls_back_to_reading_from_the_start(tmp_path, monkeypatch):
     frames, centres = _disc_clip(tmp_path)
     k = 30
-    layout = _disc_layout()
+    layout = disc_layout()
     reference = track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[k], centres[k],
                                 layout, start_frame=k, parallel=False)
     original = tracking_streams._read_range
@@ -140,7 +140,7 @@ def test_inexact_seek_falls_back_to_reading_from_the_start(tmp_path, monkeypatch
 
 def test_parallel_and_serial_agree(tmp_path):
     frames, centres = _disc_clip(tmp_path)
-    layout = _disc_layout()
+    layout = disc_layout()
     fractions = []
     kwargs = dict(start_frame=11)
     a = track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[11], centres[11],
@@ -155,7 +155,7 @@ def test_parallel_and_serial_agree(tmp_path):
 
 def test_bad_start_frame(tmp_path):
     frames, centres = _disc_clip(tmp_path, n=12)
-    layout = _disc_layout()
+    layout = disc_layout()
     for bad in (-1, 12, 50):
         with pytest.raises(FacelabError, match="start_frame"):
             track_recording(tmp_path / "l.mkv", tmp_path / "r.mkv", centres[0], centres[0],
@@ -165,10 +165,10 @@ def test_bad_start_frame(tmp_path):
 def test_worker_error_names_the_file(tmp_path):
     """A right video that fails in the worker is reported as a FacelabError naming it."""
     frames, centres = _disc_clip(tmp_path, n=12)
-    _write_video(tmp_path / "short.mkv", frames[:7])
+    write_frames(tmp_path / "short.mkv", frames[:7])
     with pytest.raises(FacelabError, match="short.mkv.*same number of frames"):
         track_recording(tmp_path / "l.mkv", tmp_path / "short.mkv", centres[0], centres[0],
-                        _disc_layout())
+                        disc_layout())
 
 
 # ------------------------------------------------------------------------------ building blocks
@@ -263,7 +263,7 @@ def _coverage_reference(bgr, x, y, area, iterations=2):
 def test_coverage_centroids_match_the_per_sticker_reference():
     rng = np.random.default_rng(SEED + 2)
     centres = np.stack([rng.uniform(-2, 118, 40), rng.uniform(-2, 98, 40)], axis=1)[None]
-    image = _disc_frames(rng, centres[:, :20], size=(120, 100))[0]
+    image = disc_frames(rng, centres[:, :20], size=(120, 100))[0]
     # Half of them on painted-over skin (low contrast), some off the image: NaN both ways.
     x = np.concatenate([centres[0, :20, 0], centres[0, 20:, 0]]) + rng.normal(0, 0.3, 40)
     y = np.concatenate([centres[0, :20, 1], centres[0, 20:, 1]]) + rng.normal(0, 0.3, 40)
@@ -281,14 +281,11 @@ def test_tracking_params_still_checked():
         TrackingParams(area_memory=0).check()
 
 
-def test_moved_names_stay_importable_from_tracking():
-    """pipeline.tracking.corrections and older code import the tracker from pipeline.tracking.stereo_tracker; the
-    right-camera worker unpickles tracking._track_camera by reference."""
-    import pickle
+def test_right_camera_worker_unpickles_the_tracking_function_by_reference():
+    """The right camera's worker process receives the per-camera tracking function pickled by
+    reference, so it must stay a module-level name of pipeline.tracking.stereo_tracker."""
+    import pickle  # deferred: only this test pickles
 
-    for name in ("_CameraTracker", "_membership_luts", "_class_images_all", "_blobs",
-                 "_coverage_centroids"):
-        assert getattr(tracking, name) is getattr(camera_tracker, name)
     assert pickle.loads(pickle.dumps(tracking._track_camera)) is tracking._track_camera
     assert tracking._track_camera.__module__ == "pipeline.tracking.stereo_tracker"
 

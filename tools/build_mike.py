@@ -322,7 +322,8 @@ def render_checks(folder: Path) -> int:
     """
     import subprocess
 
-    code = "import sys; sys.path.insert(0, {!r}); from tools.build_mike import _render; _render({!r})".format(str(ROOT), str(folder))
+    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); "
+            f"from tools.build_mike import _render; _render({str(folder)!r})")
     env = dict(__import__("os").environ, VTK_DEFAULT_OPENGL_WINDOW="vtkOSOpenGLRenderWindow")
     result = subprocess.run([sys.executable, "-c", code], env=env, timeout=300)
     if result.returncode:

@@ -27,6 +27,7 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass, replace
 from os import PathLike
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,8 +62,9 @@ REFINE_HOP_S = 0.005
 REFINE_RADIUS_S = 0.02
 MIN_REFINED_PHONE_S = 0.01
 #: The MFCC settings models are trained and used with (``mfcc_features`` keywords).
-FEATURES = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13, "frame_s": 0.025,
-            "hop_s": 0.010, "deltas": True, "cmn": True, "dither": 1.0 / 32768}
+FEATURES: dict[str, Any] = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13,
+                            "frame_s": 0.025, "hop_s": 0.010, "deltas": True, "cmn": True,
+                            "dither": 1.0 / 32768}
 
 
 
@@ -303,7 +305,8 @@ def words_of_alignment(alignment: Alignment):
                   for w in alignment.words]
         names = [w.label for w, g in zip(alignment.words, groups) if g]
         return tuple(names), tuple(g for g in groups if g)
-    groups, current = [], []
+    groups = []
+    current: list[str] = []
     for iv in alignment.phones:
         if iv.label in PAUSES:
             if current:
@@ -343,10 +346,10 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
     Alignment
         ``phones`` covering [0, duration] without gaps, ``words`` with the words' spans.
     """
-    if (transcript is None) == (phones_per_word is None):
-        raise FacelabError("give either a transcript or phones_per_word", field="phones")
-    if transcript is not None:
+    if transcript is not None and phones_per_word is None:
         words, phones_per_word = transcript_phones(transcript)
+    elif transcript is not None or phones_per_word is None:
+        raise FacelabError("give either a transcript or phones_per_word", field="phones")
     feats = model_features(audio, hmm)
     samples = getattr(audio, "samples", audio)
     return align_features(feats.times_s, feats.values, hmm, phones_per_word, words=words,
@@ -485,7 +488,9 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
     phones_dir = None if phones_dir is None else Path(phones_dir)
     items = [(s, u) for s, ids in corpus.speakers.items() for u in ids]
     prep_end, train_end = (0.1, 0.8) if hmm is None else (0.3, 0.3)
-    skipped, notes, prepared = [], [], []
+    skipped: list[SkippedUtterance] = []
+    notes: list[str] = []
+    prepared: list[_Prepared] = []
     for k, (speaker, uid) in enumerate(items):
         check_cancel(cancel)
         try:
@@ -495,7 +500,7 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
         report(prep_end * (k + 1) / max(len(items), 1), f"features {speaker}/{uid}")
     started = time.perf_counter()
     trained = hmm is None
-    if trained:
+    if hmm is None:
         if not prepared:
             raise FacelabError("has no utterance that can be used for training", path=corpus_dir)
         utts = [TrainingUtterance(p.values, p.phones_per_word, p.times_s, name=f"{p.speaker}/{p.uid}")

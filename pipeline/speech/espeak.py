@@ -57,6 +57,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import html
+import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -159,6 +160,64 @@ class Speech:
         return self.audio.shape[0] / self.sample_rate
 
 
+@dataclass(frozen=True)
+class _SynthEvent:
+    """A word or phoneme event of libespeak-ng (``espeak_EVENT``, the fields facelab uses)."""
+
+    kind: int                   # _EVENT_WORD or _EVENT_PHONEME
+    text_position: int          # 1-based character position in the SSML text
+    sample: int                 # audio position (samples)
+    name: str                   # the phoneme mnemonic; "" for a word event
+
+
+@dataclass
+class _RawPhone:
+    """An espeak phone (or pause) and its interval in samples; mutable while the timeline is
+    built (``end`` is set once the next phone's start is known, a short pause moves it)."""
+
+    mnemonic: str
+    start: int
+    end: int
+    word: int                   # from espeak's word events; -1 before the first
+
+
+@dataclass(frozen=True)
+class _Letter:
+    """One letter of the words as its tr29 phone."""
+
+    label: str
+    word: int
+
+
+@dataclass(frozen=True)
+class _Match:
+    """One step of the letter-to-espeak alignment: a letter, an espeak phone, or both."""
+
+    letter: int | None          # index into the letters
+    espeak: int | None          # index into espeak's phones
+
+
+@dataclass(frozen=True)
+class _Extra:
+    """An espeak phone without a letter; ``label`` is None for a mnemonic outside tr29."""
+
+    label: str | None
+    start: int
+    end: int
+    word: int
+
+
+@dataclass
+class _Phone:
+    """A tr29 phone's interval in samples on the timeline; mutable, as merging an extra phone
+    and widening short phones move its edges in place."""
+
+    label: str
+    start: int
+    end: int
+    word: int                   # -1 for a pause
+
+
 def espeak_to_tr29(mnemonic: str) -> str | None:
     """The tr29 label of an espeak Turkish phoneme mnemonic.
 
@@ -215,11 +274,11 @@ class _Engine:
         self.path = espeakng_loader.get_library_path()
         self.data = espeakng_loader.get_data_path().encode()
         self._chunks: list[np.ndarray] = []
-        self._events: list[tuple[int, int, int, str]] = []
+        self._events: list[_SynthEvent] = []
         self._callback = _CALLBACK(self._on_synth)  # referenced for the process's life
         self.lock = threading.Lock()
 
-    def _load(self):
+    def _load(self) -> ctypes.CDLL:
         """A freshly loaded and initialised libespeak-ng (the caller holds the lock)."""
         lib = ctypes.CDLL(self.path)
         lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p,
@@ -247,12 +306,13 @@ class _Engine:
             e = events[i]
             if e.type in (_EVENT_WORD, _EVENT_PHONEME):
                 name = e.id.string.decode("utf-8", "replace") if e.type == _EVENT_PHONEME else ""
-                self._events.append((e.type, e.text_position, e.sample, name))
+                self._events.append(_SynthEvent(e.type, e.text_position, e.sample, name))
             i += 1
         return 0
 
-    def synth(self, ssml: str, voice: VoiceSpec, rate_wpm: int):
-        """Speak ``ssml``; return (int16 samples, [(type, text_position, sample, name)])."""
+    def synth(self, ssml: str, voice: VoiceSpec,
+              rate_wpm: int) -> tuple[np.ndarray, list[_SynthEvent]]:
+        """Speak ``ssml``; return the int16 samples and the word and phoneme events."""
         name = "tr" + (f"+{voice.variant}" if voice.variant else "")
         with self.lock:
             lib = self._load()
@@ -280,14 +340,16 @@ class _Engine:
         return audio, events
 
 
-def _unload(lib, *, initialised: bool = True) -> None:
+def _unload(lib: ctypes.CDLL, *, initialised: bool = True) -> None:
     """Terminate ``lib`` (joining its threads) and unload it, so that its statics go too."""
     import _ctypes  # deferred: platform-specific (dlclose or FreeLibrary)
 
     if initialised:
         lib.espeak_Terminate()
-    close = getattr(_ctypes, "dlclose", None) or _ctypes.FreeLibrary
-    close(lib._handle)
+    if sys.platform == "win32":
+        _ctypes.FreeLibrary(lib._handle)
+    else:
+        _ctypes.dlclose(lib._handle)
 
 
 _engine: _Engine | None = None
@@ -315,14 +377,14 @@ def _prosody(factor: float) -> tuple[str, str]:
             "</prosody>")
 
 
-def _ssml(words: Sequence[str], emphasis: Sequence[float]) -> tuple[str, list[tuple[int, int]]]:
-    """The SSML text and each word's [start, end) character span in it (0-based).
+def _ssml(words: Sequence[str], emphasis: Sequence[float]) -> tuple[str, list[int]]:
+    """The SSML text and the character offset (0-based) where each word starts in it.
 
     Factors are rounded to 0.05 and neighbouring words with the same factor share one
     ``<prosody>`` element, as each element costs room in espeak's clause buffer.
     """
     factors = [round(f * 20) / 20 for f in emphasis]
-    text, spans = "<speak>", []
+    text, starts = "<speak>", []
     for i, (word, factor) in enumerate(zip(words, factors)):
         opening, closing = _prosody(factor)
         spoken = html.escape(word.replace("'", "").replace("’", ""), quote=False)
@@ -331,20 +393,21 @@ def _ssml(words: Sequence[str], emphasis: Sequence[float]) -> tuple[str, list[tu
         if i + 1 < len(words) and factors[i + 1] == factor:
             closing = ""
         text += (" " if i else "") + opening
-        spans.append((len(text), len(text) + len(spoken)))
+        starts.append(len(text))
         text += spoken + closing
-    return text + ".</speak>", spans
+    return text + ".</speak>", starts
 
 
-def _all_spoken(events, spans, n_letters: int) -> bool:
+def _all_spoken(events: Sequence[_SynthEvent], word_starts: Sequence[int],
+                n_letters: int) -> bool:
     """False when espeak skipped words: it drops the start of a clause whose SSML controls
     overflow its clause buffer (seen with ~5 or more ``<prosody>`` elements). A single
     word without its own event (a clitic: "ister misin") is normal."""
-    starts = np.array([s for s, _ in spans])
-    seen = {int(np.searchsorted(starts, e[1] - 1, side="right")) - 1
-            for e in events if e[0] == _EVENT_WORD}
-    missing = sorted(set(range(len(spans))) - seen)
-    phones = sum(e[0] == _EVENT_PHONEME and not e[3].startswith("_") for e in events)
+    starts = np.array(word_starts)
+    seen = {int(np.searchsorted(starts, e.text_position - 1, side="right")) - 1
+            for e in events if e.kind == _EVENT_WORD}
+    missing = sorted(set(range(len(word_starts))) - seen)
+    phones = sum(e.kind == _EVENT_PHONEME and not e.name.startswith("_") for e in events)
     return 0 in seen and not (np.diff(missing) == 1).any() and phones >= 0.7 * n_letters
 
 
@@ -382,8 +445,9 @@ def _prepause_start(samples: np.ndarray, start: int, floor: int) -> int:
     return first if start - first >= MIN_PREPAUSE_S * SAMPLE_RATE else start
 
 
-def _espeak_phones(events, spans, samples: np.ndarray):
-    """Raw phones as [mnemonic, start, end, word] (samples) from the event list.
+def _espeak_phones(events: Sequence[_SynthEvent], word_starts: Sequence[int],
+                   samples: np.ndarray) -> list[_RawPhone]:
+    """Raw phones (and pauses), in samples, from the event list.
 
     A word's first phone starts at the word event (so a stop's closure is its own) unless
     the event comes with the previous word's last phone (espeak syllabifies a coda
@@ -395,27 +459,28 @@ def _espeak_phones(events, spans, samples: np.ndarray):
     the phone before. Each phone ends where the next starts, and the last ends at the end
     of the audio.
     """
-    starts = np.array([s for s, _ in spans])
-    phones: list[list] = []
+    starts = np.array(word_starts)
+    phones: list[_RawPhone] = []
     word, word_start = -1, None
-    for kind, position, sample, name in events:
-        if kind == _EVENT_WORD:
-            index = int(np.searchsorted(starts, position - 1, side="right")) - 1
+    for event in events:
+        name, sample = event.name, event.sample
+        if event.kind == _EVENT_WORD:
+            index = int(np.searchsorted(starts, event.text_position - 1, side="right")) - 1
             if index > word:                      # one word may give several events
                 word, word_start = index, sample
         elif name:
             start = sample
-            if word_start is not None and (not phones or word_start > phones[-1][1]):
+            if word_start is not None and (not phones or word_start > phones[-1].start):
                 start = min(sample, word_start)   # else espeak joined a coda to this word
-            elif phones and not phones[-1][0].startswith("_") and not name.startswith("_") \
+            elif phones and not phones[-1].mnemonic.startswith("_") and not name.startswith("_") \
                     and espeak_to_tr29(name) not in VOWELS:
-                start = _prepause_start(samples, sample, phones[-1][1] + 1)
-            phones.append([name, start, None, word])
+                start = _prepause_start(samples, sample, phones[-1].start + 1)
+            phones.append(_RawPhone(name, start, start, word))   # end: set below
             word_start = None
     for this, following in zip(phones, phones[1:]):
-        this[2] = following[1]
+        this.end = following.start
     if phones:
-        phones[-1][2] = max(samples.shape[0], phones[-1][1])
+        phones[-1].end = max(samples.shape[0], phones[-1].start)
     return phones
 
 
@@ -425,11 +490,11 @@ def _same(letter: str, label: str | None) -> bool:
     return label is not None and (letter == label or letter in _ALSO.get(label, ()))
 
 
-def _align(letters: Sequence[str], labels: Sequence[str | None]) -> list[tuple]:
+def _align(letters: Sequence[str], labels: Sequence[str | None]) -> list[_Match]:
     """Edit-distance alignment of letter phones to espeak's labels.
 
-    Returns (letter index or None, espeak index or None) pairs in order. Leaving out a
-    ğ costs less than leaving out another letter, as espeak mostly does not voice it.
+    Returns the matches in order. Leaving out a ğ costs less than leaving out another
+    letter, as espeak mostly does not voice it.
     """
     n, m = len(letters), len(labels)
     sub = np.array([[0.0 if _same(x, y) else (9.0 if y is None else 1.0) for y in labels]
@@ -442,99 +507,103 @@ def _align(letters: Sequence[str], labels: Sequence[str | None]) -> list[tuple]:
         for j in range(1, m + 1):
             cost[i, j] = min(cost[i - 1, j - 1] + sub[i - 1, j - 1],
                              cost[i - 1, j] + dele[i - 1], cost[i, j - 1] + 1.0)
-    pairs, i, j = [], n, m
+    matches, i, j = [], n, m
     while i or j:
         if i and j and cost[i, j] == cost[i - 1, j - 1] + sub[i - 1, j - 1]:
-            pairs.append((i - 1, j - 1))
+            matches.append(_Match(i - 1, j - 1))
             i, j = i - 1, j - 1
         elif i and cost[i, j] == cost[i - 1, j] + dele[i - 1]:
-            pairs.append((i - 1, None))
+            matches.append(_Match(i - 1, None))
             i -= 1
         else:
-            pairs.append((None, j - 1))
+            matches.append(_Match(None, j - 1))
             j -= 1
-    return pairs[::-1]
+    return matches[::-1]
 
 
-def _group_phones(letters: Sequence[tuple[str, int]], raw: Sequence[Sequence]):
+def _group_phones(letters: Sequence[_Letter], raw: Sequence[_RawPhone]) -> list[_Phone]:
     """tr29 phones of words from the espeak phones espeak gave for them.
 
     Parameters
     ----------
     letters
-        (tr29 label, word index) per letter of the words; empty for a number.
+        The letters of the words; empty for a number.
     raw
-        (mnemonic, start, end, word index) espeak phones (samples), pauses left out; the
-        word index (from espeak's word events) is used for phones without a letter.
+        The espeak phones, pauses left out; their word index (from espeak's word events)
+        is used for phones without a letter.
 
     Returns
     -------
-    phones
-        [label, start, end, word index] in time order.
-    counts
-        How many espeak phones were "substituted", "inserted" or "deleted" relative to
-        the letters, and how many letters were "dropped" from the result.
+    list of _Phone
+        The tr29 phones in time order.
     """
-    labels = [espeak_to_tr29(p[0]) for p in raw]
-    counts = dict(substituted=0, inserted=0, deleted=0, dropped=0)
-    pairs = _align([x for x, _ in letters], labels) if letters else \
-        [(None, j) for j in range(len(raw))]
-    items: list[list] = []
-    for i, j in pairs:
+    labels = [espeak_to_tr29(p.mnemonic) for p in raw]
+    matches = _align([x.label for x in letters], labels) if letters else \
+        [_Match(None, j) for j in range(len(raw))]
+    items: list[_Phone | _Extra | _Letter] = []
+    for match in matches:
+        i, j = match.letter, match.espeak
         if i is not None and j is not None:
-            same = _same(letters[i][0], labels[j])
-            counts["substituted"] += not same
-            label = letters[i][0] if same else labels[j]
-            items.append(["phone", label, raw[j][1], raw[j][2], letters[i][1]])
+            label = labels[j]
+            same = _same(letters[i].label, label)
+            # label is never None here: pairing a letter with a non-phone costs more than
+            # leaving out both
+            items.append(_Phone(letters[i].label if same or label is None else label,
+                                raw[j].start, raw[j].end, letters[i].word))
         elif j is not None:
-            counts["inserted"] += bool(letters)
-            kind = "phone" if not letters and labels[j] is not None else "ins"
-            items.append([kind, labels[j], raw[j][1], raw[j][2], max(raw[j][3], 0)])
-        else:
-            counts["deleted"] += 1
-            items.append(["del", letters[i][0], None, None, letters[i][1]])
-    return _split_deletions(_merge_insertions(items), counts), counts
+            label = labels[j]
+            if not letters and label is not None:
+                items.append(_Phone(label, raw[j].start, raw[j].end, max(raw[j].word, 0)))
+            else:
+                items.append(_Extra(label, raw[j].start, raw[j].end, max(raw[j].word, 0)))
+        elif i is not None:
+            items.append(letters[i])
+    return _split_deletions(_merge_insertions(items))
 
 
-def _merge_insertions(items: list[list]) -> list[list]:
-    """Give each espeak phone without a letter to the phone it touches, before or after."""
-    out: list[list] = []
-    pending: list[list] = []
+def _merge_insertions(items: Sequence[_Phone | _Extra | _Letter]) -> list[_Phone | _Letter]:
+    """Give each espeak phone without a letter to the phone it touches, before or after.
+
+    Moves the edges of the phones in ``items`` in place.
+    """
+    out: list[_Phone | _Letter] = []
+    pending: list[_Extra] = []
     for item in items:
-        last = next((it for it in reversed(out) if it[0] == "phone"), None)
-        if item[0] == "ins" and last is not None and last[3] == item[2]:
-            last[3] = item[3]
-        elif item[0] == "ins":
+        last = next((it for it in reversed(out) if isinstance(it, _Phone)), None)
+        if isinstance(item, _Extra) and last is not None and last.end == item.start:
+            last.end = item.end
+        elif isinstance(item, _Extra):
             pending.append(item)
         else:
-            if item[0] == "phone":
-                alone = []
-                for ins in reversed(pending):
-                    if ins[3] == item[2]:
-                        item[2] = ins[2]
+            if isinstance(item, _Phone):
+                alone: list[_Phone] = []
+                for extra in reversed(pending):
+                    if extra.end == item.start:
+                        item.start = extra.start
                     else:                         # touches nothing: keep espeak's label
-                        alone.insert(0, _alone(ins))
+                        alone.insert(0, _alone(extra))
                 out.extend(alone)
                 pending = []
             out.append(item)
-    return out + [_alone(ins) for ins in pending]
+    return out + [_alone(extra) for extra in pending]
 
 
-def _alone(ins: list) -> list:
-    return ["phone", ins[1], ins[2], ins[3], ins[4]] if ins[1] else \
-        ["phone", SHORT_PAUSE, ins[2], ins[3], -1]
+def _alone(extra: _Extra) -> _Phone:
+    """An espeak phone without a letter as a phone of its own (a pause if not a tr29 phone)."""
+    return _Phone(extra.label, extra.start, extra.end, extra.word) if extra.label else \
+        _Phone(SHORT_PAUSE, extra.start, extra.end, -1)
 
 
-def _fit(letter: list, donor: list | None) -> float:
+def _fit(letter: _Letter, donor: _Phone | None) -> float:
     """How well a left-out letter fits inside ``donor``'s interval (0: no donor)."""
     if donor is None:
         return 0.0
-    if letter[1] == donor[1] or (letter[1] == "G1" and donor[1] in VOWELS):
+    if letter.label == donor.label or (letter.label == "G1" and donor.label in VOWELS):
         return 3.0                                # the same sound, or ğ lengthening a vowel
-    return 2.0 if letter[4] == donor[4] else 1.0  # prefer a phone of the same word
+    return 2.0 if letter.word == donor.word else 1.0  # prefer a phone of the same word
 
 
-def _split_deletions(items: list[list], counts: dict) -> list[list]:
+def _split_deletions(items: Sequence[_Phone | _Letter]) -> list[_Phone]:
     """Share a neighbour's interval with the letters espeak left out.
 
     A left-out letter shares the interval of the phone before or after it, preferring one
@@ -543,51 +612,52 @@ def _split_deletions(items: list[list], counts: dict) -> list[list]:
     after a ``<prosody>`` change it now and then loses a phoneme event (the sound is in the
     audio, inside the next phone). A letter is dropped only when espeak gave no phone.
     """
-    phones = [it for it in items if it[0] == "phone"]
-    runs: list[list] = [[] for _ in range(len(phones) + 1)]
+    phones = [it for it in items if isinstance(it, _Phone)]
+    runs: list[list[_Letter]] = [[] for _ in range(len(phones) + 1)]
     k = 0
     for it in items:
-        if it[0] == "phone":
+        if isinstance(it, _Phone):
             k += 1
         else:
             runs[k].append(it)
-    before: list[list] = [[] for _ in phones]    # letters that go before phone k
-    after: list[list] = [[] for _ in phones]
+    before: list[list[_Letter]] = [[] for _ in phones]    # letters that go before phone k
+    after: list[list[_Letter]] = [[] for _ in phones]
     for k, run in enumerate(runs):
         prev = phones[k - 1] if k > 0 else None
         nxt = phones[k] if k < len(phones) else None
         score = [sum(_fit(d, prev) for d in run[:s]) + sum(_fit(d, nxt) for d in run[s:])
                  for s in range(len(run) + 1)]
         s = max(range(len(run) + 1), key=lambda s: (score[s], s))
-        counts["dropped"] += sum(_fit(d, prev if i < s else nxt) == 0 for i, d in enumerate(run))
         if prev is not None:
             after[k - 1] += run[:s]
         if nxt is not None:
             before[k] += run[s:]
-    result: list[list] = []
+    result: list[_Phone] = []
     for phone, first, last in zip(phones, before, after):
-        parts = [*first, phone, *last]
-        edges = np.linspace(phone[2], phone[3], len(parts) + 1).round().astype(int)
-        result += [[d[1], int(a), int(b), d[4]] for d, a, b in zip(parts, edges, edges[1:])]
+        parts: list[_Letter | _Phone] = [*first, phone, *last]
+        edges = np.linspace(phone.start, phone.end, len(parts) + 1).round().astype(int)
+        result += [_Phone(d.label, int(a), int(b), d.word)
+                   for d, a, b in zip(parts, edges, edges[1:])]
     return result
 
 
-def _widen_short(timeline: list[list], min_samples: int) -> None:
+def _widen_short(timeline: list[_Phone], min_samples: int) -> None:
     """Give phones shorter than ``min_samples`` time from their longer neighbour, in place."""
     for k, phone in enumerate(timeline):
-        need = min_samples - (phone[2] - phone[1])
+        need = min_samples - (phone.end - phone.start)
         if need <= 0:
             continue
-        prev = timeline[k - 1] if k > 0 and timeline[k - 1][2] == phone[1] else None
-        nxt = timeline[k + 1] if k + 1 < len(timeline) and timeline[k + 1][1] == phone[2] \
+        prev = timeline[k - 1] if k > 0 and timeline[k - 1].end == phone.start else None
+        nxt = timeline[k + 1] if k + 1 < len(timeline) and timeline[k + 1].start == phone.end \
             else None
-        length = [(p[2] - p[1]) if p is not None else -1 for p in (prev, nxt)]
-        if max(length) < 3 * min_samples:
+        prev_length = prev.end - prev.start if prev is not None else -1
+        next_length = nxt.end - nxt.start if nxt is not None else -1
+        if max(prev_length, next_length) < 3 * min_samples:
             continue
-        if length[0] >= length[1]:
-            prev[2] = phone[1] = phone[1] - need
-        else:
-            nxt[1] = phone[2] = phone[2] + need
+        if prev is not None and prev_length >= next_length:
+            prev.end = phone.start = phone.start - need
+        elif nxt is not None:
+            nxt.start = phone.end = phone.end + need
 
 
 # --- the stage -------------------------------------------------------------------------
@@ -667,39 +737,40 @@ def synthesize(words: Sequence[str], voice: VoiceSpec, *,
     """
     emphasis = _check(words, voice, emphasis, rate_factor)
     for pattern in _fewer_emphases(emphasis):
-        ssml, spans = _ssml(words, pattern)
+        ssml, word_starts = _ssml(words, pattern)
         samples, events = _get_engine().synth(ssml, voice, round(voice.rate_wpm * rate_factor))
-        if _all_spoken(events, spans, sum(len(letters_to_phones(w)) for w in words)):
+        if _all_spoken(events, word_starts, sum(len(letters_to_phones(w)) for w in words)):
             break
-    raw = _espeak_phones(events, spans, samples)
-    speech_idx = [k for k, p in enumerate(raw) if not p[0].startswith("_")]
+    raw = _espeak_phones(events, word_starts, samples)
+    speech_idx = [k for k, p in enumerate(raw) if not p.mnemonic.startswith("_")]
     if not speech_idx:
         raise FacelabError("espeak produced no phones", field=" ".join(words))
-    first, last = raw[speech_idx[0]][1], raw[speech_idx[-1]][2]
-    timeline: list[list] = []
+    first, last = raw[speech_idx[0]].start, raw[speech_idx[-1]].end
+    timeline: list[_Phone] = []
     for k in range(speech_idx[0], speech_idx[-1] + 1):   # pauses between words
-        name, start, end, _ = raw[k]
-        if not name.startswith("_") or end <= start:
+        pause = raw[k]
+        if not pause.mnemonic.startswith("_") or pause.end <= pause.start:
             continue
-        if end - start >= MIN_PAUSE_S * SAMPLE_RATE:
-            timeline.append([SHORT_PAUSE, start, end, -1])
+        if pause.end - pause.start >= MIN_PAUSE_S * SAMPLE_RATE:
+            timeline.append(_Phone(SHORT_PAUSE, pause.start, pause.end, -1))
         else:                                     # too short: the phone before keeps it
-            raw[k - 1][2] = end
+            raw[k - 1].end = pause.end
     # espeak's word events are not reliable word boundaries (none for the clitic "mi" in
     # "ister misin", a coda or onset may sit on the wrong side), so all phones are aligned
     # to all letters at once; only words without letters (numbers) keep espeak's phones.
-    spoken = [p for p in raw if not p[0].startswith("_")]
+    spoken = [p for p in raw if not p.mnemonic.startswith("_")]
     letterless = {w for w, word in enumerate(words) if not letters_to_phones(word)}
     for w in letterless:
-        timeline += _group_phones([], [p for p in spoken if p[3] == w])[0]
-    letters = [(x, w) for w, word in enumerate(words) for x in letters_to_phones(word)]
-    timeline += _group_phones(letters, [p for p in spoken if p[3] not in letterless])[0]
-    timeline.sort(key=lambda t: t[1])
+        timeline += _group_phones([], [p for p in spoken if p.word == w])
+    letters = [_Letter(x, w) for w, word in enumerate(words) for x in letters_to_phones(word)]
+    timeline += _group_phones(letters, [p for p in spoken if p.word not in letterless])
+    timeline.sort(key=lambda t: t.start)
     _widen_short(timeline, round(MIN_PHONE_S * SAMPLE_RATE))
     return _assemble(samples, timeline, first, last, words, events)
 
 
-def _assemble(samples, timeline, first: int, last: int, words, events) -> Speech:
+def _assemble(samples: np.ndarray, timeline: Sequence[_Phone], first: int, last: int,
+              words: Sequence[str], events: Sequence[_SynthEvent]) -> Speech:
     """Pad the audio with silence and turn the sample timeline into a tiling in seconds."""
     lead = round(EDGE_SILENCE_S * SAMPLE_RATE)
     trailing = min(max(samples.shape[0] - last, lead), round(MAX_TRAILING_S * SAMPLE_RATE))
@@ -707,19 +778,20 @@ def _assemble(samples, timeline, first: int, last: int, words, events) -> Speech
     audio = np.concatenate([np.zeros(lead, np.float32), speech,
                             np.zeros(last + trailing - speech.shape[0], np.float32)])
     total = audio.shape[0]
-    edges = [lead + first] + [lead + t[2] for t in timeline]
+    edges = [lead + first] + [lead + t.end for t in timeline]
     edges[-1] = lead + last
     phones = [PhoneTiming(SILENCE, 0.0, edges[0] / SAMPLE_RATE, -1)]
-    for (label, _, _, w), start, end in zip(timeline, edges, edges[1:]):
+    for phone, start, end in zip(timeline, edges, edges[1:]):
         if end > start:                           # the tiling closes any gap
-            phones.append(PhoneTiming(label, start / SAMPLE_RATE, end / SAMPLE_RATE, w))
+            phones.append(PhoneTiming(phone.label, start / SAMPLE_RATE, end / SAMPLE_RATE,
+                                      phone.word))
     phones.append(PhoneTiming(SILENCE, edges[-1] / SAMPLE_RATE, total / SAMPLE_RATE, -1))
     word_timings, cursor = [], phones[1].start_s
     for w, word in enumerate(words):
         mine = [p for p in phones if p.word_index == w]
-        start = mine[0].start_s if mine else cursor
+        word_start = mine[0].start_s if mine else cursor
         cursor = mine[-1].end_s if mine else cursor
-        word_timings.append(WordTiming(word, start, cursor))
-    raw = tuple((name, (lead + sample) / SAMPLE_RATE) for kind, _, sample, name in events
-                if kind == _EVENT_PHONEME)
+        word_timings.append(WordTiming(word, word_start, cursor))
+    raw = tuple((e.name, (lead + e.sample) / SAMPLE_RATE) for e in events
+                if e.kind == _EVENT_PHONEME)
     return Speech(audio, SAMPLE_RATE, tuple(phones), tuple(word_timings), raw)

@@ -395,15 +395,6 @@ def transcribe(text: str, *, lexicon: Mapping[str, tuple[str, ...]] | str | Path
     return Transcription(tuple(words), tuple(phones), bool(allow_sp))
 
 
-def read_transcript(path: str | PathLike, *,
-                    lexicon: Mapping[str, tuple[str, ...]] | str | PathLike | None = None,
-                    allow_sp: bool = True) -> Transcription:
-    """Read a UTF-8 transcript file (FORMATS.md §6, ``NAME.txt``) and :func:`transcribe` it."""
-    path = Path(path)
-    text = read_text_file(path)
-    return transcribe(" ".join(text.split()), lexicon=lexicon, allow_sp=allow_sp, path=path)
-
-
 def phone_sequence(transcription: Transcription, *, sp_between_words: bool = False) -> list[str]:
     """The phones to align: ``sil``, the words' phones, ``sil``.
 

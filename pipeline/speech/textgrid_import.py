@@ -23,7 +23,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Union
 
 from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_LABELS, is_tr29
@@ -34,7 +33,7 @@ from resources import resource_path
 DEFAULT_MAPPING = resource_path("mfa_tr_to_tr29.tsv")
 #: Pass as ``mapping`` for TextGrids already labelled in tr29 (Praat, hand-labelled).
 TR29_IDENTITY = "tr29"
-MappingArg = Union[str, PathLike, Mapping[str, tuple[str, ...]], None]
+MappingArg = str | PathLike | Mapping[str, tuple[str, ...]] | None
 
 _IGNORED_MARKS = dict.fromkeys(map(ord, "\u0361\u035cˈˌ"))
 _TOKEN = re.compile(r'"((?:[^"]|"")*)"|\[[^\]"\n]*\]|!.*|<(exists|absent)>'
@@ -93,9 +92,12 @@ def load_mapping(path: str | PathLike) -> dict[str, tuple[str, ...]]:
 
 
 def _resolve_mapping(mapping: MappingArg) -> dict[str, tuple[str, ...]] | None:
-    """None stays None (decided per file); ``"tr29"`` is the identity; a path is loaded."""
-    if mapping is None:
-        return None
+    """None stays None (decided per file); otherwise :func:`_mapping_of`."""
+    return None if mapping is None else _mapping_of(mapping)
+
+
+def _mapping_of(mapping: str | PathLike | Mapping[str, tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+    """Label → tr29 labels: ``"tr29"`` is the identity; a path is loaded; a dict is normalised."""
     if isinstance(mapping, str) and mapping == TR29_IDENTITY:
         return {label: (label,) for label in TR29_LABELS}
     if isinstance(mapping, (str, PathLike)):
@@ -134,7 +136,7 @@ def _tokens(text: str) -> list:
     return out
 
 
-def read_praat_textgrid(path: str | PathLike) -> tuple[float, float, dict[str, list]]:
+def read_praat_textgrid(path: str | PathLike) -> tuple[float, float, dict[str, tuple[str, list]]]:
     """Parse a TextGrid (long or short text format) into (xmin, xmax, tiers).
 
     Returns
@@ -167,7 +169,7 @@ def read_praat_textgrid(path: str | PathLike) -> tuple[float, float, dict[str, l
     position = 2
     xmin, xmax = take(float), take(float)
     exists = take(bool) if position < len(tokens) and isinstance(tokens[position], bool) else True
-    tiers: dict[str, list] = {}
+    tiers: dict[str, tuple[str, list]] = {}
     for _ in range(int(take(float)) if exists else 0):
         kind, name = take(str), take(str)
         take(float), take(float)
@@ -310,7 +312,7 @@ def import_textgrid(path: str | PathLike, *, mapping: MappingArg = None,
     intervals = _filled(tiers[phones_name][1], 0.0, xmax)
     if resolved is None:
         tr29 = all(not _key(label) or is_tr29(_key(label)) for _, _, label in intervals)
-        resolved = _resolve_mapping(TR29_IDENTITY if tr29 else DEFAULT_MAPPING)
+        resolved = _mapping_of(TR29_IDENTITY if tr29 else DEFAULT_MAPPING)
     field = f"tier {phones_name!r}"
     phones = _merge_pauses(_map_labels(intervals, resolved, path, field))
     words = None
