@@ -75,7 +75,7 @@ def _execute(fn: Callable, args: tuple, kwargs: dict, *, title: str,
     except FacelabError as error:
         log.warning("%s failed: %s", name, error)
         outcome = ("error", str(error))
-    except Exception as error:  # noqa: BLE001 - shown to the user, traceback logged
+    except Exception as error:
         log.error("%s failed unexpectedly", name, exc_info=True)
         outcome = ("error", f"{name} failed unexpectedly ({type(error).__name__}: {error}). "
                             "The details are in the log.")

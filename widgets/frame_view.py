@@ -92,7 +92,7 @@ class PointItem(QGraphicsItem):
         font.setPointSizeF(7.5)
         self.label.setFont(font)
 
-    def boundingRect(self) -> QRectF:
+    def boundingRect(self) -> QRectF:  # noqa: N802 (Qt API name)
         r = RADIUS_PX + 3
         return QRectF(-r, -r, 2 * r, 2 * r)
 
@@ -113,7 +113,7 @@ class PointItem(QGraphicsItem):
         self.label.setBrush(QBrush(color.lighter(130)))
         self.update()
 
-    def paint(self, painter: QPainter, option, widget=None) -> None:  # noqa: ARG002 - Qt API
+    def paint(self, painter: QPainter, option, widget=None) -> None:
         r = RADIUS_PX
         painter.setRenderHint(QPainter.RenderHint.Antialiasing)
         outline = QPen(QColor("black"), 1.0)

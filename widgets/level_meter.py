@@ -1,9 +1,9 @@
 """An audio level meter: a horizontal bar of the latest level in dBFS, with a held peak.
 
 Consumes levels in dBFS (``set_level_dbfs(-18.0)``; ``-inf``, NaN or anything at or below
-the floor reads "silent"); produces only a view. Green up to ``-12`` dBFS, yellow up to ``-3``, red above (clipping risk). The peak
-marker holds for ``hold_s`` seconds, then falls. Run ``python -m widgets.level_meter`` for a
-demo with a synthetic signal.
+the floor reads "silent"); produces only a view. Green up to ``-12`` dBFS, yellow up to
+``-3``, red above (clipping risk). The peak marker holds for ``hold_s`` seconds, then falls.
+Run ``python -m widgets.level_meter`` for a demo with a synthetic signal.
 """
 from __future__ import annotations
 
@@ -71,7 +71,7 @@ class LevelMeter(QWidget):
             return 0.0
         return min(max(1.0 - level / self.floor_dbfs, 0.0), 1.0)
 
-    def paintEvent(self, event) -> None:  # noqa: N802, ARG002 - Qt override
+    def paintEvent(self, event) -> None:  # noqa: N802 - Qt override
         painter = QPainter(self)
         w, h = self.width(), self.height()
         painter.fillRect(0, 0, w, h, QColor(35, 35, 35))

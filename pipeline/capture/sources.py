@@ -28,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import numpy as np
@@ -91,7 +91,7 @@ class OpenCVCamera:
         self.index, self.width, self.height, self.fps = int(index), int(width), int(height), float(fps)
         self.name = f"camera {self.index}"
         self.ended = False
-        self._capture = None
+        self._capture: cv2.VideoCapture | None = None
 
     def open(self) -> None:
 
@@ -99,7 +99,8 @@ class OpenCVCamera:
         if not capture.isOpened():
             raise FacelabError(f"camera {self.index} cannot be opened by OpenCV "
                                f"(see `facelab record --list-devices`)", field="camera")
-        capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"MJPG"))
+        # cv2's stubs lack VideoWriter_fourcc
+        capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"MJPG"))  # type: ignore[attr-defined]
         capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
         capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
         capture.set(cv2.CAP_PROP_FPS, self.fps)
@@ -143,7 +144,7 @@ class SoundDeviceMicrophone:
         self.name = f"audio input {device!r}" if device is not None else "default audio input"
         self.ended, self.error = False, ""
         self.overflows = 0
-        self._stream = None
+        self._stream: Any = None    # a sounddevice.InputStream while started (sounddevice: no stubs)
 
     def _check_device(self, sd) -> None:
         inputs = [d for d in sd.query_devices() if d["max_input_channels"] > 0]
@@ -276,7 +277,8 @@ class VirtualCamera:
         self.path, self.times_s, self._clock = path, times_s, clock
         self.name, self.fail_after = name, fail_after
         self.ended = False
-        self._capture, self._next, self._delivered = None, 0, 0
+        self._capture: cv2.VideoCapture | None = None
+        self._next, self._delivered = 0, 0
         steps = np.diff(times_s)
         self._half_period_s = 0.5 * float(np.median(steps)) if len(steps) else 0.0
 
@@ -289,6 +291,8 @@ class VirtualCamera:
     def read(self) -> FrameRead:
         origin = self._clock.origin()
         if self.fail_after is not None and self._delivered >= self.fail_after:
+            return False, None, origin
+        if self._capture is None:                   # not opened, or closed
             return False, None, origin
         if self._clock.realtime:
             now = time.monotonic() - origin
@@ -374,12 +378,14 @@ class VirtualTake:
         self.audio_path = self.folder / AUDIO_NAME
         self.block_size = block_size
 
-    def cameras(self, *, fail_after: tuple[int | None, int | None] = (None, None)) -> tuple[VirtualCamera, VirtualCamera]:
+    def cameras(self, *, fail_after: tuple[int | None, int | None] = (None, None)
+                ) -> tuple[VirtualCamera, VirtualCamera]:
         """The left and right cameras; ``fail_after`` frames per camera simulates a lost camera."""
-        return tuple(VirtualCamera(path, self.frame_times_s[:, side], self.clock,
-                                   name=f"virtual {('left', 'right')[side]} camera",
-                                   fail_after=fail_after[side])
-                     for side, path in enumerate(self.video_paths))
+        left, right = (VirtualCamera(path, self.frame_times_s[:, side], self.clock,
+                                     name=f"virtual {('left', 'right')[side]} camera",
+                                     fail_after=fail_after[side])
+                       for side, path in enumerate(self.video_paths))
+        return left, right
 
     def side_by_side_camera(self) -> SideBySideCamera:
         """One camera whose frames hold the left and right images side by side."""
@@ -408,7 +414,7 @@ class SideBySideCamera:
     def read(self) -> FrameRead:
         ok_left, left, t = self.left.read()
         ok_right, right, _ = self.right.read() if ok_left else (False, None, t)
-        if not (ok_left and ok_right):
+        if not (ok_left and ok_right) or left is None or right is None:
             return False, None, t
         return True, np.hstack([left, right]), t
 

@@ -24,8 +24,10 @@ import logging
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -100,7 +102,7 @@ class _PyAVDecoder:
                                path=path)
         self._frames_per_tick = float(self.stream.time_base * rate)
         self._start = int(self.stream.start_time or 0)
-        self._decoded = None           # the decode iterator after the last seek
+        self._decoded: Iterator[Any] | None = None   # the decode iterator (of av.VideoFrame) after the last seek
         self._next = -1                # index of the frame it yields next (-1: unknown)
 
     def _index(self, av_frame) -> int:
@@ -152,16 +154,17 @@ class VideoFrames:
         if backend == "pyav" and not pyav_available():
             raise FacelabError("is 'pyav', but PyAV ('import av') is not installed",
                                field="backend")
-        self._decoder = None
+        decoder: _PyAVDecoder | _OpenCVDecoder | None = None
         if backend == "pyav" or (backend == "auto" and pyav_available()):
             try:
-                self._decoder = _PyAVDecoder(self.path)
+                decoder = _PyAVDecoder(self.path)
             except FacelabError:
                 if backend == "pyav":
                     raise
                 log.debug("PyAV cannot read %s; using OpenCV", self.path, exc_info=True)
-        if self._decoder is None:
-            self._decoder = _OpenCVDecoder(self.path)
+        if decoder is None:
+            decoder = _OpenCVDecoder(self.path)
+        self._decoder = decoder
         self.backend = "pyav" if isinstance(self._decoder, _PyAVDecoder) else "opencv"
         self._lock = threading.Lock()
 
@@ -244,7 +247,8 @@ class StereoFrames:
             self._idle.clear()
         try:
             futures = [self._pool.submit(v.read, frame) for v in self.videos]
-            pair = tuple(f.result() for f in futures)
+            left, right = (f.result() for f in futures)
+            pair = (left, right)
         finally:
             self._idle.set()
         with self._lock:
@@ -304,11 +308,13 @@ class StereoFrames:
                     self._wake.wait()
                 if self._closed:
                     return
+                # the wait above ends only once a frame is wanted or the reader is closed
+                assert self._wanted is not None
                 centre, generation, self._wanted = self._wanted, self._generation, None
                 self._busy = True
             try:
                 self._prefetch(centre, generation)
-            except Exception:   # noqa: BLE001 - a failed prefetch only means a later miss
+            except Exception:
                 log.debug("prefetching around frame %d failed", centre, exc_info=True)
             finally:
                 with self._lock:

@@ -544,8 +544,9 @@ def _displacements(params: np.ndarray, g: _Geometry, style: SpeakerStyle,
 
 def _move_lips(disp: np.ndarray, g: _Geometry, upper_dy: np.ndarray, lower_dy: np.ndarray):
     """Move paired lip markers by (T, K) y offsets; unpaired neighbours follow by proximity."""
-    np.add.at(disp[..., 1], (slice(None), g.lower), lower_dy)
-    np.add.at(disp[..., 1], (slice(None), g.upper), upper_dy / np.bincount(
+    # numpy's stubs type ufunc.at's indices as integer arrays only, not a (slice, array) tuple
+    np.add.at(disp[..., 1], (slice(None), g.lower), lower_dy)  # type: ignore[arg-type]
+    np.add.at(disp[..., 1], (slice(None), g.upper), upper_dy / np.bincount(  # type: ignore[arg-type]
         g.upper, minlength=disp.shape[1])[g.upper])
     disp[..., 1] += upper_dy.mean(axis=1, keepdims=True) * g.above_w
     disp[..., 1] += lower_dy.mean(axis=1, keepdims=True) * g.below_w
@@ -558,6 +559,7 @@ def enforce_lip_contact(displacement_mm: np.ndarray, geometry: _Geometry) -> np.
         over = np.maximum(-gap, 0.0)
         if not np.any(over > 0):
             break
-        np.add.at(displacement_mm[..., 1], (slice(None), geometry.upper), 0.5 * over)
-        np.add.at(displacement_mm[..., 1], (slice(None), geometry.lower), -0.5 * over)
+        # numpy's stubs type ufunc.at's indices as integer arrays only, not a (slice, array) tuple
+        np.add.at(displacement_mm[..., 1], (slice(None), geometry.upper), 0.5 * over)  # type: ignore[arg-type]
+        np.add.at(displacement_mm[..., 1], (slice(None), geometry.lower), -0.5 * over)  # type: ignore[arg-type]
     return displacement_mm

@@ -9,7 +9,6 @@ an error or a cancel never leaves a half-built study.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ from pipeline.core.errors import FacelabError, check_cancel
 from pipeline.demo import takes as take_sim
 from pipeline.demo import truth
 from pipeline.demo.rig import true_rig
+from pipeline.demo.takes import UtteranceSpec
 from pipeline.formats.markers import read_markers
 from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.speech.sentences import load_sentences, words_of
@@ -30,16 +30,6 @@ AV_SPEAKER = VoiceSpec(name="spk01", variant="f2", rate_wpm=150, pitch=58, pitch
 _VARIANTS = ("m1", "f1", "m3", "f3", "m5", "f4", "m7", "f5", "m2", "m4", "m6", "m8",
              "f2", "m1", "f1", "m3")
 UTTERANCES_PER_TAKE = 5
-
-
-@dataclass(frozen=True)
-class UtteranceSpec:
-    """One sentence as one speaker reads it: prosody drawn from the seed."""
-    uid: str
-    text: str
-    words: tuple[str, ...]
-    rate_factor: float
-    emphasis: tuple[float, ...]
 
 
 def other_voices(n: int, rng: np.random.Generator) -> list[VoiceSpec]:

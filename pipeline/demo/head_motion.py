@@ -116,7 +116,7 @@ def _soft_limit(x: np.ndarray, limit: float) -> np.ndarray:
 
 def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
                        word_times: np.ndarray | Sequence | None = None,
-                       word_emphasis: Sequence[float] | None = None, amplitude: float = 1.0,
+                       word_emphasis: np.ndarray | Sequence[float] | None = None, amplitude: float = 1.0,
                        distance_mm: float = 600.0, baseline_mm: float = 200.0,
                        calibration=None) -> HeadPose:
     """Simulate a smooth, realistic head pose at ``times_s``.

@@ -482,8 +482,8 @@ class StereoRenderer:
         shade *= 1 - np.float32(0.65) * hair
         spec *= 1 - np.float32(0.8) * hair
         colour = albedo * shade[:, None] + spec[:, None]
-        rows, cols = np.divmod(sel, X1 - X0)
-        image[Y0 + rows, X0 + cols] = np.clip(colour, 0, 255).astype(np.uint8)
+        pixel_rows, pixel_cols = np.divmod(sel, X1 - X0)
+        image[Y0 + pixel_rows, X0 + pixel_cols] = np.clip(colour, 0, 255).astype(np.uint8)
 
     def _draw_stickers(self, cam, R_hc, t_hc, markers_head_mm, image, zbuf, R_head):
         """Draw the visible stickers; return (points_px (M, 2), visible (M,), depth_mm (M,))."""

@@ -23,6 +23,7 @@ from pipeline.demo.head_motion import simulate_head_pose
 from pipeline.demo.render import StereoRenderer
 from pipeline.demo.truth import write_recording_files
 from pipeline.formats.markers import read_markers
+from pipeline.speech.espeak import PhoneTiming, Speech
 
 FPS = 30.0
 #: Camera latency: the first video frame is captured this long after the first audio sample.
@@ -31,10 +32,24 @@ FIRST_FRAME_S = 147 / 22050
 VIDEO_FOURCC = "HFYU"
 
 
+#: An occluding capsule: (p0_mm (3,), p1_mm (3,), radius_mm), rig frame.
+Capsule = tuple[np.ndarray, np.ndarray, float]
+
+
+@dataclass(frozen=True)
+class UtteranceSpec:
+    """One sentence as one speaker reads it: prosody drawn from the seed."""
+    uid: str
+    text: str
+    words: tuple[str, ...]
+    rate_factor: float
+    emphasis: tuple[float, ...]
+
+
 @dataclass(frozen=True)
 class PlacedUtterance:
-    spec: object            # build.UtteranceSpec
-    speech: object          # voice.Speech
+    spec: UtteranceSpec
+    speech: Speech
     start_s: float          # on the take's audio clock
     start_frame: int        # video frame whose time equals start_s
 
@@ -55,13 +70,13 @@ class TakePlan:
 @dataclass(frozen=True)
 class TakeJob:
     plan: TakePlan
-    phones: tuple           # PhoneTiming-like, tiling the whole take, take clock
+    phones: tuple[PhoneTiming, ...]   # tiling the whole take, take clock
     markers_head_mm: np.ndarray   # (N, M, 3) true head-frame positions
     R_head: np.ndarray      # (N, 3, 3) head -> rig rotation
     t_head_mm: np.ndarray   # (N, 3) head origin in the rig frame
     params: np.ndarray      # (N, P) articulatory parameters
     param_names: tuple[str, ...]
-    occluders: tuple        # per frame: tuple of (p0_mm, p1_mm, radius_mm) capsules, rig frame
+    occluders: tuple[tuple[Capsule, ...], ...]   # per frame: the occluding capsules
 
     @property
     def name(self) -> str:
@@ -105,7 +120,7 @@ def _mix_audio(placed, duration_s: float, sr: int, rng: np.random.Generator) -> 
         audio[i0:i0 + len(seg)] += seg[: max(0, n - i0)]
         if rng.random() < 0.5 and i0 > int(0.45 * sr):      # an audible inhalation
             k = int(0.3 * sr)
-            breath = rng.normal(0.0, 1.0, k).astype(np.float32)
+            breath: np.ndarray = rng.normal(0.0, 1.0, k).astype(np.float32)
             breath = np.convolve(breath, np.ones(8) / 8, mode="same")
             breath *= 0.004 * np.hanning(k).astype(np.float32)
             j0 = i0 - int(0.4 * sr)
@@ -113,7 +128,7 @@ def _mix_audio(placed, duration_s: float, sr: int, rng: np.random.Generator) -> 
     return np.clip(audio, -1.0, 1.0)
 
 
-def _segment_phones(utt: PlacedUtterance, seg_start: float, seg_end: float) -> list:
+def _segment_phones(utt: PlacedUtterance, seg_start: float, seg_end: float) -> list[PhoneTiming]:
     """The utterance's phones on the take clock, padded with ``sil`` to [seg_start, seg_end]."""
     phones = [replace(p, start_s=p.start_s + utt.start_s, end_s=p.end_s + utt.start_s)
               for p in utt.speech.phones]
@@ -145,8 +160,11 @@ def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
              [times[-1] + 0.5 / FPS]
     neutral = layout.neutral_mm
     markers = np.repeat(neutral[None], n, axis=0)
-    all_phones, params, names = [], None, ()
-    word_times, word_emphasis = [], []
+    all_phones: list[PhoneTiming] = []
+    params: np.ndarray | None = None
+    names: tuple[str, ...] = ()
+    word_times: list[tuple[float, float]] = []
+    word_emphasis: list[float] = []
     for k, utt in enumerate(plan.utterances):
         phones = _segment_phones(utt, bounds[k], bounds[k + 1])
         seg = slice(starts[k], starts[k + 1])
@@ -162,6 +180,8 @@ def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
         for w in utt.speech.words:
             word_times.append((w.start_s + utt.start_s, w.end_s + utt.start_s))
         word_emphasis.extend(utt.spec.emphasis)
+    if params is None:
+        raise FacelabError(f"take {plan.name!r} has no utterances to simulate", field="utterances")
     pose = simulate_head_pose(times, rng=rng, word_times=np.array(word_times),
                               word_emphasis=np.array(word_emphasis), calibration=calibration)
     R, t = pose.matrices()
@@ -169,13 +189,13 @@ def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
     return TakeJob(plan, tuple(all_phones), markers, R, t, params, names, occluders)
 
 
-def _occluders(plan: TakePlan, R, t, layout) -> tuple:
+def _occluders(plan: TakePlan, R, t, layout) -> tuple[tuple[Capsule, ...], ...]:
     """A pen passing in front of the mouth for about a second in the middle of the take."""
     n = len(plan.frame_times_s)
     mouth = layout.neutral_mm[[layout.index(m.name) for m in layout.markers
                                if m.fdp in ("8.1", "8.2")]].mean(axis=0)
     first, length = n // 2, int(1.2 * FPS)
-    out = []
+    out: list[tuple[Capsule, ...]] = []
     for k in range(n):
         if not first <= k < first + length:
             out.append(())

@@ -104,7 +104,7 @@ def _write_wav(path: Path, audio: np.ndarray, rate: int) -> None:
 
 def truth_alignment(phones, words, duration: float, offset: float = 0.0) -> Alignment:
     """An Alignment from phone timings (and word timings) shifted by ``-offset``."""
-    ph = []
+    ph: list[Interval] = []
     for p in phones:
         a, b = max(p.start_s - offset, 0.0), min(p.end_s - offset, duration)
         if b > a:

@@ -156,7 +156,7 @@ def check_audio_file(path: str | PathLike) -> tuple[int, int]:
     return int(info.samplerate), int(info.frames)
 
 
-def read_csv_rows(path: Path, header: list[str]) -> list[tuple[int, list[str]]]:
+def read_csv_rows(path: str | PathLike, header: list[str]) -> list[tuple[int, list[str]]]:
     """Rows of a UTF-8 CSV file whose first line is exactly ``header``, as (line number, cells).
 
     Blank lines are skipped; a row with another number of columns is refused.

@@ -167,7 +167,8 @@ def check_corpus(folder: str | PathLike) -> tuple[Corpus | None, list[FacelabErr
 
 def _check_transcripts(folder: Path, speakers: dict[str, tuple[str, ...]]) -> list[FacelabError]:
     """The same utterance id must mean the same text for every speaker."""
-    errors, first = [], {}
+    errors: list[FacelabError] = []
+    first: dict[str, tuple[str, str]] = {}  # utterance id -> (speaker, transcript) first seen
     for speaker, ids in speakers.items():
         for uid in ids:
             txt = folder / speaker / f"{uid}.txt"
@@ -197,7 +198,7 @@ def read_corpus(folder: str | PathLike) -> Corpus:
         the audio-visual speaker does not have.
     """
     corpus, errors = check_corpus(folder)
-    if errors:
+    if corpus is None:  # check_corpus returns no corpus exactly when it found errors
         raise errors[0]
     return corpus
 

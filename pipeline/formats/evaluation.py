@@ -11,6 +11,7 @@ import json
 import math
 from os import PathLike
 from pathlib import Path
+from typing import Any, NoReturn
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
@@ -22,11 +23,11 @@ FACE_POINTS = ("lower_lip_y", "upper_lip_y", "lip_z", "lip_corners_x")
 BASELINES = ("phone_mean", "triphone_mean")
 
 
-def _fail(message: str, path, field: str):
+def _fail(message: str, path: str | PathLike | None, field: str) -> NoReturn:
     raise FacelabError(message, path=path, field=field)
 
 
-def _table(obj: dict, key: str, path, where: str = "") -> dict:
+def _table(obj: dict[str, Any], key: str, path: str | PathLike | None, where: str = "") -> dict[str, Any]:
     field = f"{where}.{key}" if where else key
     if key not in obj:
         _fail("is missing", path, field)
@@ -35,7 +36,7 @@ def _table(obj: dict, key: str, path, where: str = "") -> dict:
     return obj[key]
 
 
-def _count(obj: dict, key: str, path, where: str = "", minimum: int = 0) -> int:
+def _count(obj: dict[str, Any], key: str, path: str | PathLike | None, where: str = "", minimum: int = 0) -> int:
     field = f"{where}.{key}" if where else key
     value = obj.get(key)
     if key not in obj:
@@ -45,7 +46,7 @@ def _count(obj: dict, key: str, path, where: str = "", minimum: int = 0) -> int:
     return value
 
 
-def _correlation(value, path, field: str) -> None:
+def _correlation(value: object, path: str | PathLike | None, field: str) -> None:
     if value is None:
         return
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):

@@ -22,8 +22,10 @@ import re
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from pipeline.core.atomic import atomic_write
 from pipeline.core.errors import FacelabError
@@ -201,7 +203,8 @@ def _mask(number: int, tokens: list[str], path: Path, features: set) -> np.ndarr
     return np.array([t == "1" for t in tokens], dtype=bool)
 
 
-def _frame(number, tokens, mask, path, features):
+def _frame(number: int, tokens: list[str], mask: np.ndarray, path: Path, features: set[str]
+           ) -> tuple[int, np.ndarray | None, np.ndarray | None, np.ndarray]:
     """Parse one values line: (frame number, viseme, expression, (68,) values)."""
     n_low = int(mask[2:].sum())
     n_high = _N_VISEME * mask[0] + _N_EXPRESSION * mask[1]
@@ -265,7 +268,11 @@ def read_fap(path: str | PathLike) -> tuple[FapSequence, FapFileInfo]:
         number, _ = body[-1]
         raise FacelabError("mask line without a values line after it", path=path,
                            field=f"line {number}")
-    frames, rows, visemes, expressions, masks = [], [], [], [], []
+    frames: list[int] = []
+    rows: list[np.ndarray] = []
+    visemes: list[np.ndarray | None] = []
+    expressions: list[np.ndarray | None] = []
+    masks: list[np.ndarray] = []
     for (m_line, m_tokens), (v_line, v_tokens) in zip(body[0::2], body[1::2]):
         mask = _mask(m_line, m_tokens, path, features)
         frame, vis, expr, values = _frame(v_line, v_tokens, mask, path, features)
@@ -306,7 +313,8 @@ def _sequence(rows, masks, visemes, expressions, fps, version, features) -> FapS
     n = len(rows)
     values = np.array(rows).reshape(n, N_FAPS) / _VERSIONS[version]
     frame_masks = np.array(masks, dtype=bool).reshape(n, N_FAPS)
-    mask = frame_masks.any(axis=0)
+    # reducing axis 0 of an (n, 68) array gives a (68,) array, never a scalar
+    mask = cast(npt.NDArray[np.bool_], frame_masks.any(axis=0))
     values[:, ~mask] = 0.0
     values[:, :2] = 0.0
     viseme = _stack_high(visemes, _N_VISEME, features)

@@ -8,9 +8,11 @@ Writes the manifest and the two CSV files. Video files are only opened and count
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
+from typing import ParamSpec, TypeVar
 
 import cv2
 import numpy as np
@@ -34,6 +36,9 @@ FRAMES_HEADER = ["frame", "t_left", "t_right"]
 UTTERANCES_HEADER = ["id", "start", "end", "text"]
 VIDEO_NAMES = ("left.mkv", "right.mkv")
 AUDIO_NAME = "audio.wav"
+
+_P = ParamSpec("_P")
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True)
@@ -192,7 +197,8 @@ def video_frame_count(path: str | PathLike, *, expected: int | None = None) -> i
         capture.release()
 
 
-def _collect(errors: list, check, *args, **kwargs):
+def _collect(errors: list[FacelabError], check: Callable[_P, _T], *args: _P.args,
+             **kwargs: _P.kwargs) -> _T | None:
     """Run ``check``; on a FacelabError append it to ``errors`` and return None."""
     try:
         return check(*args, **kwargs)
@@ -226,10 +232,11 @@ def check_recording(folder: str | PathLike) -> tuple[Recording | None, list[Face
         errors.append(FacelabError(f"has {expected} rows but the videos have {n_left} frames",
                                    path=folder / "frames.csv"))
     audio = _collect(errors, check_audio_file, folder / AUDIO_NAME)
-    utterances = None
+    utterances: tuple[Utterance, ...] | None = None
     if (folder / "utterances.csv").exists():
         utterances = _collect(errors, read_utterances_csv, folder / "utterances.csv")
-    cal_path = markers_path = None
+    cal_path: Path | None = None
+    markers_path: Path | None = None
     if manifest is not None:
         cal_path = (folder / manifest.calibration).resolve()
         markers_path = (folder / manifest.markers).resolve()
@@ -248,6 +255,9 @@ def check_recording(folder: str | PathLike) -> tuple[Recording | None, list[Face
                                            f"of audio.wav ({duration:g} s)", path=folder / "utterances.csv"))
     if errors:
         return None, errors
+    # No check failed, so every value was read: _collect returns None only after adding an error.
+    assert manifest is not None and times is not None and audio is not None
+    assert cal_path is not None and markers_path is not None
     if utterances is None:
         utterances = (Utterance(id=folder.name, start_s=0.0, end_s=audio[1] / audio[0],
                                 text=manifest.text),)
@@ -260,7 +270,7 @@ def check_recording(folder: str | PathLike) -> tuple[Recording | None, list[Face
 def read_recording(folder: str | PathLike) -> Recording:
     """Read and check a recording folder; raise the first problem found (see :func:`check_recording`)."""
     recording, errors = check_recording(folder)
-    if errors:
+    if recording is None:  # check_recording returns no recording exactly when it found errors
         raise errors[0]
     return recording
 

@@ -104,7 +104,7 @@ def read_textgrid(path: str | PathLike, *, check_labels: bool = True) -> Alignme
     path = require_file(path, what="TextGrid")
     try:
         tg = praat_textgrid.openTextgrid(str(path), includeEmptyIntervals=True, reportingMode="silence")
-    except Exception as exc:  # praatio raises many kinds on malformed input
+    except Exception as exc:  # noqa: BLE001 - praatio raises many kinds on malformed input
         raise FacelabError(f"cannot be read as a Praat TextGrid: {exc}", path=path) from None
     if PHONES not in tg.tierNames:
         raise FacelabError(f"has no {PHONES!r} tier (tiers: {', '.join(tg.tierNames) or 'none'})",

@@ -13,6 +13,8 @@ counted as a number of frames (:data:`pipeline.live.streaming.CMN_PRIOR_FRAMES` 
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import scipy.fft
 import scipy.signal
@@ -49,7 +51,7 @@ class StreamingMfcc:
     def __init__(self, settings: dict | None = None, *, cmn: bool = True,
                  cmn_prior: np.ndarray | None = None, cmn_prior_frames: float = 0.0) -> None:
 
-        s = dict(FEATURES if not settings else settings)
+        s: dict[str, Any] = dict(FEATURES if not settings else settings)
         if not s.get("deltas", True) or s.get("energy", False):
             raise FacelabError("streaming MFCCs support the aligner's settings (deltas, no energy)",
                                field="features")
@@ -103,7 +105,7 @@ class StreamingMfcc:
         if self.dither > 0 and emphasised.size:
             # dither is added before pre-emphasis offline; the filter is linear, so add the
             # pre-emphasised noise here
-            noise = self._noise.standard_normal(emphasised.shape[0])
+            noise = self._noise.standard_normal(len(emphasised))
             filtered = noise.copy()
             filtered[1:] -= PREEMPHASIS * noise[:-1]
             if self._last_noise is not None:

@@ -16,9 +16,10 @@ How (MPEG4.md §7):
   is held there, as the jaw moves it.
 * Inner-lip FAPs 4–13 move only the inner lip contour (region ``inner_lip``) and the other FAPs
   never move it, except push_b_lip / push_t_lip (16, 17), which MPEG-4 attaches to the inner
-  lip points 2.3 / 2.2: they spread over the whole mesh and push the whole lip. A missing inner-lip FAP takes its outer twin's value and vice versa (as
-  Xface's ``adjustFAPs``); where top and bottom would cross (``lower_t + raise_b > 0``, the
-  closure rule of MPEG4.md §1) both meet half way: the lips close, they never pass.
+  lip points 2.3 / 2.2: they spread over the whole mesh and push the whole lip. A missing
+  inner-lip FAP takes its outer twin's value and vice versa (as Xface's ``adjustFAPs``); where
+  top and bottom would cross (``lower_t + raise_b > 0``, the closure rule of MPEG4.md §1) both
+  meet half way: the lips close, they never pass.
 * open_jaw (3) is a rotation about a horizontal jaw axis, the angle chosen so that 2.1 drops by
   exactly ``value × MNS``; thrust_jaw (14) and shift_jaw (15) translate the jaw. The jaw's weight
   rises smoothly from 0 at the outer lower lip 8.2 to 1 at the chin boss 2.10.

@@ -108,7 +108,7 @@ def fapu_from_feature_points(points: dict[str, np.ndarray], *, es0_mm: float | N
         points, :data:`RATIO_TO_MW0` times the mouth width.
     """
     given = {"ES": es0_mm, "ENS": ens0_mm, "MNS": mns0_mm, "MW": mw0_mm, "IRISD": irisd0_mm}
-    estimated = set()
+    estimated: set[str] = set()
     left, e1 = _find(points, (("8.3",), ("2.4",)))
     right, e2 = _find(points, (("8.4",), ("2.5",)))
     eye_l, e3 = _find(points, (("3.5",), ("3.7", "3.11")))
@@ -117,14 +117,15 @@ def fapu_from_feature_points(points: dict[str, np.ndarray], *, es0_mm: float | N
     lip, e6 = _find(points, (("2.2",), ("8.1",)))
     lid_t, e7 = _find(points, (("3.1",), ("3.2",)))
     lid_b, e8 = _find(points, (("3.3",), ("3.4",)))
-    value = dict(given)
-    if value["MW"] is None:
+    mw = given["MW"]
+    if mw is None:
         if left is None or right is None:
             raise FacelabError("the neutral face has no lip corners (8.3/8.4 or 2.4/2.5) to "
                                "measure the mouth width MW0; give it by hand", field="FAPU")
-        value["MW"] = abs(left[0] - right[0])
+        mw = abs(left[0] - right[0])
         if e1 or e2:
             estimated.add("MW")
+    value: dict[str, float] = {"MW": mw}
     computed = {
         "ES": None if eye_l is None or eye_r is None else (abs(eye_l[0] - eye_r[0]), e3 or e4),
         "ENS": None if eye_l is None or eye_r is None or nose is None else
@@ -133,10 +134,12 @@ def fapu_from_feature_points(points: dict[str, np.ndarray], *, es0_mm: float | N
         "IRISD": None if lid_t is None or lid_b is None else (abs(lid_t[1] - lid_b[1]), e7 or e8),
     }
     for name, found in computed.items():
-        if value[name] is not None:
+        measured = given[name]
+        if measured is not None:
+            value[name] = measured
             continue
         if found is None or not found[0] > 0:
-            value[name] = RATIO_TO_MW0[name] * value["MW"]
+            value[name] = RATIO_TO_MW0[name] * mw
             estimated.add(name)
         else:
             value[name] = found[0]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
 from scipy.signal import correlate
@@ -117,6 +118,10 @@ def sounddevice_stream(rate_hz: int, callback: Callable[[int], np.ndarray]) -> A
                                     callback=fill)
 
 
+OpenStream = Callable[[int, Callable[[int], np.ndarray]], AudioStream]
+"""``open_stream(rate_hz, callback) -> AudioStream``, e.g. :func:`sounddevice_stream`."""
+
+
 class PlaybackClock:
     """Position of the animation, s, driven by the audio device or a timer.
 
@@ -131,14 +136,14 @@ class PlaybackClock:
 
     def __init__(self, *, duration_s: float, samples: np.ndarray | None = None,
                  rate_hz: int = 22050,
-                 open_stream: Callable | None | str = "default",
+                 open_stream: OpenStream | Literal["default"] | None = "default",
                  now: Callable[[], float] = time.monotonic) -> None:
         if not (np.isfinite(duration_s) and duration_s >= 0):
             raise FacelabError(f"duration is {duration_s!r} s; expected ≥ 0", field="duration")
         self.duration_s = float(duration_s)
         self.samples = None if samples is None else np.asarray(samples, dtype=float)
         self.rate_hz = int(rate_hz)
-        self._open = sounddevice_stream if open_stream == "default" else open_stream
+        self._open: OpenStream | None = sounddevice_stream if open_stream == "default" else open_stream
         self._now = now
         self.speed = 1.0
         self.loop: tuple[float, float] | None = None
@@ -159,7 +164,7 @@ class PlaybackClock:
                 self.mode, self.note = "audio", ""
                 latency = getattr(self._stream, "latency", 0.0)
                 self.latency_s = float(latency) if isinstance(latency, (int, float)) else 0.0
-            except Exception as error:          # no PortAudio, no device: the timer runs
+            except Exception as error:          # noqa: BLE001 - no PortAudio, no device: the timer runs
                 self._stream = None
                 self.note = f"{TIMER_NOTE} ({error})"
 
@@ -257,6 +262,9 @@ class PlaybackClock:
 
     def stretched(self) -> np.ndarray:
         """The whole utterance's audio at the current speed (cached per speed)."""
+        if self.samples is None:
+            raise FacelabError("the clock has no audio to stretch (it was made without samples)",
+                               field="samples")
         if self.speed not in self._stretched:
             self._stretched[self.speed] = time_stretch(self.samples, rate_hz=self.rate_hz,
                                                        speed=self.speed)

@@ -3,8 +3,9 @@
 Consumes a measured take (``uNNN.c3d`` + ``neutral.c3d`` + ``uNNN.wav`` of a corpus), a
 synthesized result (``.c3d`` in a model's layout, or a ``.fap`` file), an audio file with a
 trained model (Turkish text goes through :mod:`pipeline.speech.tts`, which uses
-:func:`speech_alignment` and :func:`synthesized_faps` here), and produces a :class:`FaceAnimation`: one or two FAP tracks (measured / synthesized) with the
-audio. :func:`face_vertices` decodes a track on a face (:class:`pipeline.mpeg4.fap_decoder.FapDecoder`)
+:func:`speech_alignment` and :func:`synthesized_faps` here), and produces a
+:class:`FaceAnimation`: one or two FAP tracks (measured / synthesized) with the audio.
+:func:`face_vertices` decodes a track on a face (:class:`pipeline.mpeg4.fap_decoder.FapDecoder`)
 with an exaggeration factor; :func:`frames_between` interpolates decoded frames at a
 playback clock's time; :func:`render_frame` rasterises the face with numpy and OpenCV
 (orthographic, flat Lambert shading, painter's order; front or profile view);
@@ -20,6 +21,7 @@ import threading
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
+from typing import IO
 
 import cv2
 import imageio_ffmpeg
@@ -322,6 +324,8 @@ class _Encoder:
         self.log = open(log_path, "wb")
         self.process = subprocess.Popen(command, stdin=subprocess.PIPE,
                                         stdout=subprocess.DEVNULL, stderr=self.log)
+        assert self.process.stdin is not None       # set by Popen: stdin was asked for as a PIPE
+        self.to_ffmpeg: IO[bytes] = self.process.stdin
         self.queue: queue.Queue = queue.Queue(maxsize=depth)
         self.failed = False
         self.thread = threading.Thread(target=self._run, name="facelab-video-encoder",
@@ -332,7 +336,7 @@ class _Encoder:
         while (frame := self.queue.get()) is not None:
             if not self.failed:
                 try:
-                    self.process.stdin.write(memoryview(np.ascontiguousarray(frame)))
+                    self.to_ffmpeg.write(np.ascontiguousarray(frame).data)
                 except (BrokenPipeError, OSError):
                     self.failed = True         # ffmpeg quit: finish() reports why
 
@@ -348,7 +352,7 @@ class _Encoder:
             self.queue.put(None)
             self.thread.join()
         try:
-            self.process.stdin.close()
+            self.to_ffmpeg.close()
         except OSError:
             self.failed = True
         if abort:

@@ -355,6 +355,7 @@ def _unique_candidates(idx: np.ndarray, d: np.ndarray, pairs: _Pairs) -> np.ndar
 
 
 def _project(X: np.ndarray, calibration: StereoCalibration, camera: int) -> np.ndarray:
+    rvec: np.ndarray                                   # the camera's rotation vector, rad
     if camera == 0:
         rvec, tvec, K, D = np.zeros(3), np.zeros(3), calibration.K1, calibration.D1
     else:

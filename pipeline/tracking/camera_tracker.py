@@ -255,7 +255,8 @@ class CameraTracker:
         self.refine = np.ones(m, dtype=bool) if refine is None else np.asarray(refine, bool)
         self.pad = 2 * params.centroid_radius_px + 1
         self.bgr = np.zeros((0, 0, 3), np.uint8)                  # this frame's ROI
-        self.enhanced = self.members = np.zeros((0, 0, 0), np.float32)
+        self.members = np.zeros((0, 0, 0), np.float32)            # per class, padded membership
+        self.enhanced: list[np.ndarray] = []                      # per class, the search image
 
     @staticmethod
     def _neighbours(pos: np.ndarray, k: int) -> np.ndarray:

@@ -119,7 +119,7 @@ def _threshold(hsv: np.ndarray, contains, s_range: tuple[float, float],
     """uint8 mask (0/255) of pixels whose hue ``contains`` accepts and whose S, V are in range."""
     s_lo, s_hi = int(np.ceil(255 * s_range[0])), int(np.floor(255 * s_range[1]))
     v_lo = int(np.ceil(255 * v_min))
-    mask = np.zeros(hsv.shape[:2], np.uint8)
+    mask: np.ndarray = np.zeros(hsv.shape[:2], np.uint8)
     for lo, hi in _hue_intervals(contains):
         mask |= cv2.inRange(hsv, (lo, s_lo, v_lo), (hi, s_hi, 255))
     return mask
@@ -163,7 +163,8 @@ def face_mask(image_bgr: np.ndarray, *, params: DetectionParams = DetectionParam
     small = cv2.resize(image, (image.shape[1] // f, image.shape[0] // f),
                        interpolation=cv2.INTER_AREA) if f > 1 else image
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-    skin_hue = ColorClass("skin", tuple(params.skin_hue_deg), 0.0)
+    hue_lo, hue_hi = params.skin_hue_deg
+    skin_hue = ColorClass("skin", (hue_lo, hue_hi), 0.0)
     skin = _threshold(hsv, skin_hue.contains_hue, params.skin_saturation, params.skin_value_min)
     k = 2 * int(round((params.skin_open_px / f - 1) / 2)) + 1      # odd, at least 1
     skin_raw = skin
@@ -263,10 +264,10 @@ def _components(binary: np.ndarray, weight: np.ndarray, params: DetectionParams)
     cx = np.bincount(lab, w * xs, minlength=n) / np.maximum(wsum, 1e-12)
     cy = np.bincount(lab, w * ys, minlength=n) / np.maximum(wsum, 1e-12)
     # Boundary pixels: in the component, with a 4-neighbour outside it.
-    inner = cv2.erode(binary, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)),
+    inner: np.ndarray = cv2.erode(binary, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)),
                       borderType=cv2.BORDER_CONSTANT, borderValue=0)
     by, bx = np.nonzero(binary & ~inner)
-    blab = labels[by, bx]
+    blab: np.ndarray = labels[by, bx]              # int32 component labels
     r = np.hypot(bx - centroids[blab, 0], by - centroids[blab, 1])
     count = np.maximum(np.bincount(blab, minlength=n), 1)
     mean_r = np.bincount(blab, r, minlength=n) / count
@@ -302,7 +303,7 @@ def detect_candidates(image_bgr: np.ndarray, layout: MarkerLayout, *, mask: np.n
     mask = np.asarray(mask)
     if mask.shape != image.shape[:2]:
         raise FacelabError(f"has shape {mask.shape}; the image is {image.shape[:2]}", field="mask")
-    region = mask.astype(np.uint8)
+    region: np.ndarray = mask.astype(np.uint8)
     if not region.any():
         return Candidates.empty()
     m = int(params.mask_margin_px)
@@ -319,7 +320,8 @@ def detect_candidates(image_bgr: np.ndarray, layout: MarkerLayout, *, mask: np.n
         binary = _threshold(hsv, colour.contains_hue, (colour.saturation_min, 1.0),
                             params.marker_value_min)
         binary = cv2.bitwise_and(binary, region)
-        weight = cv2.subtract(sat, int(round(255 * colour.saturation_min)))
+        # cv2's stubs lack subtract's (array, scalar) form
+        weight = cv2.subtract(sat, int(round(255 * colour.saturation_min)))  # type: ignore[call-overload]
         xy, area, circ = _components(binary, weight, params)
         xy = xy + [x0, y0]
         order = np.argsort(xy[:, 1], kind="stable")

@@ -24,6 +24,7 @@ import threading
 import traceback
 import zlib
 from pathlib import Path
+from typing import IO
 
 import cv2
 import numpy as np
@@ -131,7 +132,7 @@ class FrameReader(threading.Thread):
                     break
             else:
                 self._put(_END)
-        except Exception as error:  # handed to the consumer, which raises it
+        except Exception as error:  # noqa: BLE001 - handed to the consumer, which raises it
             self._put(error)
         finally:
             self.source.close()
@@ -180,7 +181,7 @@ def _camera_worker_main() -> None:
         send(("cancelled",))
     except FacelabError as error:
         send(("error", error.message, error.path, error.field))
-    except Exception:  # a bug: its traceback is shown by the parent
+    except Exception:  # noqa: BLE001 - a bug: its traceback is shown by the parent
         send(("crash", traceback.format_exc()))
     finally:
         out.close()
@@ -206,16 +207,20 @@ class _Worker:
             [sys.executable, "-c",
              "from pipeline.tracking.streams import _camera_worker_main as m; m()"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr, env=env)
+        # Popen sets stdin and stdout because both were asked for as PIPEs
+        assert self.process.stdin is not None and self.process.stdout is not None
+        self.to_worker: IO[bytes] = self.process.stdin
+        self.from_worker: IO[bytes] = self.process.stdout
         self.messages: queue.Queue = queue.Queue()
-        pickle.dump((track, job), self.process.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-        self.process.stdin.flush()
+        pickle.dump((track, job), self.to_worker, protocol=pickle.HIGHEST_PROTOCOL)
+        self.to_worker.flush()
         self.reader = threading.Thread(target=self._read, daemon=True, name="tracking worker")
         self.reader.start()
 
     def _read(self) -> None:
         try:
             while True:
-                self.messages.put(pickle.load(self.process.stdout))
+                self.messages.put(pickle.load(self.from_worker))
         except (EOFError, OSError, pickle.UnpicklingError):
             self.messages.put(None)
 
@@ -236,7 +241,7 @@ class _Worker:
 
     def close(self) -> None:
         try:
-            self.process.stdin.close()               # asks the worker to stop
+            self.to_worker.close()                   # asks the worker to stop
         except OSError:
             pass
         try:
@@ -245,7 +250,7 @@ class _Worker:
             self.process.kill()
             self.process.wait()
         self.reader.join(timeout=5.0)
-        self.process.stdout.close()
+        self.from_worker.close()
         self.stderr.close()
 
 
@@ -300,6 +305,9 @@ class SampleCollector:
         """Per camera (positions (N, M, 2) px, scores (N, M), lost (N, M)); checks that both
         cameras had the same number of frames (``paths``: the two videos, for the message)."""
         n0, n1 = self.counts
+        if n0 is None or n1 is None:
+            raise RuntimeError("SampleCollector.result called before both cameras reported "
+                               "their frame counts")
         if n0 != n1:
             short = int(n1 < n0)
             raise FacelabError(f"has {self.counts[short]} frames, but {paths[1 - short].name} has "

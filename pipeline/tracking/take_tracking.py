@@ -14,8 +14,10 @@ from __future__ import annotations
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import FacelabError, check_cancel
@@ -97,7 +99,8 @@ def label_frame(recording, calibration, layout, *, frame: int = 0):
     left, right = frames_at(recording, int(frame))
     labeling = label_markers(detect_candidates(left, layout), detect_candidates(right, layout),
                              calibration, layout)
-    both = labeling.labeled.all(axis=0)
+    # reducing axis 0 of the (2, M) array gives an (M,) array, never a scalar
+    both = cast(npt.NDArray[np.bool_], labeling.labeled.all(axis=0))
     rigid_ok = both[layout.rigid_indices].sum()
     if rigid_ok < 3:
         where = "the first frame" if frame == 0 else f"frame {frame}"
