@@ -5,7 +5,6 @@ Consumes user actions; produces calls of pipeline functions run as jobs
 """
 from __future__ import annotations
 
-import importlib
 import logging
 import os
 import signal
@@ -28,8 +27,9 @@ from PySide6.QtWidgets import (
 
 import pipeline
 from app import dialogs
+from app.commands.demo import build_demo_study
 from app.job_panel import JobPanel
-from app.jobs import JobRunner, accepts_keyword
+from app.jobs import JobRunner
 from app.log_panel import LogPanel
 from app.study_model import StudyModel
 from app.tabs.context import TabContext
@@ -42,7 +42,8 @@ from app.tabs.review import ReviewTab
 from app.tabs.similarity import SimilarityTab
 from app.tabs.training import TrainingTab
 from app.tabs.trajectories import TrajectoriesTab
-from pipeline.core.errors import FacelabError
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn
+from pipeline.study.validate import validate_path
 from widgets.gl_setup import share_gl_contexts
 
 log = logging.getLogger(__name__)
@@ -78,24 +79,14 @@ def make_icon() -> QIcon:
     return QIcon(pixmap)
 
 
-def validate_to_messages(path: str, *, progress=None, cancel=None) -> list[str]:
-    """Run ``pipeline.study.validate.validate_path`` and give each problem as one line of text."""
-    try:
-        validate = importlib.import_module("pipeline.study.validate").validate_path
-    except (ImportError, AttributeError) as error:
-        raise FacelabError("validation is not available in this version of facelab") from error
-    kwargs = {name: value for name, value in (("progress", progress), ("cancel", cancel))
-              if accepts_keyword(validate, name)}
+def validate_to_messages(path: str, *, progress: ProgressFn | None = None,
+                         cancel: CancelFn | None = None) -> list[str]:
+    """Run :func:`pipeline.study.validate.validate_path` and give each problem as one line of text."""
     lines = []
-    for problem in validate(path, **kwargs):
+    for problem in validate_path(path, progress=progress, cancel=cancel):
         parts = [str(p) for p in (problem.path, problem.field) if p]
         lines.append(": ".join(parts + [problem.message]))
     return lines
-
-
-def build_demo(out: str | Path, **kwargs: Any) -> Path:
-    """Call ``pipeline.demo.build.build_demo`` (looked up now, so it can be replaced)."""
-    return importlib.import_module("pipeline.demo.build").build_demo(out, **kwargs)
 
 
 class MainWindow(QMainWindow):
@@ -251,7 +242,7 @@ class MainWindow(QMainWindow):
     def build_demo(self, parameters: dialogs.DemoParameters) -> JobRunner:
         """Build the demo lab as a job, then open it."""
         self.model.remember_folder("demo", parameters.out.parent)
-        return self.run_job(build_demo, parameters.out, title="Building demo lab",
+        return self.run_job(build_demo_study, parameters.out, title="Building demo lab",
                             on_success=self.open_study, utterances=parameters.utterances,
                             voices=parameters.voices, seed=parameters.seed)
 

@@ -20,8 +20,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.demo import rig
 from pipeline.demo.render import StereoRenderer
 from pipeline.formats.markers import read_markers
+from resources import resource_path
 
-LAYOUT = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
+LAYOUT = resource_path("markers.toml")
 PARTS = ("_update_mouth", "_shade_head", "_draw_stickers", "_draw_occluders", "_finish")
 
 

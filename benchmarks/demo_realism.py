@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from pipeline.demo.articulation import SpeakerStyle, phones_from_text, simulate_articulation  # noqa: E402
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout  # noqa: E402
+from resources import resource_path  # noqa: E402
 
 WORDS = ("bugün hava çok güzel ama biraz soğuk olabilir yarın sabah erken kalkıp işe gideceğim "
          "annem bana mektup yazdı küçük kedi bahçede oynuyor öğretmen öğrencilere ödev verdi "
@@ -101,7 +102,7 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--speakers", type=int, default=1)
     args = parser.parse_args(argv)
-    layout = load_layout(ROOT / "resources" / "markers.toml")
+    layout = load_layout(resource_path("markers.toml"))
     motions, phones, elapsed = simulate_corpus(layout, n_sentences=args.sentences,
                                                seed=args.seed, n_speakers=args.speakers)
     frames = sum(len(m.times_s) for m in motions)

@@ -16,8 +16,9 @@ from pipeline.demo.articulation import (
     simulate_articulation,
 )
 from pipeline.formats.markers import ColorClass, Marker, MarkerLayout
+from resources import resource_path
 
-LAYOUT_PATH = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
+LAYOUT_PATH = resource_path("markers.toml")
 WORDS = ("bugün hava çok güzel ama biraz soğuk olabilir yarın sabah erken kalkıp işe "
          "gideceğim annem bana mektup yazdı küçük kedi bahçede oynuyor öğretmen ödev verdi "
          "şehir yeni müze açıldı deniz kenarında yürümek babam gazete okurken çayını içti "

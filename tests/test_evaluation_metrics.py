@@ -2,8 +2,6 @@
 Table 2's face points through fdp ids, speech frames, RMSE."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy import stats
@@ -20,8 +18,9 @@ from pipeline.evaluation.metrics import (
 )
 from pipeline.formats.markers import read_markers
 from pipeline.formats.textgrid import Interval
+from resources import resource_path
 
-LAYOUT = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
+LAYOUT = resource_path("markers.toml")
 
 
 def test_identical_trajectories_give_pm_one(rng):

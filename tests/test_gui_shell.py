@@ -18,7 +18,7 @@ import pytest
 
 import pipeline.demo.build
 import pipeline.study.summary
-from app import dialogs
+from app import dialogs, main_window
 from app import preferences as prefs
 from app.jobs import JobRunner
 from app.main_window import MainWindow
@@ -48,7 +48,7 @@ def write_study(folder: Path, rng, *, name: str = "Küçük çalışma", takes: 
     return expected
 
 
-def fake_summarize_study(path) -> StudySummary:
+def fake_summarize_study(path, **_) -> StudySummary:
     path = Path(path)
     try:
         study = tomllib.loads((path / "study.toml").read_text(encoding="utf-8"))
@@ -317,11 +317,10 @@ def test_build_demo_runs_as_a_job_and_opens_the_study(qtbot, window, tmp_path, r
 
 def test_validate_runs_as_a_job_and_lists_the_problems(qtbot, window, tmp_path, monkeypatch):
     problem = types.SimpleNamespace
-    fake = types.ModuleType("pipeline.study.validate")
-    fake.validate_path = lambda path: [problem(path=f"{path}/markers.toml", field="marker 'x'",
-                                               message="uses colour 'red'"),
-                                       problem(path=f"{path}/a.wav", field=None, message="is empty")]
-    monkeypatch.setitem(sys.modules, "pipeline.study.validate", fake)
+    fake = lambda path, **_: [problem(path=f"{path}/markers.toml", field="marker 'x'",  # noqa: E731
+                                      message="uses colour 'red'"),
+                              problem(path=f"{path}/a.wav", field=None, message="is empty")]
+    monkeypatch.setattr(main_window, "validate_path", fake)
     shown = []
     monkeypatch.setattr(dialogs.ProblemsDialog, "exec", lambda self: shown.append(self.problems) or 0)
     runner = window.validate(tmp_path)

@@ -6,8 +6,6 @@ random displacements of the speech markers, and head poses from the demo lab's
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -22,13 +20,12 @@ from pipeline.tracking.head_motion_removal import (
     rigid_fit,
     write_head_pose_csv,
 )
-
-ROOT = Path(__file__).resolve().parents[1]
+from resources import resource_path
 
 
 @pytest.fixture(scope="module")
 def layout():
-    return read_markers(ROOT / "resources" / "markers.toml")
+    return read_markers(resource_path("markers.toml"))
 
 
 def _angle(R_a, R_b):

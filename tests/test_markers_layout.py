@@ -3,15 +3,15 @@ from __future__ import annotations
 
 import re
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.distance import pdist, squareform
 
 from pipeline.demo.head_surface import front_surface
+from resources import resource_path
 
-LAYOUT = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
+LAYOUT = resource_path("markers.toml")
 REQUIRED_FDP = {"8.1", "8.2", "8.3", "8.4", "8.5", "8.6", "8.7", "8.8", "2.1", "2.10",
                 "5.1", "5.2", "5.3", "5.4", "9.1", "9.2"}
 

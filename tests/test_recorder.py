@@ -23,9 +23,9 @@ from pipeline.core.errors import FacelabError
 from pipeline.demo.rig import true_rig
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.recording import read_manifest, read_recording
+from resources import resource_path
 
 N_FRAMES, FPS, RATE = 30, 30.0, 16000
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _frame(k: int, side: int) -> np.ndarray:
@@ -67,7 +67,7 @@ def study(tmp_path: Path, rng: np.random.Generator) -> Path:
     folder = tmp_path / "study"
     folder.mkdir()
     write_calibration(true_rig(rng), folder / "calibration.yaml")
-    shutil.copy(ROOT / "resources" / "markers.toml", folder / "markers.toml")
+    shutil.copy(resource_path("markers.toml"), folder / "markers.toml")
     return folder
 
 

@@ -1,8 +1,6 @@
 """The stereo renderer: exact sticker positions, visibility, stereo geometry and colours."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
@@ -12,9 +10,10 @@ from pipeline.demo import head_surface, rig
 from pipeline.demo.head_motion import base_pose
 from pipeline.demo.render import StereoRenderer
 from pipeline.formats.markers import read_markers
+from resources import resource_path
 from tests.fixtures.seed import SEED
 
-LAYOUT = Path(__file__).resolve().parents[1] / "resources" / "markers.toml"
+LAYOUT = resource_path("markers.toml")
 # The head as the demo places it (head_motion.base_pose) in front of this module's rig, 60 mm
 # higher and 20 mm farther: head frame -> rig frame, the face toward the cameras.
 _RIG = rig.true_rig(np.random.default_rng(SEED))       # = the setup fixture's calibration

@@ -3,8 +3,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from app.commands import progress_bar
+
+
+def build_demo_study(out: str | Path, **options: Any) -> Path:
+    """Build the demo lab study in ``out`` (the GUI's File ▸ Build demo lab calls this): the one
+    way from the product into :mod:`pipeline.demo`, which no product package imports."""
+    from pipeline.demo import build  # deferred: CLI start-up, facelab --help loads no stage
+
+    return build.build_demo(out, **options)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,7 +7,6 @@ frame: the frame centre time in seconds on the audio clock, then the feature val
 from __future__ import annotations
 
 import argparse
-import importlib
 import inspect
 from pathlib import Path
 
@@ -25,14 +24,9 @@ def extract(audio_path: Path, *, kind: str = "lsf", fps: float | None = None):
     if kind not in KINDS:
         raise FacelabError(f"unknown feature kind {kind!r}; choose one of {', '.join(KINDS)}")
     if kind == "mfcc":
-        try:
-            mfcc = importlib.import_module("pipeline.speech.mfcc")
-        except ModuleNotFoundError as error:
-            if error.name != "pipeline.speech.mfcc":
-                raise
-            raise FacelabError("MFCC features are not available in this version of facelab",
-                               field="--kind mfcc") from error
-        extractor = mfcc.mfcc_features
+        from pipeline.speech.mfcc import (  # deferred: CLI start-up, facelab --help loads no stage
+            mfcc_features as extractor,
+        )
     else:
         from pipeline.speech.lsf import (
             lsf_features as extractor,

@@ -28,9 +28,9 @@ from PySide6.QtWidgets import (
 )
 
 import pipeline.study.summary
-from app.jobs import JobRunner, accepts_keyword
+from app.jobs import JobRunner
 from app.tabs.context import TabContext
-from pipeline.core.errors import FacelabError
+from pipeline.core.errors import CancelFn, ProgressFn
 from pipeline.study.summary import StudySummary
 
 log = logging.getLogger(__name__)
@@ -41,15 +41,10 @@ SPEAKER_COLUMNS = ("Speaker", "Kind", "Utterances", "Duration (s)")
 YES, NO = "✓", "—"
 
 
-def summarize(path: str, *, progress=None, cancel=None) -> StudySummary:
-    """Call ``pipeline.study.summary.summarize_study`` (looked up now, so it can be replaced)."""
-    function = getattr(pipeline.study.summary, "summarize_study", None)
-    if function is None:
-        raise FacelabError("summarising a study is not available in this version of facelab",
-                           path=path)
-    kwargs = {name: value for name, value in (("progress", progress), ("cancel", cancel))
-              if accepts_keyword(function, name)}
-    return function(path, **kwargs)
+def summarize(path: str, *, progress: ProgressFn | None = None,
+              cancel: CancelFn | None = None) -> StudySummary:
+    """:func:`pipeline.study.summary.summarize_study`, looked up at each call (tests replace it)."""
+    return pipeline.study.summary.summarize_study(path, progress=progress, cancel=cancel)
 
 
 def format_duration(seconds: float) -> str:

@@ -47,7 +47,7 @@ from app.tabs.context import TabContext
 from pipeline.codebook.context_codebook import MAX_CONTEXT, PHONES
 from pipeline.codebook.model import TrainedModel, load_model, save_model, train_model
 from pipeline.codebook.params import CodebookParams
-from pipeline.core.errors import CancelFn, CancelledError, FacelabError, ProgressFn, check_cancel
+from pipeline.core.errors import CancelFn, CancelledError, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.formats.corpus import MANIFEST, read_corpus
 from pipeline.speech.alignment import align_corpus
 from pipeline.study.layout import StudyLayout
@@ -91,7 +91,7 @@ def train_and_save(corpus_dir: str | Path, out: str | Path, *, params: CodebookP
     Progress messages start with the stage (one of :data:`STAGES`) and `` · ``. Nothing is
     written when cancelled before the end.
     """
-    report = progress or (lambda f, m: None)
+    report = progress or no_progress
     corpus_dir, out = Path(corpus_dir), Path(out)
     aligned = needs_alignment(corpus_dir)
     share = 0.4 if aligned else 0.0

@@ -31,7 +31,7 @@ import numpy as np
 import soundfile
 
 from pipeline.capture.sources import AudioBlock, AudioSource, CameraSource
-from pipeline.core.errors import FacelabError
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn
 from pipeline.formats.recording import (
     AUDIO_NAME,
     MANIFEST,
@@ -230,7 +230,7 @@ class Recorder:
 
     # ------------------------------------------------------------------ the run
 
-    def run(self, *, progress=None, cancel=None) -> RecordingResult:
+    def run(self, *, progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> RecordingResult:
         """Record until the duration, :meth:`stop`, ``cancel()``, a lost device or the sources' end.
 
         A cancel or Ctrl-C ends the recording with ``complete = false`` and keeps what was
@@ -501,7 +501,7 @@ class Recorder:
 
 
 def record(out_dir: str | PathLike, *, cameras: Sequence[CameraSource], microphone: AudioSource,
-           progress=None, cancel=None, **options) -> RecordingResult:
+           progress: ProgressFn | None = None, cancel: CancelFn | None = None, **options) -> RecordingResult:
     """Record into ``out_dir`` with a :class:`Recorder` (``options`` are its keyword arguments)."""
     return Recorder(out_dir, cameras=cameras, microphone=microphone, **options).run(
         progress=progress, cancel=cancel)

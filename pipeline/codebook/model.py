@@ -43,7 +43,7 @@ from pipeline.codebook.params import CodebookParams
 from pipeline.codebook.pca import PCAModel, displacements_of, fit_pca, to_pcs
 from pipeline.codebook.similarity import visual_similarity
 from pipeline.core.audio import Audio, load_audio
-from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.formats.common import format_string
 from pipeline.formats.corpus import NEUTRAL, Corpus, read_corpus
 from pipeline.formats.markers import read_markers
@@ -213,7 +213,7 @@ def train_model(corpus_dir: str | PathLike, *, params: CodebookParams | None = N
         Speakers the corpus lacks; the AV speaker without ``neutral.c3d`` or without any usable
         trajectories; ids the AV speaker does not have.
     """
-    report = progress or (lambda fraction, message: None)
+    report = progress or no_progress
     params = CodebookParams() if params is None else params
     corpus = read_corpus(corpus_dir)
     layout = read_markers(corpus.markers_path)

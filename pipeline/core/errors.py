@@ -48,3 +48,7 @@ def check_cancel(cancel) -> None:
     """Raise :class:`CancelledError` when ``cancel`` is given and returns True."""
     if cancel is not None and cancel():
         raise CancelledError("cancelled")
+
+
+def no_progress(fraction: float, message: str = "") -> None:
+    """A :data:`ProgressFn` that reports nothing (``progress or no_progress``)."""

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.atomic import atomic_folder
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.demo import takes as take_sim
 from pipeline.demo import truth
 from pipeline.demo.rig import true_rig
@@ -70,7 +70,7 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: int = 0,
                overwrite: bool = False, workers: int | None = None,
-               progress=None, cancel=None) -> Path:
+               progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Path:
     """Write a complete demo study to ``out`` and return its path.
 
     Parameters
@@ -94,7 +94,7 @@ def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: 
     if not 0 <= voices <= 64:
         raise FacelabError(f"must be between 0 and 64, got {voices}", field="voices")
     _prepare_out(out, overwrite)
-    report = progress or (lambda fraction, message="": None)
+    report = progress or no_progress
     with atomic_folder(out) as work:
         _build_into(work, utterances=utterances, n_voices=voices, seed=seed,
                     workers=workers, progress=report, cancel=cancel)

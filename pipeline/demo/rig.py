@@ -29,7 +29,7 @@ import numpy as np
 import tomli_w
 
 from pipeline.core.atomic import write_text_atomic
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats.calibration import StereoCalibration
 
 IMAGE_SIZE = (640, 480)          # (width, height), pixels
@@ -282,7 +282,7 @@ def _render_board(texture, rays, R_bc, t_bc, size_mm):
 
 
 def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generator,
-                       spec: BoardSpec | None = None, progress=None, cancel=None
+                       spec: BoardSpec | None = None, progress: ProgressFn | None = None, cancel: CancelFn | None = None
                        ) -> list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]]:
     """Images of the ChArUco board at varied poses seen by both cameras of ``calibration``.
 

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from pipeline.core.atomic import atomic_path
-from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.core.errors import CancelFn, CancelledError, FacelabError, ProgressFn, no_progress
 from pipeline.demo.articulation import SpeakerStyle, simulate_articulation
 from pipeline.demo.head_motion import simulate_head_pose
 from pipeline.demo.render import StereoRenderer
@@ -221,7 +221,7 @@ def simulate_utterance(speech, spec, *, layout, style, rng: np.random.Generator,
 
 # ---------------------------------------------------------------------------------- rendering
 
-def _render_one(args, report=None, cancel=None):
+def _render_one(args, report=None, cancel: CancelFn | None = None):
     """Render one take's stereo video into its recording folder; return the true 2-D points."""
 
 
@@ -233,7 +233,7 @@ def _render_one(args, report=None, cancel=None):
     visible = np.zeros((n, 2, job["markers"].shape[1]), dtype=bool)
     w, h = calibration.image_size
     # Lossless HuffYUV: 6× faster to encode and decode than FFV1 here, for 25 % more disk.
-    fourcc = cv2.VideoWriter_fourcc(*VIDEO_FOURCC)
+    fourcc = cv2.VideoWriter_fourcc(*VIDEO_FOURCC)  # type: ignore[attr-defined]  # cv2 stub gap
     with atomic_path(Path(folder) / "left.mkv") as lpath, \
             atomic_path(Path(folder) / "right.mkv") as rpath:
         left = cv2.VideoWriter(str(lpath), fourcc, FPS, (w, h))
@@ -276,7 +276,8 @@ def _worker(args):
 
 
 def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
-                 workers: int | None = None, progress=None, cancel=None) -> dict:
+                 workers: int | None = None,
+                 progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> dict:
     """Write every take's recording folder (FORMATS.md §3); return the true 2-D points.
 
     Returns
@@ -293,7 +294,7 @@ def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
         folders.append(folder)
     total = sum(len(j.R_head) for j in jobs)
     done = 0
-    report = progress or (lambda f, m: None)
+    report = progress or no_progress
     layout = _layout_of(study)
     tasks = [(i, str(folders[i]), {"R": j.R_head, "t": j.t_head_mm, "markers": j.markers_head_mm,
                                    "occluders": j.occluders, "layout": layout},

@@ -26,7 +26,7 @@ from pipeline.codebook.model import TrainedModel, load_model
 from pipeline.codebook.synthesis import WeightsDebug, synthesize_utterance
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.audio import load_audio
-from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.evaluation.report import load_measured
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.markers import read_markers
@@ -115,7 +115,7 @@ def utterance_trajectories(corpus_dir: str | PathLike, speaker: str, uid: str,
         An unknown speaker or utterance, or one without a TextGrid.
     """
 
-    report = progress or (lambda fraction, message: None)
+    report = progress or no_progress
     corpus = read_corpus(corpus_dir)
     if uid not in corpus.speakers.get(speaker, ()):
         raise FacelabError(f"has no utterance {speaker}/{uid}", path=corpus.path, field="utterance")

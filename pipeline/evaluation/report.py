@@ -34,7 +34,7 @@ from pipeline.codebook.params import CodebookParams
 from pipeline.codebook.pca import displacements_of, to_pcs
 from pipeline.codebook.smoothing import smooth_pcs
 from pipeline.codebook.synthesis import positions_from_pcs, synthesize_utterance
-from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.evaluation.baselines import KINDS, fit_phone_means, predict
 from pipeline.evaluation.diagnostics import (
     KNOT_FACTORS,
@@ -174,7 +174,7 @@ def evaluate_corpus(corpus_dir: str | PathLike, *, model: TrainedModel | str | P
 
     corpus = read_corpus(corpus_dir)
     trained_here = model is None
-    report_progress = progress or (lambda fraction, message: None)
+    report_progress = progress or no_progress
     model = resolve_model(corpus_dir, model, params=params, cancel=cancel,
                           progress=lambda f, m: report_progress(0.4 * f, m) if trained_here else None)
     start = 0.4 if trained_here else 0.0

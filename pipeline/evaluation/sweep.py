@@ -47,7 +47,7 @@ from pipeline.codebook.synthesis import (
     weighted_distances,
 )
 from pipeline.core.audio import Audio, load_audio
-from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.evaluation.metrics import SPLITS, CorrelationPool, json_number, performance_measure
 from pipeline.evaluation.report import load_measured, resolve_model
 from pipeline.formats.common import format_string
@@ -177,7 +177,7 @@ def sweep(corpus_dir: str | PathLike, *, contexts: Iterable[int] = (0, 1, 2, 3, 
     contexts = _check_levels(contexts, "contexts", 0, MAX_CONTEXT)
     tops = _check_levels(tops, "tops", 1, None)
     corpus = read_corpus(corpus_dir)
-    report = progress or (lambda fraction, message: None)
+    report = progress or no_progress
     trained_here = model is None
     model = resolve_model(corpus_dir, model, params=params, cancel=cancel,
                           progress=lambda f, m: report(0.2 * f, m) if trained_here else None)
@@ -233,7 +233,7 @@ def choose_on_validation(corpus_dir: str | PathLike, *, contexts: Iterable[int] 
         raise FacelabError(f"a validation fraction of {validation_fraction} of {len(ids)} train "
                            "utterances leaves nothing to fit or to validate", field="validation_fraction")
     fit, val = ids[:-n_val], ids[-n_val:]
-    report = progress or (lambda fraction, message: None)
+    report = progress or no_progress
     model = train_model(corpus_dir, params=params, utterance_ids=fit, cancel=cancel,
                         progress=lambda f, m: report(0.3 * f, m))
     result = sweep(corpus_dir, contexts=contexts, tops=tops, model=model, train_ids=(), test_ids=val,

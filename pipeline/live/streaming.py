@@ -60,7 +60,7 @@ from pipeline.codebook.synthesis import (
     top_entries,
 )
 from pipeline.core.audio import Audio, load_audio, resample
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.formats.faps import FAP_MAX, FAP_MIN
 from pipeline.formats.markers import read_markers
 from pipeline.formats.phoneset import SILENCE
@@ -388,8 +388,8 @@ def _samples_16k(audio) -> np.ndarray:
     return np.asarray(audio, dtype=float)
 
 
-def synthesize_streaming(model, hmm, audio, *, block_s: float = 0.01, progress=None,
-                         cancel=None, **options) -> list[LiveFrame]:
+def synthesize_streaming(model, hmm, audio, *, block_s: float = 0.01, progress: ProgressFn | None = None,
+                         cancel: CancelFn | None = None, **options) -> list[LiveFrame]:
     """Run a :class:`LiveSynthesizer` over a whole recording in blocks of ``block_s`` seconds.
 
     ``audio``: an ``Audio``, a path, or (n,) samples at 16 kHz; ``options`` go to the
@@ -420,7 +420,8 @@ class TranscriptFreeResult(SynthesisResult):
 def synthesize_transcript_free(model, hmm, audio, *, bigram: PhoneBigram | None = None,
                                lookahead_s: float = LOOKAHEAD_S, top_n: int | None = None,
                                context: int | None = None, knot_factor_m: int | None = None,
-                               n_frames: int | None = None, progress=None, cancel=None
+                               n_frames: int | None = None,
+                               progress: ProgressFn | None = None, cancel: CancelFn | None = None
                                ) -> TranscriptFreeResult:
     """Offline synthesis without a transcript: recognised phones, then eq. 3–8 and the B-spline.
 
@@ -442,7 +443,7 @@ def synthesize_transcript_free(model, hmm, audio, *, bigram: PhoneBigram | None 
         recognised ``alignment``.
     """
 
-    report = progress or (lambda fraction, message="": None)
+    report = progress or no_progress
     audio = Audio(_samples_16k(audio), RATE_HZ)
     alignment = recognise_phones(audio, hmm, bigram=bigram, lookahead_s=lookahead_s,
                                  progress=lambda f, m: report(0.8 * f, m), cancel=cancel)

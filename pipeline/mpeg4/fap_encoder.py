@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.core.resample import resample_positions
 from pipeline.formats.faps import FAP_MAX, FAP_MIN, FAPS, N_FAPS, FapSequence
 from pipeline.formats.trajectories import Trajectories
@@ -106,7 +106,7 @@ def encode_positions(positions_mm: np.ndarray, neutral_mm: np.ndarray, labels: t
 
 def encode_faps(trajectories: Trajectories, neutral, layout, *, fps: float = 25.0,
                 inner_lips: bool = False, fapu: FAPU | None = None, clip: bool = True,
-                progress=None, cancel=None) -> FapSequence:
+                progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> FapSequence:
     """The 20 FAPs of the paper's markers (and FAPs 4–13 on request), resampled to ``fps``.
 
     Parameters

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.audio import ANALYSIS_RATE_HZ, Audio, resample
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats.fap import write_fap
 from pipeline.formats.textgrid import write_textgrid
 from pipeline.mpeg4.video_export import VIEWS, FaceAnimation, export_video, speech_alignment, synthesized_faps
@@ -46,7 +46,8 @@ def animation_from_speech(speech, model, *, title: str = "", fps: float = 25.0):
 
 
 def say(text: str, model, *, voice: str = DEFAULT_VOICE, rate_wpm: float = DEFAULT_RATE_WPM,
-        pitch: float = DEFAULT_PITCH, fps: float = 25.0, progress=None, cancel=None):
+        pitch: float = DEFAULT_PITCH, fps: float = 25.0,
+        progress: ProgressFn | None = None, cancel: CancelFn | None = None):
     """Turkish ``text`` → the built-in voice → synthesis by ``model``: a FaceAnimation.
 
     The voice's phone timings are the alignment (no forced alignment). See :func:`speak`.
@@ -75,8 +76,8 @@ def say_outputs(out_path: str | PathLike) -> tuple[Path, ...]:
 
 
 def write_say(animation, out_path: str | PathLike, *, speech=None, view: str = "front",
-              exaggeration: float = 1.0, size: tuple[int, int] = (480, 480), progress=None,
-              cancel=None) -> tuple[Path, ...]:
+              exaggeration: float = 1.0, size: tuple[int, int] = (480, 480), progress: ProgressFn | None = None,
+              cancel: CancelFn | None = None) -> tuple[Path, ...]:
     """Write a :func:`say` result as ``.mp4``, ``.fap`` (+ ``.wav``) or ``.wav`` (+ ``.TextGrid``).
 
     Parameters

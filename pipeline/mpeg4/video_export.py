@@ -31,7 +31,7 @@ import soundfile
 from pipeline.codebook.synthesis import synthesize_utterance
 from pipeline.core.atomic import atomic_path
 from pipeline.core.audio import load_audio
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats.common import load_toml
 from pipeline.formats.fap import read_fap
 from pipeline.formats.faps import FapSequence
@@ -102,7 +102,7 @@ def _corpus_layout(c3d: Path):
 
 
 def animation_from_take(c3d_path: str | PathLike, *, model=None, fps: float = 25.0,
-                        progress=None, cancel=None) -> FaceAnimation:
+                        progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> FaceAnimation:
     """A measured take: ``uNNN.c3d`` with ``neutral.c3d`` and ``uNNN.wav`` beside it.
 
     With a ``model`` and a ``uNNN.TextGrid`` beside the take, the model's synthesis for the
@@ -367,7 +367,8 @@ class _Encoder:
 
 def export_video(animation: FaceAnimation, out_path: str | PathLike, *, face=None,
                  view: str = "front", exaggeration: float = 1.0, fps: float | None = None,
-                 size: tuple[int, int] = (480, 480), progress=None, cancel=None) -> Path:
+                 size: tuple[int, int] = (480, 480),
+                 progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Path:
     """Render every frame of ``animation`` on ``face`` (default Mike) and write an MP4.
 
     Frames are rendered on the calling thread (:func:`render_view`) while a worker thread

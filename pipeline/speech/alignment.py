@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.core.audio import load_audio
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.phoneset import PAUSES, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
@@ -440,8 +440,8 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
                  save_model: str | PathLike | None = None, phones_dir: str | PathLike | None = None,
                  optional_sp: bool = True, schedule=None, refine: bool = True,
                  calibrate_from: str | PathLike | None = None,
-                 calibrate_utterances: Collection[str] | None = None, progress=None,
-                 cancel=None) -> AlignSummary:
+                 calibrate_utterances: Collection[str] | None = None, progress: ProgressFn | None = None,
+                 cancel: CancelFn | None = None) -> AlignSummary:
     """Align every utterance of every speaker of a corpus and write its TextGrid.
 
     Parameters
@@ -481,7 +481,7 @@ def align_corpus(corpus_dir: str | PathLike, out_dir: str | PathLike, *,
         phones) is listed in ``skipped`` and never stops the run.
     """
 
-    report = progress or (lambda fraction, message="": None)
+    report = progress or no_progress
     hmm = _resolve_model(model, train)
     corpus = read_corpus(corpus_dir)
     out_dir = Path(out_dir)

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from scipy.special import logsumexp
 
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_PHONES
 from pipeline.formats.textgrid import Alignment
 from pipeline.formats.versioned import (
@@ -495,7 +495,7 @@ def _initial_states(hmm: HMMSet, u: TrainingUtterance) -> np.ndarray | None:
 
 def train_hmm(utterances: Sequence[TrainingUtterance], *, schedule=DEFAULT_SCHEDULE,
               optional_sp: bool = True, initial: HMMSet | None = None, features: dict | None = None,
-              progress=None, cancel=None) -> HMMSet:
+              progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> HMMSet:
     """Train the phone models by embedded Baum–Welch re-estimation with mixture splitting.
 
     Parameters

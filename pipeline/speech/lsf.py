@@ -46,7 +46,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from pipeline.core.audio import ANALYSIS_RATE_HZ, Audio, Features, resample
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 
 #: Prediction order of the paper.
 ORDER = 18
@@ -385,7 +385,7 @@ def _block_frames(windows: np.ndarray, starts: np.ndarray) -> np.ndarray:
 def lsf_features(audio: Audio | np.ndarray, *, rate_hz: int = ANALYSIS_RATE_HZ,
                  order: int = ORDER, frame_s: float = 0.025, hop_s: float = 0.010,
                  frame_times_s: np.ndarray | None = None, preemphasis: float = 0.97,
-                 progress=None, cancel=None) -> Features:
+                 progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Features:
     """LSF features of speech (paper section 3.2).
 
     Parameters

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.audio import load_audio
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats.corpus import read_corpus
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_PHONES
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid
@@ -134,8 +134,8 @@ def bigram_from_sequences(sequences, *, labels: tuple[str, ...], smoothing: floa
 
 
 def train_bigram(corpus_dir: str | PathLike, *, utterance_ids=None, smoothing: float = 0.5,
-                 feature_mean: bool = True, features: dict | None = None, progress=None,
-                 cancel=None) -> PhoneBigram:
+                 feature_mean: bool = True, features: dict | None = None, progress: ProgressFn | None = None,
+                 cancel: CancelFn | None = None) -> PhoneBigram:
     """Phone bigram of a corpus's ``phones`` tiers (every speaker; the train split by default).
 
     Parameters
@@ -462,7 +462,8 @@ def labels_to_alignment(labels, times_s: np.ndarray, duration_s: float) -> Align
 
 def recognise_phones(audio, hmm: HMMSet, *, bigram: PhoneBigram | None = None,
                      lookahead_s: float = LOOKAHEAD_S, insertion_penalty: float = INSERTION_PENALTY,
-                     lm_weight: float = LM_WEIGHT, progress=None, cancel=None) -> Alignment:
+                     lm_weight: float = LM_WEIGHT,
+                     progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Alignment:
     """Phones of an utterance without its transcript: the streaming decoder run to the end.
 
     Parameters

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats.phoneset import SHORT_PAUSE, SILENCE, TR29_LABELS, is_tr29
 from pipeline.formats.textgrid import Alignment, Interval, check_alignment, write_textgrid
 from resources import resource_path
@@ -326,7 +326,8 @@ def import_textgrid(path: str | PathLike, *, mapping: MappingArg = None,
 
 def import_textgrids(src_dir: str | PathLike, out_dir: str | PathLike, *,
                      mapping: MappingArg = None, phones_tier: str | None = None,
-                     words_tier: str | None = None, progress=None, cancel=None) -> ImportSummary:
+                     words_tier: str | None = None,
+                     progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> ImportSummary:
     """Import every TextGrid under ``src_dir`` into ``out_dir``, mirroring relative paths.
 
     Each file goes through :func:`import_textgrid` and is written as ``NAME.TextGrid``

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
 
-from pipeline.core.errors import FacelabError
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn
 from pipeline.formats import recording as recording_format
 from pipeline.formats.common import check_audio_file, load_toml, parse_format
 from pipeline.study.layout import KIND, StudyLayout
@@ -113,7 +113,8 @@ def _computed(layout: StudyLayout) -> dict[str, bool]:
     }
 
 
-def summarize_study(path: str | PathLike, *, progress=None, cancel=None) -> StudySummary:
+def summarize_study(path: str | PathLike, *,
+                    progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> StudySummary:
     """Summarise a study folder for the overview: takes, speakers, durations, what is computed,
     and every problem ``facelab validate`` finds.
 

@@ -15,7 +15,7 @@ from os import PathLike
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats import calibration, corpus, evaluation, markers, recording, textgrid, trajectories
 from pipeline.formats.common import check_audio_file, load_toml, parse_format
 from pipeline.study.layout import STUDY_FILE, StudyLayout
@@ -41,7 +41,7 @@ class Problem:
 class _Checker:
     """Collects problems; remembers which files were checked so none is reported twice."""
 
-    def __init__(self, cancel=None) -> None:
+    def __init__(self, cancel: CancelFn | None = None) -> None:
         self.problems: list[Problem] = []
         self.seen: set[Path] = set()
         self.cancel = cancel
@@ -170,7 +170,7 @@ def _results_json(checker: _Checker, path: Path) -> None:
         checker.file(path)
 
 
-def _study(checker: _Checker, folder: Path, progress=None) -> None:
+def _study(checker: _Checker, folder: Path, progress: ProgressFn | None = None) -> None:
     layout = StudyLayout(folder)
     checker.run(lambda p: load_toml(p, kind="study"), layout.study_file)
     checker.seen.add(layout.study_file.resolve())
@@ -195,7 +195,8 @@ def _study(checker: _Checker, folder: Path, progress=None) -> None:
         _results_json(checker, path)
 
 
-def validate_path(path: str | PathLike, *, progress=None, cancel=None) -> list[Problem]:
+def validate_path(path: str | PathLike, *,
+                  progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> list[Problem]:
     """Check a facelab file or folder; return every problem found (an empty list when all is well).
 
     Parameters

@@ -31,7 +31,7 @@ from typing import Any
 from pipeline.codebook.model import load_model, save_model, train_model
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.audio import load_audio
-from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.evaluation.report import evaluate_corpus
 from pipeline.evaluation.sweep import sweep, write_sweep
 from pipeline.formats.corpus import NEUTRAL, read_corpus
@@ -89,7 +89,7 @@ def run_all_stages(study: str | PathLike, *, progress: ProgressFn | None = None,
     """Run every stage on ``study``, left to right (replacing earlier results)."""
     study = Path(study)
     layout = StudyLayout(study)
-    report = progress or (lambda f, m: None)
+    report = progress or no_progress
     takes = layout.recordings()
     if not takes:
         raise FacelabError("the study has no recordings (recordings/*/recording.toml)", path=study)
@@ -122,7 +122,7 @@ def mpeg4_study(study: Path, corpus: Path, *, progress: ProgressFn | None = None
                 cancel: CancelFn | None = None) -> tuple[list[Path], Path | None]:
     """FAP files of the test utterances (measured and synthesized) and a video of Mike."""
     layout = StudyLayout(study)
-    report = progress or (lambda f, m: None)
+    report = progress or no_progress
     info = read_corpus(corpus)
     markers = read_markers(info.markers_path)
     model = load_model(layout.codebook_model)
@@ -155,7 +155,7 @@ def codebook_study(study: Path, corpus: Path, *, progress: ProgressFn | None = N
     """Train the codebook on the train split (the paper's parameters), evaluate it and run the
     Figure 9 sweep; return the evaluation and the sweep reports."""
     layout = StudyLayout(study)
-    report = progress or (lambda f, m: None)
+    report = progress or no_progress
     model = train_model(corpus, cancel=cancel, progress=lambda f, m: report(0.2 * f, m))
     save_model(model, layout.codebook_model)
     evaluation = evaluate_corpus(corpus, model=model, cancel=cancel,

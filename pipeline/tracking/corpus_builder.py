@@ -18,7 +18,7 @@ import numpy as np
 import soundfile as sf
 
 from pipeline.core.atomic import atomic_folder, atomic_path, write_text_atomic
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.formats.corpus import default_split, read_corpus, write_corpus_manifest, write_split
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import Trajectories, read_c3d, write_c3d
@@ -99,7 +99,8 @@ def _tracks_dirs(recording_dirs: Sequence[str | PathLike],
 
 def build_corpus(recording_dirs: Sequence[str | PathLike], out: str | PathLike, *,
                  tracks_dir: str | PathLike | Sequence[str | PathLike] | None = None,
-                 audio_only=(), overwrite: bool = False, progress=None, cancel=None) -> Path:
+                 audio_only=(), overwrite: bool = False,
+                 progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Path:
     """Write a corpus from tracked takes (see the module docstring); return its path.
 
     Parameters
@@ -115,7 +116,7 @@ def build_corpus(recording_dirs: Sequence[str | PathLike], out: str | PathLike, 
     audio_only
         Speaker folders (``uNNN.wav`` + ``uNNN.txt``) or folders of speaker folders.
     """
-    report = progress or (lambda f, m="": None)
+    report = progress or no_progress
     out = Path(out).resolve()
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise FacelabError("the corpus folder exists and is not empty (use --force to replace it)",

@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from pipeline.core.atomic import write_text_atomic
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.core.video_frames import read_frame
 from pipeline.formats.common import check_format, format_string
 from pipeline.formats.recording import read_recording
@@ -248,7 +248,8 @@ def find_gap(tracks: Tracks2D, camera: int, marker: int, frame: int) -> tuple[in
 
 def retrack(tracks: Tracks2D, layout, *, from_frame: int, cameras=(0, 1), markers=None,
             last_frame: int | None = None, agree_frames: int = 10, agree_px: float = 0.5,
-            params=None, video_paths=None, progress=None, cancel=None) -> Retrack:
+            params=None, video_paths=None,
+            progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Retrack:
     """Re-run NCC tracking forward from a (corrected) frame: the "ask" step of :class:`Retrack`.
 
     Both cameras' trackers start from the current positions of every marker in ``from_frame``
@@ -469,8 +470,8 @@ def open_log(stem: str | Path, base: Tracks2D) -> tuple[CorrectionLog, Tracks2D,
     return CorrectionLog(path, len(lines) - 1), tracks, dropped
 
 
-def export(tracks: Tracks2D, out_dir: str | Path, *, recording_dir=None, progress=None,
-           cancel=None):
+def export(tracks: Tracks2D, out_dir: str | Path, *, recording_dir=None, progress: ProgressFn | None = None,
+           cancel: CancelFn | None = None):
     """Write the take's C3D, quality, head-pose and audio files from corrected tracks.
 
     Calls :func:`pipeline.tracking.take_tracking.write_products`; returns its ``TakeTracking``.

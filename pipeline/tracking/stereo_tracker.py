@@ -41,7 +41,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel
 from pipeline.formats.markers import MarkerLayout
 from pipeline.tracking.camera_tracker import CameraTracker, membership_luts
 from pipeline.tracking.params import TrackingParams
@@ -189,7 +189,7 @@ def track_recording(left_video: str | PathLike, right_video: str | PathLike,
                     initial_left_px: np.ndarray, initial_right_px: np.ndarray,
                     layout: MarkerLayout, *, params: TrackingParams = TrackingParams(),
                     start_frame: int = 0, parallel: bool = True,
-                    progress=None, cancel=None) -> TrackResult:
+                    progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> TrackResult:
     """Track every marker through both videos of a stereo take by NCC template matching.
 
     Parameters

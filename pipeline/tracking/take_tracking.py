@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.core.atomic import atomic_path
-from pipeline.core.errors import FacelabError, check_cancel
+from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.core.resample import resample_nearest, resample_positions
 from pipeline.core.video_frames import VideoFrames
 from pipeline.formats.calibration import read_calibration
@@ -122,7 +122,7 @@ HEAD_SMOOTHING_FRAMES = 9
 
 def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
                start_frame: int = 0, head_smoothing_frames: int = HEAD_SMOOTHING_FRAMES,
-               progress=None, cancel=None) -> TakeTracking:
+               progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> TakeTracking:
     """Track one take and write its trajectories (see the module docstring).
 
     Parameters
@@ -144,7 +144,7 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
         ``progress(fraction, message)``, ``cancel() -> bool``.
     """
 
-    report = progress or (lambda f, m="": None)
+    report = progress or no_progress
     recording = read_recording(recording_dir)
     calibration = read_calibration(recording.calibration_path)
     layout = read_markers(recording.markers_path)
@@ -155,7 +155,7 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     check_cancel(cancel)
     tracked = track_recording(recording.left_path, recording.right_path, labeling.left_px,
                               labeling.right_px, layout, start_frame=start_frame, cancel=cancel,
-                              progress=lambda f, m="": report(0.02 + 0.93 * f, f"{name}: tracking"))
+                              progress=lambda f, m: report(0.02 + 0.93 * f, f"{name}: tracking"))
     report(0.95, f"{name}: triangulation")
     tracks = from_track_result(tracked, confidence=labeling.confidence,
                                recording=str(Path(recording.folder).resolve()))
@@ -225,13 +225,14 @@ def write_products(recording, tracks, out_dir, *, calibration=None, layout=None,
 
 
 def track_takes(recording_dirs, out_dir, *, head_smoothing_frames: int = HEAD_SMOOTHING_FRAMES,
-                progress=None, cancel=None) -> list[TakeTracking]:
+                progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> list[TakeTracking]:
     """:func:`track_take` for several takes, one after the other, with one progress bar."""
-    report = progress or (lambda f, m="": None)
+    report = progress or no_progress
     results = []
     n = len(recording_dirs)
     for i, folder in enumerate(recording_dirs):
+        def take_progress(fraction: float, message: str, i: int = i) -> None:
+            report((i + fraction) / n, message)
         results.append(track_take(folder, out_dir, cancel=cancel,
-                                  head_smoothing_frames=head_smoothing_frames,
-                                  progress=lambda f, m="", i=i: report((i + f) / n, m)))
+                                  head_smoothing_frames=head_smoothing_frames, progress=take_progress))
     return results
