@@ -7,7 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
+from pipeline.core.errors import FacelabError
 from pipeline.demo import rig
+from pipeline.demo.build import build_demo
 from pipeline.demo.head_motion import base_pose
 from tests.fixtures.seed import SEED
 
@@ -161,3 +163,25 @@ def test_calibration_recovers_the_rig(calibration, views):
     assert abs(np.linalg.norm(T) - baseline) <= 0.005 * baseline
     angle = np.degrees(np.linalg.norm(cv2.Rodrigues(R @ calibration.R.T)[0]))
     assert angle < 0.25                                           # degrees
+
+
+def test_bumblebee_preset_is_the_papers_parallel_120_mm_camera():
+    for k in range(5):
+        cal = rig.true_rig(np.random.default_rng([SEED, k]), "bumblebee")
+        assert cal.image_size == (640, 480)
+        assert 119.5 <= np.linalg.norm(cal.T_mm) <= 120.6
+        angle_deg = np.degrees(np.linalg.norm(cv2.Rodrigues(cal.R)[0]))
+        assert angle_deg < 0.3                                   # parallel axes
+        centre_right = -cal.R.T @ cal.T_mm                      # right camera in the left frame
+        assert centre_right[0] > 119.0 and abs(centre_right[1]) < 1.5 and abs(centre_right[2]) < 1.5
+        for K in (cal.K1, cal.K2):
+            assert 855 <= K[0, 0] <= 885 and 855 <= K[1, 1] <= 885
+
+
+def test_an_unknown_rig_preset_is_refused_naming_the_field():
+    with pytest.raises(FacelabError, match="'fisheye'; expected one of converging, bumblebee") as info:
+        rig.true_rig(np.random.default_rng(SEED), "fisheye")
+    assert info.value.field == "rig"
+    with pytest.raises(FacelabError) as info:
+        build_demo("/nonexistent-never-created", rig="fisheye")
+    assert info.value.field == "rig"

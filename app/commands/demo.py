@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
 
     with progress_bar("demo lab") as progress:
         study = build_demo(args.out, utterances=args.utterances, voices=args.voices,
-                           seed=args.seed, progress=progress, overwrite=args.force)
+                           seed=args.seed, rig=args.rig, progress=progress, overwrite=args.force)
     if not args.no_stages:
         layout = StudyLayout(study)
         with progress_bar("pipeline") as progress:
@@ -63,6 +63,9 @@ def register(sub) -> None:
     p.add_argument("--utterances", type=int, default=40, help="sentences read (default 40)")
     p.add_argument("--voices", type=int, default=4, help="audio-only voices (default 4)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--rig", choices=("converging", "bumblebee"), default="converging",
+                   help="stereo rig: converging (a toed-in 200 mm pair, default) or bumblebee "
+                        "(the paper's parallel 120 mm camera)")
     p.add_argument("--force", action="store_true", help="replace an existing demo study")
     p.add_argument("--no-stages", action="store_true",
                    help="only build the study; don't run the pipeline's stages on it")

@@ -17,7 +17,7 @@ from pipeline.core.atomic import atomic_folder
 from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.demo import takes as take_sim
 from pipeline.demo import truth
-from pipeline.demo.rig import true_rig
+from pipeline.demo.rig import RIG_PRESETS, true_rig
 from pipeline.demo.takes import UtteranceSpec
 from pipeline.formats.markers import read_markers
 from pipeline.speech.espeak import VoiceSpec, synthesize
@@ -69,7 +69,7 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: int = 0,
-               overwrite: bool = False, workers: int | None = None,
+               rig: str = "converging", overwrite: bool = False, workers: int | None = None,
                progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Path:
     """Write a complete demo study to ``out`` and return its path.
 
@@ -83,6 +83,9 @@ def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: 
         Number of audio-only voices reading the same sentences (default 4; 16 in the paper).
     seed
         Random seed: the same seed gives the same study.
+    rig
+        The stereo rig (:data:`pipeline.demo.rig.RIG_PRESETS`): ``"converging"`` (a toed-in
+        200 mm pair, the default) or ``"bumblebee"`` (the paper's parallel 120 mm camera).
     workers
         Processes that render video (default: the number of cores, at most 4).
     progress, cancel
@@ -93,17 +96,19 @@ def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: 
         raise FacelabError(f"must be between 1 and 1000, got {utterances}", field="utterances")
     if not 0 <= voices <= 64:
         raise FacelabError(f"must be between 0 and 64, got {voices}", field="voices")
+    if rig not in RIG_PRESETS:
+        raise FacelabError(f"is {rig!r}; expected one of {', '.join(RIG_PRESETS)}", field="rig")
     _prepare_out(out, overwrite)
     report = progress or no_progress
     with atomic_folder(out) as work:
-        _build_into(work, utterances=utterances, n_voices=voices, seed=seed,
+        _build_into(work, utterances=utterances, n_voices=voices, seed=seed, rig=rig,
                     workers=workers, progress=report, cancel=cancel)
         check_cancel(cancel)
     report(1.0, "done")
     return out
 
 
-def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, workers,
+def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, rig: str, workers,
                 progress, cancel) -> None:
 
     rng = np.random.default_rng(seed)
@@ -116,10 +121,10 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, worke
     uids = [f"u{k + 1:03d}" for k in range(utterances)]
     layout = read_markers(resource_path("markers.toml"))
     voices = other_voices(n_voices, rng)
-    calibration = true_rig(np.random.default_rng([seed, 1]))
+    calibration = true_rig(np.random.default_rng([seed, 1]), rig)
 
     truth.write_study_files(study, seed=seed, texts=dict(zip(uids, texts)),
-                            av_speaker=AV_SPEAKER, voices=voices, calibration=calibration)
+                            av_speaker=AV_SPEAKER, voices=voices, calibration=calibration, rig=rig)
     progress(0.01, "calibration board")
     truth.write_board(study, calibration, rng=np.random.default_rng([seed, 2]))
     check_cancel(cancel)

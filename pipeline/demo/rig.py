@@ -1,11 +1,10 @@
-"""The demo lab's stereo rig: a wide stereo camera pair and ChArUco views for calibrating it.
+"""The demo lab's stereo rig: a stereo camera pair and ChArUco views for calibrating it.
 
-Stands in for the paper's capture hardware (section 2): two 640×480 cameras, 30 fps, about
-200 mm apart along +x, each toed in by about 9.5° so that both optical axes pass near the
-speaker's head 600 mm in front of the middle of the baseline, with OpenCV lens distortion (like
-the wide pair of a Bumblebee XB3). The rays from the two cameras to a marker meet at about 19°,
-so that depth is measured well enough for the head pose (a 120 mm baseline left the head
-rotation noisy).
+Two presets (:data:`RIG_PRESETS`). ``converging``, the default so far: two 640×480 cameras,
+30 fps, about 200 mm apart along +x, each toed in by about 9.5° so that both optical axes pass
+near the speaker's head 600 mm in front of the middle of the baseline, with OpenCV lens
+distortion; the rays to a marker meet at about 19°. ``bumblebee``: the paper's camera (section
+2), two parallel 640×480 sensors 120 mm apart.
 
 Consumes a numpy random generator; produces
 
@@ -41,15 +40,25 @@ def _rotation_y(angle_rad: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def true_rig(rng: np.random.Generator):
-    """A plausible stereo rig, randomised slightly by ``rng``.
+#: The rig presets of :func:`true_rig`: today's converging pair, and the paper's camera.
+RIG_PRESETS = ("converging", "bumblebee")
 
-    Both cameras are 640×480 with focal lengths of 800–850 px, principal points within a
-    few pixels of the centre and barrel distortion (k1 ≈ −0.1…−0.25). The right camera sits
-    198–202 mm to the right of the left one; each is toed in by 8.5–10.5° (a vergence of
-    17–21°), so that the optical axes cross 540–670 mm in front of the middle of the baseline,
-    where :func:`pipeline.demo.head_motion.base_pose` puts the head: it is imaged near the
-    centre of both pictures, and stays well inside them turned by ±10° or moved by ±15 mm.
+
+def true_rig(rng: np.random.Generator, preset: str = "converging"):
+    """A plausible stereo rig of the ``preset`` kind, randomised slightly by ``rng``.
+
+    ``"bumblebee"``: the paper's camera (a Point Grey Bumblebee: two 640×480 sensors side by
+    side, 120 mm apart, parallel optical axes): focal lengths of 860–880 px, principal points
+    within a few pixels of the centre, mild barrel distortion (k1 ≈ −0.05…−0.15), a baseline of
+    119.5–120.5 mm and axes parallel to within 0.1°.
+
+    ``"converging"`` (the demo's default so far): both cameras are 640×480 with focal lengths
+    of 800–850 px, principal points within a few pixels of the centre and barrel distortion
+    (k1 ≈ −0.1…−0.25). The right camera sits 198–202 mm to the right of the left one; each is
+    toed in by 8.5–10.5° (a vergence of 17–21°), so that the optical axes cross 540–670 mm in
+    front of the middle of the baseline, where :func:`pipeline.demo.head_motion.base_pose` puts
+    the head: it is imaged near the centre of both pictures, and stays well inside them turned
+    by ±10° or moved by ±15 mm.
 
     Parameters
     ----------
@@ -61,6 +70,10 @@ def true_rig(rng: np.random.Generator):
         With ``rms_px=None`` (it is the truth, not an estimate) and ``board=""``.
     """
 
+    if preset not in RIG_PRESETS:
+        raise FacelabError(f"is {preset!r}; expected one of {', '.join(RIG_PRESETS)}", field="rig")
+    if preset == "bumblebee":
+        return _bumblebee(rng)
     w, h = IMAGE_SIZE
     cams = []
     for _ in range(2):
@@ -86,6 +99,25 @@ def true_rig(rng: np.random.Generator):
     return StereoCalibration(image_size=(w, h), K1=cams[0][0], D1=cams[0][1],
                              K2=cams[1][0], D2=cams[1][1], R=R, T_mm=T,
                              rms_px=None, board="")
+
+
+def _bumblebee(rng: np.random.Generator) -> StereoCalibration:
+    """The parallel 120 mm pair of :func:`true_rig`'s ``"bumblebee"`` preset."""
+    w, h = IMAGE_SIZE
+    cams = []
+    for _ in range(2):
+        f = rng.uniform(860.0, 880.0)
+        K = np.array([[f * rng.uniform(0.999, 1.001), 0.0, w / 2 - 0.5 + rng.uniform(-4, 4)],
+                      [0.0, f, h / 2 - 0.5 + rng.uniform(-4, 4)],
+                      [0.0, 0.0, 1.0]])
+        D = np.array([rng.uniform(-0.15, -0.05), rng.uniform(0.0, 0.08),
+                      rng.uniform(-2e-4, 2e-4), rng.uniform(-2e-4, 2e-4), 0.0])
+        cams.append((K, D))
+    baseline = rng.uniform(119.5, 120.5)
+    R = cv2.Rodrigues(rng.normal(0, np.radians(0.05), size=3))[0]
+    T = -R @ np.array([baseline, rng.normal(0, 0.2), rng.normal(0, 0.2)])
+    return StereoCalibration(image_size=(w, h), K1=cams[0][0], D1=cams[0][1],
+                             K2=cams[1][0], D2=cams[1][1], R=R, T_mm=T, rms_px=None, board="")
 
 
 def camera_poses(calibration) -> list[tuple[np.ndarray, np.ndarray]]:
