@@ -27,7 +27,7 @@ import numpy as np
 
 from benchmarks.common import Row
 from benchmarks.reference_tracker import reference_take
-from pipeline.demo.compare import compare_take
+from pipeline.demo.compare import compare_take, read_points2d
 from pipeline.formats.markers import read_markers
 from pipeline.formats.recording import read_recording
 from pipeline.study.layout import StudyLayout
@@ -37,20 +37,6 @@ from pipeline.tracking.track_store import read_tracks
 
 #: Seed of the benchmark's own demo study; no parameter was tuned on it.
 SEED = 23
-
-
-def _truth_2d(points_csv: Path, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """points2d.csv → (2, N, M, 2) true pixel positions and (2, N, M) visibility."""
-    data = np.genfromtxt(points_csv, delimiter=",", names=True, dtype=None, encoding="utf-8")
-    n = int(data["frame"].max()) + 1
-    index = {name: i for i, name in enumerate(names)}
-    points = np.full((2, n, len(names), 2), np.nan)
-    visible = np.zeros((2, n, len(names)), bool)
-    cams = (data["camera"] == "right").astype(int)
-    cols = np.array([index[m] for m in data["marker"]])
-    points[cams, data["frame"], cols] = np.column_stack([data["x_px"], data["y_px"]])
-    visible[cams, data["frame"], cols] = data["visible"].astype(bool)
-    return points, visible
 
 
 def _true_labeling(left_px: np.ndarray, right_px: np.ndarray, names: tuple[str, ...]) -> Labeling:
@@ -80,7 +66,7 @@ def measure(study: Path) -> dict[str, dict[str, list[float]]]:
             take = folder.name
             recording = read_recording(folder)
             layout = read_markers(recording.markers_path)
-            truth, visible = _truth_2d(layout_paths.truth_takes_dir / take / "points2d.csv", layout.names)
+            truth, visible = read_points2d(layout_paths.truth_takes_dir / take / "points2d.csv", layout.names)
             outs = {"facelab": Path(tmp) / "facelab", "reference": Path(tmp) / "reference"}
             labeling = _true_labeling(truth[0, 0], truth[1, 0], layout.names)
             track_take(folder, outs["facelab"], labeling=labeling)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from benchmarks.reference_tracker import nearest_blob_centroid, reference_take, track_centroids
-from pipeline.demo.compare import compare_take
+from pipeline.demo.compare import compare_take, read_points2d
 from pipeline.formats.markers import read_markers
 from tests.fixtures.seed import SEED
-from tests.fixtures.tracking import disc_frames, disc_layout, read_truth, write_frames
+from tests.fixtures.tracking import disc_frames, disc_layout, write_frames
 
 
 def test_nearest_blob_centroid_is_the_blob_mean_and_picks_the_nearest_blob():
@@ -56,7 +56,7 @@ def test_on_a_demo_take_it_scores_against_the_truth_like_facelab(demo_study, tmp
     take = "take01"
     truth_dir = demo_study / "truth" / "takes" / take
     names = read_markers(demo_study / "markers.toml").names
-    truth, _ = read_truth(truth_dir / "points2d.csv", names)
+    truth, _ = read_points2d(truth_dir / "points2d.csv", names)
     reference_take(demo_study / "recordings" / take, tmp_path, truth[0, 0], truth[1, 0])
     errors = compare_take(demo_study, tmp_path, take)
     assert errors.rig_rms_mm < 0.5 and errors.head_rms_mm < 0.5

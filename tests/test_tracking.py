@@ -13,12 +13,13 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import CancelledError, FacelabError
+from pipeline.demo.compare import read_points2d
 from pipeline.formats.markers import read_markers
 from pipeline.tracking.camera_tracker import class_images, membership_luts
 from pipeline.tracking.params import TrackingParams
 from pipeline.tracking.stereo_tracker import TrackResult, track_recording
 from resources import resource_path
-from tests.fixtures.tracking import disc_frames, disc_layout, read_truth, write_frames
+from tests.fixtures.tracking import disc_frames, disc_layout, write_frames
 
 BUILD_SEED = 913
 CLIP_SEED = 4711
@@ -71,7 +72,7 @@ def demo_take(tmp_path_factory):
                        seed=BUILD_SEED, workers=1)
     layout = read_markers(study / "markers.toml")
     take = study / "recordings" / "take01"
-    points, visible = read_truth(study / "truth" / "takes" / "take01" / "points2d.csv",
+    points, visible = read_points2d(study / "truth" / "takes" / "take01" / "points2d.csv",
                                  layout.names)
     return take, layout, points, visible
 

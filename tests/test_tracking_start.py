@@ -21,17 +21,18 @@ import pipeline.tracking.camera_tracker as camera_tracker
 import pipeline.tracking.stereo_tracker as tracking
 import pipeline.tracking.streams as tracking_streams
 from pipeline.core.errors import FacelabError
+from pipeline.demo.compare import read_points2d
 from pipeline.formats.markers import read_markers
 from pipeline.tracking.params import TrackingParams
 from pipeline.tracking.stereo_tracker import track_recording
-from tests.fixtures.tracking import disc_frames, disc_layout, read_truth, write_frames
+from tests.fixtures.tracking import disc_frames, disc_layout, write_frames
 
 START = 40
 SEED = 5150
 
 
 def _truth(study, take, names):
-    return read_truth(study / "truth" / "takes" / take / "points2d.csv", names)
+    return read_points2d(study / "truth" / "takes" / take / "points2d.csv", names)
 
 
 @pytest.fixture(scope="module")

@@ -35,19 +35,25 @@ def _truth_positions(folder: Path, n_markers: int) -> tuple[np.ndarray, np.ndarr
     return rows[..., :3], rows[..., 3:]
 
 
+def read_points2d(path: str | Path, names) -> tuple[np.ndarray, np.ndarray]:
+    """A take's true image points (``truth/takes/NAME/points2d.csv``): positions (2, N, M, 2) px,
+    left camera first, markers in the order of ``names``, and visibility (2, N, M)."""
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
+    n = max(int(r["frame"]) for r in rows) + 1
+    index = {name: i for i, name in enumerate(names)}
+    points = np.full((2, n, len(names), 2), np.nan)
+    visible = np.zeros((2, n, len(names)), bool)
+    for r in rows:
+        c, k, m = (0 if r["camera"] == "left" else 1), int(r["frame"]), index[r["marker"]]
+        points[c, k, m] = float(r["x_px"]), float(r["y_px"])
+        visible[c, k, m] = r["visible"] == "1"
+    return points, visible
+
+
 def _truth_visible(folder: Path, labels) -> np.ndarray:
     """(N, M) True where the marker is seen by both cameras."""
-    index = {name: i for i, name in enumerate(labels)}
-    seen: dict = {}
-    with open(folder / "points2d.csv", newline="") as handle:
-        for r in csv.DictReader(handle):
-            key = (int(r["frame"]), index[r["marker"]])
-            seen[key] = seen.get(key, True) and r["visible"] == "1"
-    n = max(k[0] for k in seen) + 1
-    out = np.zeros((n, len(labels)), dtype=bool)
-    for (f, m), v in seen.items():
-        out[f, m] = v
-    return out
+    return np.all(read_points2d(folder / "points2d.csv", labels)[1], axis=0)
 
 
 def compare_take(study: str | Path, tracks_dir: str | Path, take: str) -> CaptureErrors:

@@ -75,15 +75,8 @@ def true_rig(rng: np.random.Generator, preset: str = "converging"):
     if preset == "bumblebee":
         return _bumblebee(rng)
     w, h = IMAGE_SIZE
-    cams = []
-    for _ in range(2):
-        f = rng.uniform(805.0, 845.0)
-        K = np.array([[f * rng.uniform(0.998, 1.002), 0.0, w / 2 - 0.5 + rng.uniform(-6, 6)],
-                      [0.0, f, h / 2 - 0.5 + rng.uniform(-5, 5)],
-                      [0.0, 0.0, 1.0]])
-        D = np.array([rng.uniform(-0.25, -0.1), rng.uniform(0.02, 0.12),
-                      rng.uniform(-2e-4, 2e-4), rng.uniform(-2e-4, 2e-4), 0.0])
-        cams.append((K, D))
+    cams = [_camera(rng, focal_px=(805.0, 845.0), aspect=0.002, centre_px=(6, 5),
+                    k1=(-0.25, -0.1), k2=(0.02, 0.12)) for _ in range(2)]
     baseline = rng.uniform(198.0, 202.0)
     toe_left, toe_right = rng.uniform(8.5, 10.5, size=2) * np.pi / 180.0
     # Rig body frame: x along the baseline, cameras at ±baseline/2, each camera rotated about
@@ -101,18 +94,28 @@ def true_rig(rng: np.random.Generator, preset: str = "converging"):
                              rms_px=None, board="")
 
 
+def _camera(rng: np.random.Generator, *, focal_px: tuple[float, float], aspect: float,
+            centre_px: tuple[float, float], k1: tuple[float, float], k2: tuple[float, float]
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """One camera's K and D (OpenCV), drawn from the ranges given: focal length, the x/y focal
+    ratio within 1 ± ``aspect``, the principal point within ± ``centre_px`` of the image centre,
+    radial k1 and k2, tangential terms within ±2e-4."""
+    w, h = IMAGE_SIZE
+    f = rng.uniform(*focal_px)
+    K = np.array([[f * rng.uniform(1 - aspect, 1 + aspect), 0.0,
+                   w / 2 - 0.5 + rng.uniform(-centre_px[0], centre_px[0])],
+                  [0.0, f, h / 2 - 0.5 + rng.uniform(-centre_px[1], centre_px[1])],
+                  [0.0, 0.0, 1.0]])
+    D = np.array([rng.uniform(*k1), rng.uniform(*k2),
+                  rng.uniform(-2e-4, 2e-4), rng.uniform(-2e-4, 2e-4), 0.0])
+    return K, D
+
+
 def _bumblebee(rng: np.random.Generator) -> StereoCalibration:
     """The parallel 120 mm pair of :func:`true_rig`'s ``"bumblebee"`` preset."""
     w, h = IMAGE_SIZE
-    cams = []
-    for _ in range(2):
-        f = rng.uniform(860.0, 880.0)
-        K = np.array([[f * rng.uniform(0.999, 1.001), 0.0, w / 2 - 0.5 + rng.uniform(-4, 4)],
-                      [0.0, f, h / 2 - 0.5 + rng.uniform(-4, 4)],
-                      [0.0, 0.0, 1.0]])
-        D = np.array([rng.uniform(-0.15, -0.05), rng.uniform(0.0, 0.08),
-                      rng.uniform(-2e-4, 2e-4), rng.uniform(-2e-4, 2e-4), 0.0])
-        cams.append((K, D))
+    cams = [_camera(rng, focal_px=(860.0, 880.0), aspect=0.001, centre_px=(4, 4),
+                    k1=(-0.15, -0.05), k2=(0.0, 0.08)) for _ in range(2)]
     baseline = rng.uniform(119.5, 120.5)
     R = cv2.Rodrigues(rng.normal(0, np.radians(0.05), size=3))[0]
     T = -R @ np.array([baseline, rng.normal(0, 0.2), rng.normal(0, 0.2)])
