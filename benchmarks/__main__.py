@@ -17,9 +17,9 @@ from pathlib import Path
 
 from benchmarks.common import Row
 
-BENCHMARKS = ("bench_demo", "bench_render", "bench_calibration", "bench_tracking", "bench_reference", "bench_capture",
-              "bench_speech_features", "bench_alignment", "bench_review", "bench_evaluation", "bench_codebook",
-              "bench_gui_latency", "bench_live", "bench_face")
+BENCHMARKS = ("bench_demo", "bench_render", "bench_calibration", "bench_tracking", "bench_reference",
+              "bench_heldout", "bench_capture", "bench_speech_features", "bench_alignment", "bench_review",
+              "bench_evaluation", "bench_codebook", "bench_gui_latency", "bench_live", "bench_face")
 
 
 def main(argv=None) -> int:

@@ -13,8 +13,7 @@ their tracks against ``truth/takes/NAME/points2d.csv`` (visible samples). Prints
 the worst take of each figure for both. Issue #15's target: facelab at least as precise as the
 reference on every figure.
 
-This is the demo lab's converging rig only: the held-out suite of lab configurations the issue
-asks for (Bumblebee rig, other layouts, head turns, occluders) does not exist yet.
+The held-out suite (benchmarks/bench_heldout.py) runs this comparison on every lab configuration.
 """
 from __future__ import annotations
 
@@ -82,6 +81,7 @@ def measure(study: Path) -> dict[str, dict[str, list[float]]]:
                 row.setdefault("3-D RMS error, head frame (mm)", []).append(errors.head_rms_mm)
                 row.setdefault("visible samples reported (share)", []).append(errors.valid_fraction)
                 row.setdefault("samples > 3 mm off reported valid", []).append(errors.wrong_valid)
+                row.setdefault("samples hidden in a camera reported valid", []).append(errors.hidden_valid)
     return figures
 
 

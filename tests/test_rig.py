@@ -4,6 +4,8 @@ from __future__ import annotations
 import tomllib
 
 import cv2
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -179,9 +181,47 @@ def test_bumblebee_preset_is_the_papers_parallel_120_mm_camera():
 
 
 def test_an_unknown_rig_preset_is_refused_naming_the_field():
-    with pytest.raises(FacelabError, match="'fisheye'; expected one of converging, bumblebee") as info:
+    with pytest.raises(FacelabError, match="'fisheye'; expected one of bumblebee, converging, wide, "
+                                           "random") as info:
         rig.true_rig(np.random.default_rng(SEED), "fisheye")
     assert info.value.field == "rig"
     with pytest.raises(FacelabError) as info:
         build_demo("/nonexistent-never-created", rig="fisheye")
-    assert info.value.field == "rig"
+    assert info.value.field == "rig.preset"
+    assert not Path("/nonexistent-never-created").exists()
+
+
+def test_wide_preset_is_a_converging_1280x720_pair_250_mm_apart():
+    for k in range(4):
+        cal = rig.true_rig(np.random.default_rng([SEED, k]), "wide")
+        assert cal.image_size == (1280, 720)
+        assert 247.0 <= np.linalg.norm(cal.T_mm) <= 253.0
+        vergence = np.degrees(np.linalg.norm(cv2.Rodrigues(cal.R)[0]))
+        # both axes aimed at a point 760-840 mm away: 2 * atan(125 / 800) ~ 17.8 degrees
+        assert 15.5 <= vergence <= 20.0
+        assert rig.rig_head_distance_mm("wide", cal) == 800.0
+
+
+def test_random_rigs_keep_to_their_ranges_and_seat_the_face_inside_both_pictures():
+    ranges = rig.RigRanges()
+    seen = set()
+    for k in range(12):
+        cal = rig.true_rig(np.random.default_rng([SEED, 50, k]), "random", ranges=ranges)
+        seen.add(cal.image_size)
+        baseline = np.linalg.norm(cal.T_mm)
+        assert ranges.baseline_mm[0] - 1 <= baseline <= ranges.baseline_mm[1] + 1
+        assert 0.98 * ranges.focal_px[0] <= cal.K1[0, 0] <= 1.02 * ranges.focal_px[1]
+        assert ranges.k1[0] - 0.03 <= cal.D1[0] <= 0.0
+        # the face's extent at the chosen distance projects inside both images (the head is
+        # centred where the rig looks: pipeline.demo.head_motion.base_pose)
+        distance = rig.rig_head_distance_mm("random", cal)
+        R_body, origin = rig.rig_body_frame(cal)
+        hx, hy = rig.FACE_HALF_EXTENT_MM
+        corners = np.array([[sx * hx, sy * hy, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+        points = origin + distance * R_body[:, 2] + corners @ R_body.T
+        w, h = cal.image_size
+        for (K, D), (R, t) in zip(((cal.K1, cal.D1), (cal.K2, cal.D2)), rig.camera_poses(cal)):
+            px = cv2.projectPoints(points @ R.T + t, np.zeros(3), np.zeros(3), K, D)[0].reshape(-1, 2)
+            assert (px[:, 0] > -0.02 * w).all() and (px[:, 0] < 1.02 * w).all(), (k, px)
+            assert (px[:, 1] > -0.02 * h).all() and (px[:, 1] < 1.02 * h).all(), (k, px)
+    assert seen == set(rig.RESOLUTIONS)

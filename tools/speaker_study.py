@@ -60,6 +60,7 @@ def build_truth_corpus(out: str | Path, *, utterances: int = 200, voices: int = 
     from pipeline.core.errors import FacelabError, check_cancel
     from pipeline.demo import takes as take_sim
     from pipeline.demo.build import AV_SPEAKER, UTTERANCES_PER_TAKE, draw_prosody, other_voices
+    from pipeline.demo.lab_config import DEFAULT_OCCLUDERS
     from pipeline.demo.rig import true_rig
     from pipeline.demo.truth import truth_alignment
     from pipeline.formats.corpus import default_split, write_corpus_manifest, write_split
@@ -110,7 +111,8 @@ def build_truth_corpus(out: str | Path, *, utterances: int = 200, voices: int = 
         av_dir = work / AV_SPEAKER.name
         for i, plan in enumerate(plans):
             check_cancel(cancel)
-            job = take_sim.simulate_take(plan, layout=layout, style=style, occlude=(i == 1),
+            job = take_sim.simulate_take(plan, layout=layout, style=style,
+                                         occluders=DEFAULT_OCCLUDERS if i == 1 else (),
                                          rng=np.random.default_rng([seed, 4, i]),
                                          calibration=calibration)
             for u in plan.utterances:

@@ -23,7 +23,9 @@ def run(args: argparse.Namespace) -> int:
 
     with progress_bar("demo lab") as progress:
         study = build_demo(args.out, utterances=args.utterances, voices=args.voices,
-                           seed=args.seed, rig=args.rig, progress=progress, overwrite=args.force)
+                           seed=args.seed, rig=args.rig, lab=args.lab, markers=args.markers,
+                           progress=progress,
+                           overwrite=args.force)
     if not args.no_stages:
         layout = StudyLayout(study)
         with progress_bar("pipeline") as progress:
@@ -63,9 +65,16 @@ def register(sub) -> None:
     p.add_argument("--utterances", type=int, default=40, help="sentences read (default 40)")
     p.add_argument("--voices", type=int, default=4, help="audio-only voices (default 4)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--rig", choices=("converging", "bumblebee"), default="converging",
-                   help="stereo rig: converging (a toed-in 200 mm pair, default) or bumblebee "
-                        "(the paper's parallel 120 mm camera)")
+    p.add_argument("--lab", type=Path, default=None, metavar="LAB.toml",
+                   help="lab configuration: rig, marker layout, head motion, occluders, light, "
+                        "stickers, voices (docs/demo-lab.md, 'Lab configurations')")
+    p.add_argument("--rig", default=None, metavar="PRESET",
+                   help="stereo rig, replacing the lab file's: bumblebee (the paper's parallel "
+                        "120 mm camera, default), converging (a toed-in 200 mm pair), wide "
+                        "(1280x720, 250 mm) or random (drawn from the lab file's ranges)")
+    p.add_argument("--markers", default=None, metavar="LAYOUT",
+                   help="marker layout, replacing the lab file's: shipped (default), "
+                        "paper-minimal (the paper's 15 FAP markers + 4 rigid) or a markers.toml")
     p.add_argument("--force", action="store_true", help="replace an existing demo study")
     p.add_argument("--no-stages", action="store_true",
                    help="only build the study; don't run the pipeline's stages on it")

@@ -9,15 +9,23 @@ an error or a cancel never leaves a half-built study.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.atomic import atomic_folder
+from pipeline.core.atomic import atomic_folder, write_text_atomic
 from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.demo import takes as take_sim
 from pipeline.demo import truth
-from pipeline.demo.rig import RIG_PRESETS, true_rig
+from pipeline.demo.lab_config import (
+    DEFAULT_OCCLUDERS,
+    LAYOUTS,
+    LabConfig,
+    lab_config_toml,
+    read_lab_config,
+)
+from pipeline.demo.rig import rig_head_distance_mm, true_rig
 from pipeline.demo.takes import UtteranceSpec
 from pipeline.formats.markers import read_markers
 from pipeline.speech.espeak import VoiceSpec, synthesize
@@ -69,7 +77,9 @@ def _prepare_out(out: Path, overwrite: bool) -> None:
 
 
 def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: int = 0,
-               rig: str = "converging", overwrite: bool = False, workers: int | None = None,
+               rig: str | None = None, lab: LabConfig | str | Path | None = None,
+               markers: str | None = None, overwrite: bool = False,
+               workers: int | None = None,
                progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> Path:
     """Write a complete demo study to ``out`` and return its path.
 
@@ -84,8 +94,16 @@ def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: 
     seed
         Random seed: the same seed gives the same study.
     rig
-        The stereo rig (:data:`pipeline.demo.rig.RIG_PRESETS`): ``"converging"`` (a toed-in
-        200 mm pair, the default) or ``"bumblebee"`` (the paper's parallel 120 mm camera).
+        The stereo rig preset (:data:`pipeline.demo.rig.RIG_PRESETS`), replacing ``lab.rig``:
+        ``"bumblebee"`` (the paper's parallel 120 mm camera, the default), ``"converging"`` (a
+        toed-in 200 mm pair), ``"wide"`` or ``"random"``.
+    lab
+        The lab (:class:`pipeline.demo.lab_config.LabConfig`: rig, marker layout, head motion,
+        occluders, light, stickers, voices) or the path of a lab file
+        (:func:`pipeline.demo.lab_config.read_lab_config`); default ``LabConfig()``.
+    markers
+        The marker layout, replacing ``lab.markers``: ``"shipped"``, ``"paper-minimal"`` or the
+        path of a layout file.
     workers
         Processes that render video (default: the number of cores, at most 4).
     progress, cancel
@@ -96,20 +114,35 @@ def build_demo(out: str | Path, *, utterances: int = 40, voices: int = 4, seed: 
         raise FacelabError(f"must be between 1 and 1000, got {utterances}", field="utterances")
     if not 0 <= voices <= 64:
         raise FacelabError(f"must be between 0 and 64, got {voices}", field="voices")
-    if rig not in RIG_PRESETS:
-        raise FacelabError(f"is {rig!r}; expected one of {', '.join(RIG_PRESETS)}", field="rig")
+    if lab is None:
+        lab = LabConfig()
+    elif not isinstance(lab, LabConfig):
+        lab = read_lab_config(lab)
+    if rig is not None:
+        lab = replace(lab, rig=rig)          # checks the preset
+    if markers is not None:
+        lab = replace(lab, markers=markers if markers in LAYOUTS else str(Path(markers).resolve()))
+    markers_path = Path(resource_path(LAYOUTS[lab.markers]) if lab.markers in LAYOUTS
+                        else lab.markers)
+    layout = read_markers(markers_path)
+    n_takes = -(-utterances // UTTERANCES_PER_TAKE)
+    for k, event in enumerate(lab.occluders):
+        if event.take > n_takes and lab.occluders != DEFAULT_OCCLUDERS:
+            raise FacelabError(f"is take {event.take}, but {utterances} sentences make "
+                               f"{n_takes} takes", field=f"occluder[{k}].take")
     _prepare_out(out, overwrite)
     report = progress or no_progress
     with atomic_folder(out) as work:
-        _build_into(work, utterances=utterances, n_voices=voices, seed=seed, rig=rig,
-                    workers=workers, progress=report, cancel=cancel)
+        _build_into(work, utterances=utterances, n_voices=voices, seed=seed, lab=lab,
+                    layout=layout, markers=markers_path, workers=workers, progress=report,
+                    cancel=cancel)
         check_cancel(cancel)
     report(1.0, "done")
     return out
 
 
-def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, rig: str, workers,
-                progress, cancel) -> None:
+def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, lab: LabConfig,
+                layout, markers: Path, workers, progress, cancel) -> None:
 
     rng = np.random.default_rng(seed)
     sentences = load_sentences()
@@ -119,12 +152,14 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, rig: 
     order = rng.permutation(len(sentences))[:utterances]
     texts = [sentences[i] for i in sorted(order)]
     uids = [f"u{k + 1:03d}" for k in range(utterances)]
-    layout = read_markers(resource_path("markers.toml"))
     voices = other_voices(n_voices, rng)
-    calibration = true_rig(np.random.default_rng([seed, 1]), rig)
+    calibration = true_rig(np.random.default_rng([seed, 1]), lab.rig, ranges=lab.rig_ranges)
+    distance = rig_head_distance_mm(lab.rig, calibration)
 
     truth.write_study_files(study, seed=seed, texts=dict(zip(uids, texts)),
-                            av_speaker=AV_SPEAKER, voices=voices, calibration=calibration, rig=rig)
+                            av_speaker=AV_SPEAKER, voices=voices, calibration=calibration,
+                            rig=lab.rig, markers=markers)
+    write_text_atomic(study / "truth" / "lab.toml", lab_config_toml(lab))
     progress(0.01, "calibration board")
     truth.write_board(study, calibration, rng=np.random.default_rng([seed, 2]))
     check_cancel(cancel)
@@ -141,12 +176,15 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, rig: 
     takes = take_sim.plan_takes(av_specs, av_speech, per_take=UTTERANCES_PER_TAKE,
                                 rng=np.random.default_rng([seed, 3]))
     style = take_sim.av_style(seed)
-    jobs = [take_sim.simulate_take(plan, layout=layout, style=style, occlude=(i == 1),
+    jobs = [take_sim.simulate_take(plan, layout=layout, style=style,
+                                   occluders=tuple(e for e in lab.occluders if e.take == i + 1),
                                    rng=np.random.default_rng([seed, 4, i]),
-                                   calibration=calibration)
+                                   calibration=calibration, head=lab.head, imaging=lab.imaging,
+                                   head_distance_mm=distance)
             for i, plan in enumerate(takes)]
     points = take_sim.render_takes(study, jobs, calibration=calibration, seed=seed,
-                                   workers=workers, cancel=cancel,
+                                   workers=workers, cancel=cancel, stickers=lab.stickers,
+                                   exposure_s=lab.imaging.exposure_ms / 1000.0,
                                    progress=lambda f, m: progress(0.09 + 0.78 * f, m))
     for job in jobs:
         truth.write_take_truth(study, job, points[job.name], layout=layout)

@@ -26,6 +26,7 @@ class CaptureErrors:
     valid_fraction: float        # share of truly visible (both cameras) samples reported valid
     wrong_valid: int             # valid samples more than 3 mm from the truth
     hidden_reported_valid: int   # samples hidden in a camera yet reported valid (> 3 mm off)
+    hidden_valid: int = 0        # samples hidden in a camera yet reported valid (any error)
 
 
 def _truth_positions(folder: Path, n_markers: int) -> tuple[np.ndarray, np.ndarray]:
@@ -92,4 +93,5 @@ def compare_take(study: str | Path, tracks_dir: str | Path, take: str) -> Captur
         rotation_rms_deg=float(np.sqrt(np.mean(angle ** 2))),
         valid_fraction=float(valid[visible].mean()) if visible.any() else float("nan"),
         wrong_valid=int((err_rig[valid] > 3.0).sum()),
-        hidden_reported_valid=int((valid & ~visible & (np.nan_to_num(err_rig, nan=0) > 3.0)).sum()))
+        hidden_reported_valid=int((valid & ~visible & (np.nan_to_num(err_rig, nan=0) > 3.0)).sum()),
+        hidden_valid=int((valid & ~visible).sum()))

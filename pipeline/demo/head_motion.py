@@ -114,11 +114,39 @@ def _soft_limit(x: np.ndarray, limit: float) -> np.ndarray:
     return limit * np.tanh(x / limit)
 
 
+#: The largest deliberate turns :func:`simulate_head_pose` takes (yaw, pitch, roll), degrees.
+MAX_TURN_DEG = (25.0, 15.0, 10.0)
+
+
+def _deliberate_turns(rng: np.random.Generator, t: np.ndarray, turn_deg, n_turns: int,
+                      r_body: np.ndarray) -> np.ndarray:
+    """(T, 3) rig-frame rotation vectors of ``n_turns`` deliberate turns (looking aside, up,
+    tilting) spread over the take: each eases out over 0.6–1.2 s, holds for 0.3–1.5 s and comes
+    back, its peak 85–100 % of ``turn_deg`` (yaw about the rig's vertical, pitch about the
+    baseline, roll about the viewing axis) with a random sign per axis."""
+    out = np.zeros((t.size, 3))
+    if n_turns <= 0 or t.size < 2 or not any(turn_deg):
+        return out
+    span = t[-1] - t[0]
+    limits = np.deg2rad(np.asarray(turn_deg, float))
+    for k in range(n_turns):
+        ease, hold = rng.uniform(0.6, 1.2), rng.uniform(0.3, 1.5)
+        centre = t[0] + span * (k + rng.uniform(0.3, 0.7)) / n_turns
+        peak = limits * rng.uniform(0.85, 1.0, 3) * rng.choice([-1.0, 1.0], 3)
+        # raised-cosine ramps either side of a hold: 0 → 1 → 0
+        d = np.abs(t - centre) - hold / 2
+        shape = np.where(d <= 0, 1.0, np.where(d < ease, 0.5 * (1 + np.cos(np.pi * d / ease)), 0.0))
+        yaw_pitch_roll = np.array([peak[1], peak[0], peak[2]])     # about body x, y, z
+        out += shape[:, None] * (r_body @ yaw_pitch_roll)[None, :]
+    return out
+
+
 def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
                        word_times: np.ndarray | Sequence | None = None,
                        word_emphasis: np.ndarray | Sequence[float] | None = None, amplitude: float = 1.0,
                        distance_mm: float = 600.0, baseline_mm: float = 200.0,
-                       calibration=None) -> HeadPose:
+                       calibration=None, turn_deg: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                       n_turns: int = 0) -> HeadPose:
     """Simulate a smooth, realistic head pose at ``times_s``.
 
     Parameters
@@ -130,13 +158,18 @@ def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
     amplitude : scales all motion (0 = a still head at the base pose)
     distance_mm, baseline_mm, calibration : the base pose (:func:`base_pose`); pass the rig's
         calibration to centre the head between its cameras
+    turn_deg : (yaw, pitch, roll) peak of the deliberate turns, degrees, at most
+        :data:`MAX_TURN_DEG`
+    n_turns : how many deliberate turns the take has (0 = none, the motion of a speaker
+        reading to the camera)
 
     Returns
     -------
     HeadPose
         Drift (0.02–0.1 Hz, about 2° and 4 mm rms), sway (0.2–0.6 Hz), tremor (3–8 Hz, a few
         hundredths of a degree) and word gestures, rotating about a neck pivot; rotations are
-        softly limited to ±6° and translations to ±15 mm from the base pose per axis.
+        softly limited to ±6° and translations to ±15 mm from the base pose per axis. The
+        deliberate turns come on top of that, the head swinging about the neck with them.
     """
     t = np.asarray(times_s, dtype=float)
     if t.ndim != 1 or not np.all(np.isfinite(t)):
@@ -144,6 +177,9 @@ def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
                            field="times_s")
     if not (np.isfinite(amplitude) and amplitude >= 0):
         raise FacelabError(f"amplitude must be >= 0, got {amplitude!r}", field="amplitude")
+    for name, value, limit in zip(("yaw", "pitch", "roll"), turn_deg, MAX_TURN_DEG):
+        if not (np.isfinite(value) and 0 <= value <= limit):
+            raise FacelabError(f"{name} must be within 0–{limit:g}°, got {value!r}", field="turn_deg")
     r_base, t_base = base_pose(distance_mm=distance_mm, baseline_mm=baseline_mm,
                                calibration=calibration)
     deg = np.deg2rad(1.0)
@@ -159,5 +195,11 @@ def simulate_head_pose(times_s: np.ndarray, *, rng: np.random.Generator,
     pivot_rig = r_base @ NECK_PIVOT_MM
     swing = pivot_rig - Rotation.from_rotvec(rotvec).apply(pivot_rig)
     offset = _soft_limit(amplitude * shift + swing, MAX_TRANSLATION_MM)
+    if n_turns > 0:
+        r_body = r_base @ np.diag([1.0, -1.0, -1.0])
+        turned = (Rotation.from_rotvec(_deliberate_turns(rng, t, turn_deg, n_turns, r_body))
+                  * Rotation.from_rotvec(rotvec))
+        offset = offset + Rotation.from_rotvec(rotvec).apply(pivot_rig) - turned.apply(pivot_rig)
+        rotvec = turned.as_rotvec()
     return HeadPose(times_s=t, rotvec=rotvec, translation_mm=t_base + offset,
                     base_rotation=r_base)

@@ -14,7 +14,11 @@ What is exact and what only looks right:
   (each pixel's distorted ray is intersected with the ellipsoids of ``head_surface``);
 - plausible: Lambert + specular shading, a procedural skin texture fixed to the head frame
   (mottling, hair, eyebrows, eyes), lips and a dark mouth opening drawn from the outer-lip
-  markers (FDP 8.1–8.8), a cluttered wall, sensor noise (Gaussian + shot) and ±2 % flicker.
+  markers (FDP 8.1–8.8), a cluttered wall, sensor noise (Gaussian + shot) and ±2 % flicker;
+- lab variation (issue #15), all optional: stickers of different sizes and colours
+  (:class:`StickerVariation`), a brightness change per frame (``gain`` of :meth:`render`: a lamp
+  switched on, a cloud) and motion blur along the head's image motion during the exposure
+  (``blur_px``), applied before the sensor noise as a camera would.
 """
 from __future__ import annotations
 
@@ -212,6 +216,24 @@ class RenderedPair:
 
 
 @dataclass(frozen=True)
+class StickerVariation:
+    """How much the stickers differ from each other (one draw per sticker, fixed for the take).
+
+    Attributes
+    ----------
+    radius_mm : (low, high) sticker radius
+    hue : (low, high) where in its colour class's hue range a sticker's hue lies (0 = the
+        range's start, 1 = its end; the default keeps to the middle fifth)
+    value : (low, high) the sticker's brightness (HSV value) in full light
+    saturation_scale : (low, high) factor on the class's saturation (below 1: faded stickers)
+    """
+    radius_mm: tuple[float, float] = (3.0, 3.0)
+    hue: tuple[float, float] = (0.4, 0.6)
+    value: tuple[float, float] = (0.78, 0.9)
+    saturation_scale: tuple[float, float] = (0.95, 1.0)
+
+
+@dataclass(frozen=True)
 class _Camera:
     K: np.ndarray
     D: np.ndarray
@@ -259,13 +281,19 @@ class StereoRenderer:
     rng : numpy.random.Generator
         Fixes the background, the skin texture and the stickers' slight colour differences.
     sticker_radius_mm : float
+        The radius of every sticker (without ``stickers``).
     background : {"clutter", "plain"}
+    stickers : StickerVariation, optional
+        Stickers of varied size and colour; replaces ``sticker_radius_mm``.
     """
 
     def __init__(self, calibration, layout, *, rng: np.random.Generator,
-                 sticker_radius_mm: float = 3.0, background: str = "clutter") -> None:
+                 sticker_radius_mm: float = 3.0, background: str = "clutter",
+                 stickers: StickerVariation | None = None) -> None:
         if not sticker_radius_mm > 0:
             raise FacelabError(f"must be > 0, got {sticker_radius_mm}", field="sticker_radius_mm")
+        if stickers is not None and not stickers.radius_mm[0] > 0:
+            raise FacelabError(f"must be > 0, got {stickers.radius_mm}", field="stickers.radius_mm")
         if background not in ("clutter", "plain"):
             raise FacelabError(f"must be 'clutter' or 'plain', got {background!r}",
                                field="background")
@@ -275,6 +303,7 @@ class StereoRenderer:
                                    f"defined under [colors]", field="markers")
         self.image_size = tuple(int(v) for v in calibration.image_size)
         self.sticker_radius_mm = float(sticker_radius_mm)
+        self.stickers = stickers or StickerVariation(radius_mm=(self.sticker_radius_mm,) * 2)
         self.layout = layout
         w, h = self.image_size
         backdrop, backdrop_origin_mm, backdrop_px_per_mm, wall_z = make_backdrop(
@@ -324,19 +353,25 @@ class StereoRenderer:
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         v = np.cross(normals, u)
         angle = np.linspace(0, 2 * np.pi, _OUTLINE_POINTS, endpoint=False)
-        # (M, P, 3) outline offsets in the head frame, mm
-        self._outline_mm = self.sticker_radius_mm * (
-            np.cos(angle)[None, :, None] * u[:, None, :] + np.sin(angle)[None, :, None] * v[:, None, :])
-        self._normals_head = normals
+        var = self.stickers
         hsv = []
         for m in self.layout.markers:
             cc = self.layout.colors[m.color]
             lo, hi = cc.hue_deg
             span = (hi - lo) % 360.0
-            hue = (lo + span * rng.uniform(0.4, 0.6)) % 360.0
-            sat = max(0.75, min(0.95, cc.saturation_min + 0.45)) * rng.uniform(0.95, 1.0)
-            hsv.append((hue, sat, rng.uniform(0.78, 0.9)))
+            hue = (lo + span * rng.uniform(*var.hue)) % 360.0
+            sat = max(0.75, min(0.95, cc.saturation_min + 0.45)) * rng.uniform(*var.saturation_scale)
+            hsv.append((hue, min(sat, 1.0), rng.uniform(*var.value)))
         self._sticker_hsv = np.array(hsv, dtype=float).reshape(-1, 3)
+        lo_r, hi_r = var.radius_mm
+        # one radius per sticker, drawn only when they differ (the draws above stay as they were)
+        radius = (np.full(len(neutral), lo_r) if lo_r == hi_r
+                  else rng.uniform(lo_r, hi_r, len(neutral)))
+        self.sticker_radii_mm = radius
+        # (M, P, 3) outline offsets in the head frame, mm
+        self._outline_mm = radius[:, None, None] * (
+            np.cos(angle)[None, :, None] * u[:, None, :] + np.sin(angle)[None, :, None] * v[:, None, :])
+        self._normals_head = normals
 
     def _init_lips(self) -> None:
         idx = [i for i, m in enumerate(self.layout.markers) if m.fdp in _OUTER_LIP_FDPS]
@@ -534,9 +569,12 @@ class StereoRenderer:
         return centres, visible, m_cam[:, 2]
 
     def _draw_occluders(self, cam, occluders, image, zbuf, centres, visible, depth):
-        """Draw capsules (p0, p1, radius_mm) given in the rig frame; hide stickers behind them."""
+        """Draw capsules (p0, p1, radius_mm[, bgr]) given in the rig frame; hide stickers behind
+        them."""
         w, h = self.image_size
-        for p0, p1, radius in occluders:
+        for capsule in occluders:
+            p0, p1, radius = capsule[:3]
+            colour = np.asarray(capsule[3] if len(capsule) > 3 else (46.0, 52.0, 64.0), float)
             p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
             length = np.linalg.norm(p1 - p0)
             n_samples = int(np.clip(np.ceil(length / max(radius * 0.5, 1e-3)), 2, 200)) + 1
@@ -556,13 +594,16 @@ class StereoRenderer:
             front_mask = occ_depth < zbuf
             shade = np.clip(1.0 - 0.002 * (occ_depth - occ_depth[front_mask].min(initial=0)),
                             0.6, 1.0)[front_mask]
-            image[front_mask] = (np.array([46.0, 52.0, 64.0]) * shade[:, None]).astype(np.uint8)
+            image[front_mask] = (colour * shade[:, None]).astype(np.uint8)
             zbuf[front_mask] = occ_depth[front_mask]
             ci = np.clip(np.rint(centres).astype(int), [0, 0], [w - 1, h - 1])
             visible &= ~(occ_depth[ci[:, 1], ci[:, 0]] < depth)
 
-    def _finish(self, image, *, flicker, rng) -> np.ndarray:
-        """Optical blur, brightness flicker and sensor noise (Gaussian read + shot noise)."""
+    def _finish(self, image, *, flicker, rng, blur_px=None) -> np.ndarray:
+        """Motion blur, optical blur, brightness flicker and sensor noise (Gaussian read + shot
+        noise)."""
+        if blur_px is not None:
+            image = motion_blur(image, blur_px)
         image = cv2.GaussianBlur(image, (3, 3), 0.6)
         lut = np.clip(np.rint(np.arange(256) * flicker), 0, 255).astype(np.uint8)
         image = cv2.LUT(image, lut)
@@ -574,7 +615,8 @@ class StereoRenderer:
         return cv2.add(image.astype(np.int16), noise, dtype=cv2.CV_8U)
 
     def render(self, R_head: np.ndarray, t_head: np.ndarray, markers_head_mm: np.ndarray, *,
-               occluders=(), rng: np.random.Generator) -> RenderedPair:
+               occluders=(), rng: np.random.Generator, gain: float = 1.0,
+               blur_px: np.ndarray | None = None) -> RenderedPair:
         """Render one frame pair.
 
         Parameters
@@ -583,10 +625,16 @@ class StereoRenderer:
             Head pose: ``X_rig = R_head X_head + t_head``.
         markers_head_mm : (M, 3)
             Current (displaced) marker positions in the head frame, mm, in layout order.
-        occluders : sequence of (p0 (3,), p1 (3,), radius_mm)
-            Dark capsules (a finger, a pen) in the rig frame, drawn over what they cover.
+        occluders : sequence of (p0 (3,), p1 (3,), radius_mm[, bgr])
+            Capsules (a pen, a hand, a microphone: :mod:`pipeline.demo.occluders`) in the rig
+            frame, drawn over what they cover (dark grey without a colour).
         rng : numpy.random.Generator
             Sensor noise and flicker of this frame.
+        gain : float
+            The scene's brightness this frame (1 = the lab's usual light).
+        blur_px : (2, 2) array, optional
+            Per camera, the image motion (px) of the face during the exposure: the image is
+            blurred along it, centred on the frame's time, so ``points_px`` stay the centres.
 
         Returns
         -------
@@ -602,8 +650,9 @@ class StereoRenderer:
         if R_head.shape != (3, 3) or not np.allclose(R_head @ R_head.T, np.eye(3), atol=1e-6):
             raise FacelabError("must be a 3×3 rotation matrix", field="R_head")
         self._update_mouth(markers)
-        flicker = 1.0 + rng.uniform(-0.02, 0.02)
-        images, points, visible = [], [], []
+        flicker = (1.0 + rng.uniform(-0.02, 0.02)) * gain
+        images: list[np.ndarray] = []
+        points, visible = [], []
         w, h = self.image_size
         for cam in self._cams:
             R_hc = cam.R @ R_head
@@ -616,8 +665,28 @@ class StereoRenderer:
             if occluders:
                 self._draw_occluders(cam, occluders, image, zbuf, centres, vis, depth)
             images.append(self._finish(image, flicker=flicker * (1 + rng.normal(0, 0.002)),
-                                       rng=rng))
+                                       rng=rng, blur_px=None if blur_px is None
+                                       else blur_px[len(images)]))
             points.append(centres)
             visible.append(vis)
         return RenderedPair(left=images[0], right=images[1], points_px=np.stack(points),
                             visible=np.stack(visible))
+
+
+def motion_blur(image: np.ndarray, motion_px) -> np.ndarray:
+    """``image`` blurred along the straight motion ``motion_px`` (dx, dy) of the exposure,
+    centred: a line kernel as long as the motion (nothing below 0.5 px)."""
+    dx, dy = (float(v) for v in motion_px)
+    length = float(np.hypot(dx, dy))
+    if not np.isfinite(length) or length < 0.5:
+        return image
+    half = int(np.ceil(length / 2)) + 1
+    size = 2 * half + 1
+    fine = np.zeros((size * _SUPER, size * _SUPER), np.float32)
+    c = (size * _SUPER - 1) / 2
+    p0 = np.rint(((c - dx * _SUPER / 2), (c - dy * _SUPER / 2))).astype(int)
+    p1 = np.rint(((c + dx * _SUPER / 2), (c + dy * _SUPER / 2))).astype(int)
+    cv2.line(fine, (int(p0[0]), int(p0[1])), (int(p1[0]), int(p1[1])), 1.0, max(1, _SUPER // 2))
+    kernel = cv2.resize(fine, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32)
+    kernel = kernel / float(kernel.sum())
+    return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT)

@@ -1,10 +1,13 @@
 """The demo lab's stereo rig: a stereo camera pair and ChArUco views for calibrating it.
 
-Two presets (:data:`RIG_PRESETS`). ``converging``, the default so far: two 640×480 cameras,
-30 fps, about 200 mm apart along +x, each toed in by about 9.5° so that both optical axes pass
-near the speaker's head 600 mm in front of the middle of the baseline, with OpenCV lens
-distortion; the rays to a marker meet at about 19°. ``bumblebee``: the paper's camera (section
-2), two parallel 640×480 sensors 120 mm apart.
+Four presets (:data:`RIG_PRESETS`). ``bumblebee``, the demo's default: the paper's camera
+(section 2), two parallel 640×480 sensors 120 mm apart. ``converging``, the default until
+issue #15: two 640×480 cameras about 200 mm apart along +x, each toed in by about 9.5° so that
+both optical axes pass near the speaker's head 600 mm in front of the middle of the baseline,
+with OpenCV lens distortion; the rays to a marker meet at about 19°. ``wide``: a 1280×720 pair
+250 mm apart, toed in toward a head about 800 mm away. ``random``: every property drawn from
+ranges (:class:`RigRanges`): baseline, focal length, toe-in, resolution, distortion; the head
+distance is then chosen so that the face fills the pictures (:func:`head_distance_mm`).
 
 Consumes a numpy random generator; produces
 
@@ -40,11 +43,37 @@ def _rotation_y(angle_rad: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-#: The rig presets of :func:`true_rig`: today's converging pair, and the paper's camera.
-RIG_PRESETS = ("converging", "bumblebee")
+#: The rig presets of :func:`true_rig`: the paper's camera, the converging pair, a wide
+#: 1280×720 pair, and rigs drawn from :class:`RigRanges`.
+RIG_PRESETS = ("bumblebee", "converging", "wide", "random")
+#: The image sizes a ``random`` rig is drawn from, (width, height) px.
+RESOLUTIONS = ((640, 480), (1280, 720))
+#: Where the head sits (mm from the middle of the baseline) for the fixed presets.
+PRESET_HEAD_DISTANCE_MM = {"bumblebee": 600.0, "converging": 600.0, "wide": 800.0}
 
 
-def true_rig(rng: np.random.Generator, preset: str = "converging"):
+@dataclass(frozen=True)
+class RigRanges:
+    """The ranges a ``random`` rig is drawn from (issue #15: a lab's rig can be any of these).
+
+    Attributes
+    ----------
+    baseline_mm : (low, high), distance between the camera centres
+    focal_px : (low, high), focal length of both cameras (each drawn within 1 % of a shared one)
+    toe_in : (low, high), fraction of the toe-in that makes both optical axes meet at the
+        head (0 = parallel cameras, 1 = fully converging)
+    resolutions : image sizes (width, height) to pick from
+    k1 : (low, high), radial distortion (negative = barrel)
+    """
+    baseline_mm: tuple[float, float] = (90.0, 250.0)
+    focal_px: tuple[float, float] = (700.0, 1600.0)
+    toe_in: tuple[float, float] = (0.0, 1.0)
+    resolutions: tuple[tuple[int, int], ...] = RESOLUTIONS
+    k1: tuple[float, float] = (-0.3, 0.0)
+
+
+def true_rig(rng: np.random.Generator, preset: str = "converging", *,
+             ranges: RigRanges | None = None):
     """A plausible stereo rig of the ``preset`` kind, randomised slightly by ``rng``.
 
     ``"bumblebee"``: the paper's camera (a Point Grey Bumblebee: two 640×480 sensors side by
@@ -60,9 +89,18 @@ def true_rig(rng: np.random.Generator, preset: str = "converging"):
     the head: it is imaged near the centre of both pictures, and stays well inside them turned
     by ±10° or moved by ±15 mm.
 
+    ``"wide"``: two 1280×720 cameras with focal lengths of 1150–1250 px, 248–252 mm apart, each
+    toed in so that the axes meet 760–840 mm in front of the baseline.
+
+    ``"random"``: drawn from ``ranges`` (:class:`RigRanges`, default the issue's ranges); the
+    toe-in aims the axes at a point :func:`head_distance_mm` away, scaled by the toe-in fraction.
+
     Parameters
     ----------
     rng : numpy.random.Generator
+    preset : one of :data:`RIG_PRESETS`
+    ranges : RigRanges, optional
+        Only for ``"random"``.
 
     Returns
     -------
@@ -74,11 +112,26 @@ def true_rig(rng: np.random.Generator, preset: str = "converging"):
         raise FacelabError(f"is {preset!r}; expected one of {', '.join(RIG_PRESETS)}", field="rig")
     if preset == "bumblebee":
         return _bumblebee(rng)
-    w, h = IMAGE_SIZE
+    if preset == "wide":
+        cams = [_camera(rng, focal_px=(1150.0, 1250.0), aspect=0.002, centre_px=(8, 6),
+                        k1=(-0.12, -0.04), k2=(0.0, 0.05), size=(1280, 720)) for _ in range(2)]
+        baseline = rng.uniform(248.0, 252.0)
+        aim = rng.uniform(760.0, 840.0)
+        toe = np.arctan2(baseline / 2, aim) + rng.normal(0, np.radians(0.3), size=2)
+        return _toed_in_pair(rng, cams, baseline, toe[0], toe[1], (1280, 720))
+    if preset == "random":
+        return _random_rig(rng, ranges or RigRanges())
     cams = [_camera(rng, focal_px=(805.0, 845.0), aspect=0.002, centre_px=(6, 5),
                     k1=(-0.25, -0.1), k2=(0.02, 0.12)) for _ in range(2)]
     baseline = rng.uniform(198.0, 202.0)
     toe_left, toe_right = rng.uniform(8.5, 10.5, size=2) * np.pi / 180.0
+    return _toed_in_pair(rng, cams, baseline, toe_left, toe_right, IMAGE_SIZE)
+
+
+def _toed_in_pair(rng: np.random.Generator, cams, baseline: float, toe_left: float,
+                  toe_right: float, size: tuple[int, int]) -> StereoCalibration:
+    """Two cameras ±``baseline``/2 along x of a body frame, each turned toward the centre line
+    by its toe-in angle (rad), with a small random misalignment of the right one."""
     # Rig body frame: x along the baseline, cameras at ±baseline/2, each camera rotated about
     # its y axis toward the centre line (left camera turns right: +angle about y).
     R_left = _rotation_y(toe_left).T            # body -> left camera
@@ -89,18 +142,59 @@ def true_rig(rng: np.random.Generator, preset: str = "converging"):
     c_right = np.array([baseline / 2, rng.normal(0, 0.3), rng.normal(0, 0.3)])
     R = R_right @ R_left.T
     T = R_right @ (c_left - c_right)            # X_r = R_r (X_b - c_r), X_b = R_l^T X_l + c_l
-    return StereoCalibration(image_size=(w, h), K1=cams[0][0], D1=cams[0][1],
+    return StereoCalibration(image_size=(int(size[0]), int(size[1])), K1=cams[0][0], D1=cams[0][1],
                              K2=cams[1][0], D2=cams[1][1], R=R, T_mm=T,
                              rms_px=None, board="")
 
 
+def _random_rig(rng: np.random.Generator, ranges: RigRanges) -> StereoCalibration:
+    """A rig of :class:`RigRanges`: parallel to fully converging, any baseline and lens."""
+    size = ranges.resolutions[int(rng.integers(len(ranges.resolutions)))]
+    f = rng.uniform(*ranges.focal_px)
+    k1 = rng.uniform(*ranges.k1)
+    cams = [_camera(rng, focal_px=(0.99 * f, 1.01 * f), aspect=0.002, centre_px=(6, 5),
+                    k1=(k1 - 0.02, min(k1 + 0.02, 0.0)), k2=(0.0, 0.6 * abs(k1)), size=size)
+            for _ in range(2)]
+    baseline = rng.uniform(*ranges.baseline_mm)
+    fraction = rng.uniform(*ranges.toe_in)
+    aim = head_distance_mm(baseline, f, size)
+    toe = fraction * np.arctan2(baseline / 2, aim) + rng.normal(0, np.radians(0.2), size=2)
+    return _toed_in_pair(rng, cams, baseline, toe[0], toe[1], size)
+
+
+#: The face as the cameras must see it whole: half its width and height with a margin, mm.
+FACE_HALF_EXTENT_MM = (110.0, 130.0)
+
+
+def head_distance_mm(baseline_mm: float, focal_px: float, image_size: tuple[int, int]) -> float:
+    """How far in front of the rig a lab seats the speaker: the nearest distance (at least 450 mm)
+    at which the face (:data:`FACE_HALF_EXTENT_MM` each side of its centre) fills at most the
+    image, even for a parallel pair, whose cameras see the face off-centre by half the baseline.
+    """
+    w, h = image_size
+    half_w, half_h = FACE_HALF_EXTENT_MM
+    need_x = focal_px * (half_w + baseline_mm / 2) / (0.5 * w)
+    need_y = focal_px * half_h / (0.5 * h)
+    return float(max(450.0, need_x, need_y))
+
+
+def rig_head_distance_mm(preset: str, calibration) -> float:
+    """Where the demo seats the head for a rig of ``preset`` (mm from the middle of the baseline):
+    the fixed presets' distance, or :func:`head_distance_mm` for a drawn rig."""
+    if preset in PRESET_HEAD_DISTANCE_MM:
+        return PRESET_HEAD_DISTANCE_MM[preset]
+    baseline = float(np.linalg.norm(np.asarray(calibration.T_mm, float)))
+    focal = float(np.asarray(calibration.K1, float)[0, 0])
+    return head_distance_mm(baseline, focal, tuple(calibration.image_size))
+
+
 def _camera(rng: np.random.Generator, *, focal_px: tuple[float, float], aspect: float,
-            centre_px: tuple[float, float], k1: tuple[float, float], k2: tuple[float, float]
-            ) -> tuple[np.ndarray, np.ndarray]:
+            centre_px: tuple[float, float], k1: tuple[float, float], k2: tuple[float, float],
+            size: tuple[int, int] = IMAGE_SIZE) -> tuple[np.ndarray, np.ndarray]:
     """One camera's K and D (OpenCV), drawn from the ranges given: focal length, the x/y focal
     ratio within 1 ± ``aspect``, the principal point within ± ``centre_px`` of the image centre,
-    radial k1 and k2, tangential terms within ±2e-4."""
-    w, h = IMAGE_SIZE
+    radial k1 and k2, tangential terms within ±2e-4, for an image of ``size`` (width, height)."""
+    w, h = size
     f = rng.uniform(*focal_px)
     K = np.array([[f * rng.uniform(1 - aspect, 1 + aspect), 0.0,
                    w / 2 - 0.5 + rng.uniform(-centre_px[0], centre_px[0])],

@@ -20,7 +20,10 @@ from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import CancelFn, CancelledError, FacelabError, ProgressFn, no_progress
 from pipeline.demo.articulation import SpeakerStyle, simulate_articulation
 from pipeline.demo.head_motion import simulate_head_pose
-from pipeline.demo.render import StereoRenderer
+from pipeline.demo.lab_config import HeadConfig, ImagingConfig, OccluderEvent
+from pipeline.demo.occluders import Capsule, merge, occluder_frames
+from pipeline.demo.render import StereoRenderer, StickerVariation
+from pipeline.demo.rig import camera_poses
 from pipeline.demo.truth import write_recording_files
 from pipeline.formats.markers import read_markers
 from pipeline.speech.espeak import PhoneTiming, Speech
@@ -30,10 +33,6 @@ FPS = 30.0
 FIRST_FRAME_S = 147 / 22050
 #: Codec of the demo's videos (lossless; FORMATS.md §3 accepts any codec OpenCV reads).
 VIDEO_FOURCC = "HFYU"
-
-
-#: An occluding capsule: (p0_mm (3,), p1_mm (3,), radius_mm), rig frame.
-Capsule = tuple[np.ndarray, np.ndarray, float]
 
 
 @dataclass(frozen=True)
@@ -77,6 +76,7 @@ class TakeJob:
     params: np.ndarray      # (N, P) articulatory parameters
     param_names: tuple[str, ...]
     occluders: tuple[tuple[Capsule, ...], ...]   # per frame: the occluding capsules
+    gain: np.ndarray | None = None    # (N,) the scene's brightness per frame; None = constant
 
     @property
     def name(self) -> str:
@@ -147,11 +147,16 @@ def _segment_phones(utt: PlacedUtterance, seg_start: float, seg_end: float) -> l
 
 
 def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
-                  occlude: bool = False, calibration=None) -> TakeJob:
+                  occluders: tuple[OccluderEvent, ...] = (), calibration=None,
+                  head: HeadConfig = HeadConfig(), imaging: ImagingConfig = ImagingConfig(),
+                  head_distance_mm: float = 600.0) -> TakeJob:
     """Facial motion per sentence (each with its own prosody) and head motion for the take.
 
     ``calibration`` is the (true) rig the take is filmed with: the head is centred between its
-    cameras (:func:`pipeline.demo.head_motion.base_pose`); None = an ideal parallel rig."""
+    cameras, ``head_distance_mm`` in front of them (:func:`pipeline.demo.head_motion.base_pose`);
+    None = an ideal parallel rig. ``occluders`` are this take's occlusion events, ``head`` the
+    head motion (:class:`~pipeline.demo.lab_config.HeadConfig`), ``imaging`` the light changes
+    (:class:`~pipeline.demo.lab_config.ImagingConfig`)."""
 
     times = plan.frame_times_s
     n = len(times)
@@ -183,29 +188,65 @@ def simulate_take(plan: TakePlan, *, layout, style, rng: np.random.Generator,
     if params is None:
         raise FacelabError(f"take {plan.name!r} has no utterances to simulate", field="utterances")
     pose = simulate_head_pose(times, rng=rng, word_times=np.array(word_times),
-                              word_emphasis=np.array(word_emphasis), calibration=calibration)
+                              word_emphasis=np.array(word_emphasis), calibration=calibration,
+                              amplitude=head.amplitude, distance_mm=head_distance_mm,
+                              turn_deg=head.turn_deg, n_turns=head.turns_per_take)
     R, t = pose.matrices()
-    occluders = _occluders(plan, R, t, layout) if occlude else tuple(() for _ in range(n))
-    return TakeJob(plan, tuple(all_phones), markers, R, t, params, names, occluders)
+    frames = [occluder_frames(e.kind, R, t, layout, rng=rng, **_event_frames(plan, e))
+              for e in occluders]
+    capsules = merge(*frames) if frames else tuple(() for _ in range(n))
+    gain = (_lighting(times, imaging, rng) if imaging.changes_per_take > 0 else None)
+    return TakeJob(plan, tuple(all_phones), markers, R, t, params, names, capsules, gain)
 
 
-def _occluders(plan: TakePlan, R, t, layout) -> tuple[tuple[Capsule, ...], ...]:
-    """A pen passing in front of the mouth for about a second in the middle of the take."""
+def _event_frames(plan: TakePlan, event: OccluderEvent) -> dict[str, int]:
+    """The frames an occlusion event covers: ``first`` and ``length`` (the demo's pen: the
+    middle of the take, 1.2 s)."""
     n = len(plan.frame_times_s)
-    mouth = layout.neutral_mm[[layout.index(m.name) for m in layout.markers
-                               if m.fdp in ("8.1", "8.2")]].mean(axis=0)
-    first, length = n // 2, int(1.2 * FPS)
-    out: list[tuple[Capsule, ...]] = []
-    for k in range(n):
-        if not first <= k < first + length:
-            out.append(())
-            continue
-        s = (k - first) / (length - 1)
-        centre = R[k] @ mouth + t[k] + np.array([-70.0 + 140.0 * s, 0.0, -45.0])
-        p0 = centre + np.array([0.0, -45.0, 0.0])
-        p1 = centre + np.array([8.0, 45.0, 0.0])
-        out.append(((p0, p1, 5.0),))
-    return tuple(out)
+    length = int(event.duration_s * FPS)
+    if event.at_s is None:
+        first = n // 2
+    else:
+        first = int(np.searchsorted(plan.frame_times_s, event.at_s))
+    if length < 2 or first + length > n:
+        raise FacelabError(f"the {event.kind} from {event.at_s if event.at_s is not None else 'mid-take'} "
+                           f"s for {event.duration_s} s does not fit in {plan.name} "
+                           f"({n / FPS:.1f} s)", field="occluder")
+    return {"first": first, "length": length}
+
+
+def _lighting(times: np.ndarray, imaging: ImagingConfig, rng: np.random.Generator) -> np.ndarray:
+    """(N,) brightness per frame: ``changes_per_take`` changes at random times, each a 0.3 s
+    ramp to a new level within ±``depth`` of the usual light, which then holds."""
+    gain = np.ones(times.size)
+    level = 1.0
+    at = np.sort(rng.uniform(times[0], times[-1], imaging.changes_per_take))
+    for when in at:
+        new = 1.0 + rng.uniform(-imaging.depth, imaging.depth)
+        ramp = np.clip((times - when) / 0.3, 0.0, 1.0)
+        gain = np.where(times >= when, level + (new - level) * ramp, gain)
+        level = new
+    return gain
+
+
+def blur_vectors(job: TakeJob, calibration, exposure_s: float) -> np.ndarray:
+    """(N, 2, 2) per frame and camera the image motion (px) of the face during an exposure of
+    ``exposure_s``: the face centre's image velocity (central difference of the head pose)
+    times the exposure."""
+    n = len(job.R_head)
+    centre = job.markers_head_mm.mean(axis=(0, 1))
+    rig = np.einsum("nij,j->ni", job.R_head, centre) + job.t_head_mm
+    out = np.zeros((n, 2, 2))
+    if n < 2:
+        return out
+    for c, ((K, D), (R, t)) in enumerate(zip(((calibration.K1, calibration.D1),
+                                              (calibration.K2, calibration.D2)),
+                                             camera_poses(calibration))):
+        px = cv2.projectPoints(rig @ np.asarray(R).T + t, np.zeros(3), np.zeros(3),
+                               np.asarray(K, float), np.asarray(D, float))[0].reshape(-1, 2)
+        velocity = np.gradient(px, axis=0) * FPS                # px/s
+        out[:, c] = velocity * exposure_s
+    return out
 
 
 def simulate_utterance(speech, spec, *, layout, style, rng: np.random.Generator,
@@ -226,7 +267,8 @@ def _render_one(args, report=None, cancel: CancelFn | None = None):
 
 
     index, folder, job, calibration, seed = args
-    renderer = StereoRenderer(calibration, job["layout"], rng=np.random.default_rng([seed, 10]))
+    renderer = StereoRenderer(calibration, job["layout"], rng=np.random.default_rng([seed, 10]),
+                              stickers=job.get("stickers"))
     frame_rng = np.random.default_rng([seed, 11, index])
     n = len(job["R"])
     points = np.zeros((n, 2, job["markers"].shape[1], 2))
@@ -241,7 +283,9 @@ def _render_one(args, report=None, cancel: CancelFn | None = None):
         try:
             for k in range(n):
                 pair = renderer.render(job["R"][k], job["t"][k], job["markers"][k],
-                                       occluders=job["occluders"][k], rng=frame_rng)
+                                       occluders=job["occluders"][k], rng=frame_rng,
+                                       gain=1.0 if job.get("gain") is None else float(job["gain"][k]),
+                                       blur_px=None if job.get("blur") is None else job["blur"][k])
                 left.write(pair.left)
                 right.write(pair.right)
                 points[k], visible[k] = pair.points_px, pair.visible
@@ -276,9 +320,13 @@ def _worker(args):
 
 
 def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
-                 workers: int | None = None,
+                 workers: int | None = None, stickers: StickerVariation | None = None,
+                 exposure_s: float = 0.0,
                  progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> dict:
     """Write every take's recording folder (FORMATS.md §3); return the true 2-D points.
+
+    ``stickers`` varies the stickers' size and colour (:class:`~pipeline.demo.render.StickerVariation`);
+    ``exposure_s`` > 0 blurs each frame along the face's image motion during that exposure.
 
     Returns
     -------
@@ -297,7 +345,10 @@ def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
     report = progress or no_progress
     layout = _layout_of(study)
     tasks = [(i, str(folders[i]), {"R": j.R_head, "t": j.t_head_mm, "markers": j.markers_head_mm,
-                                   "occluders": j.occluders, "layout": layout},
+                                   "occluders": j.occluders, "layout": layout, "stickers": stickers,
+                                   "gain": j.gain,
+                                   "blur": blur_vectors(j, calibration, exposure_s)
+                                   if exposure_s > 0 else None},
               calibration, seed) for i, j in enumerate(jobs)]
     workers = workers or min(4, os.cpu_count() or 1)
     results = {}

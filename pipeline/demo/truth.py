@@ -35,8 +35,9 @@ AV_NAME = "spk01"
 
 
 def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices,
-                      calibration, rig: str = "converging") -> None:
-    """study.toml, the layout, the sentence list, the rig calibration and the voices' truth."""
+                      calibration, rig: str = "converging", markers: Path | None = None) -> None:
+    """study.toml, the layout (a copy of ``markers``, default the shipped one), the sentence list,
+    the rig calibration and the voices' truth."""
 
     (study / "truth").mkdir(parents=True, exist_ok=True)
     meta = {"format": "facelab-study/1", "name": study.name.split(".building-")[0].lstrip("."),
@@ -44,7 +45,7 @@ def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices
             "demo": {"seed": seed, "utterances": len(texts), "voices": len(voices),
                      "av_speaker": av_speaker.name, "rig": rig}}
     write_text_atomic(study / "study.toml", tomli_w.dumps(meta))
-    shutil.copyfile(resource_path("markers.toml"), study / "markers.toml")
+    shutil.copyfile(markers or resource_path("markers.toml"), study / "markers.toml")
     shutil.copyfile(resource_path("sentences_tr.txt"), study / "sentences.txt")
     write_calibration(calibration, study / "rig" / "calibration.yaml")
     write_calibration(calibration, study / "truth" / "calibration.yaml")
