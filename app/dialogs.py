@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from PySide6.QtWidgets import (
+    QComboBox,
     QDialog,
     QDialogButtonBox,
     QFileDialog,
@@ -63,13 +64,24 @@ class ProblemsDialog(QDialog):
         self.resize(720, 360 if self.problems else 120)
 
 
+#: The demo lab's rig presets as the dialog offers them (pipeline.demo.rig.RIG_PRESETS; a test
+#: keeps the two equal), with what each is.
+DEMO_RIGS = (("bumblebee", "Bumblebee: the paper's parallel 120 mm pair, 640×480"),
+             ("converging", "converging: a toed-in 200 mm pair, 640×480"),
+             ("wide", "wide: a toed-in 250 mm pair, 1280×720"),
+             ("random", "random: drawn from the lab file's ranges"))
+
+
 @dataclass(frozen=True)
 class DemoParameters:
-    """What to build: the folder, how many utterances, how many voices, the random seed."""
+    """What to build: the folder, how many utterances, how many voices, the random seed, the rig
+    preset and an optional lab configuration file (docs/demo-lab.md)."""
     out: Path
     utterances: int = 40
     voices: int = 4
     seed: int = 0
+    rig: str = "bumblebee"
+    lab: Path | None = None
 
 
 class BuildDemoDialog(QDialog):
@@ -93,11 +105,26 @@ class BuildDemoDialog(QDialog):
         self.utterances = _spin(2, 1000, defaults.utterances, "sentences read by every voice")
         self.voices = _spin(1, 13, defaults.voices, "speakers, the one with markers included")
         self.seed = _spin(0, 2**31 - 1, defaults.seed, "same seed, same study")
+        self.rig = QComboBox(self)
+        for name, text in DEMO_RIGS:
+            self.rig.addItem(text, name)
+        self.rig.setCurrentIndex(max(0, self.rig.findData(defaults.rig)))
+        self.lab = QLineEdit(str(defaults.lab or ""), self)
+        self.lab.setPlaceholderText("optional: a lab configuration (.toml)")
+        self.lab.setToolTip("layout, head turns, occluders, light, stickers, voices: "
+                            "docs/demo-lab.md, 'Lab configurations'")
+        browse_lab = QPushButton("Browse…", self)
+        browse_lab.clicked.connect(self._browse_lab)
+        lab_row = QHBoxLayout()
+        lab_row.addWidget(self.lab, 1)
+        lab_row.addWidget(browse_lab)
         form = QFormLayout()
         form.addRow("Folder:", row)
         form.addRow("Utterances:", self.utterances)
         form.addRow("Voices:", self.voices)
         form.addRow("Seed:", self.seed)
+        form.addRow("Rig:", self.rig)
+        form.addRow("Lab file:", lab_row)
         self.buttons = QDialogButtonBox(
             QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel, self)
         self.buttons.button(QDialogButtonBox.StandardButton.Ok).setText("Build")
@@ -112,9 +139,18 @@ class BuildDemoDialog(QDialog):
         self.resize(560, self.sizeHint().height())
 
     def parameters(self) -> DemoParameters:
+        lab = self.lab.text().strip()
         return DemoParameters(out=Path(self.folder.text().strip()).expanduser(),
                               utterances=self.utterances.value(), voices=self.voices.value(),
-                              seed=self.seed.value())
+                              seed=self.seed.value(), rig=str(self.rig.currentData()),
+                              lab=Path(lab).expanduser() if lab else None)
+
+    def _browse_lab(self) -> None:
+        start = self.lab.text().strip() or str(Path.home())
+        chosen, _ = QFileDialog.getOpenFileName(self, "Lab configuration", start,
+                                                "Lab configuration (*.toml)")
+        if chosen:
+            self.lab.setText(chosen)
 
     def _update_ok(self) -> None:
         ok = self.buttons.button(QDialogButtonBox.StandardButton.Ok)

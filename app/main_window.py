@@ -244,7 +244,8 @@ class MainWindow(QMainWindow):
         self.model.remember_folder("demo", parameters.out.parent)
         return self.run_job(build_demo_study, parameters.out, title="Building demo lab",
                             on_success=self.open_study, utterances=parameters.utterances,
-                            voices=parameters.voices, seed=parameters.seed)
+                            voices=parameters.voices, seed=parameters.seed, rig=parameters.rig,
+                            lab=parameters.lab)
 
     def ask_validate(self) -> None:
         start = str(self.model.path) if self.model.path else self.model.last_folder("validate")

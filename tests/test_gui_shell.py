@@ -297,8 +297,9 @@ def test_closing_the_window_cancels_running_jobs_and_waits(qtbot, fake_summary):
 def test_build_demo_runs_as_a_job_and_opens_the_study(qtbot, window, tmp_path, rng, monkeypatch):
     calls = []
 
-    def fake_build_demo(out, *, utterances=40, voices=4, seed=0, progress=None, cancel=None):
-        calls.append((utterances, voices, seed))
+    def fake_build_demo(out, *, utterances=40, voices=4, seed=0, rig=None, lab=None,
+                        progress=None, cancel=None):
+        calls.append((utterances, voices, seed, rig, lab))
         counting_job(5, progress=progress, cancel=cancel)
         write_study(Path(out), rng, name="Demo lab", takes=1)
         return Path(out)
@@ -307,9 +308,10 @@ def test_build_demo_runs_as_a_job_and_opens_the_study(qtbot, window, tmp_path, r
     out = tmp_path / "demo"
     fractions = []
     with qtbot.waitSignal(window.model.summaryChanged, timeout=TIMEOUT_MS):
-        runner = window.build_demo(dialogs.DemoParameters(out=out, utterances=7, voices=2, seed=5))
+        runner = window.build_demo(dialogs.DemoParameters(out=out, utterances=7, voices=2, seed=5,
+                                                          rig="wide", lab=tmp_path / "lab.toml"))
         runner.progressed.connect(lambda fraction, _message: fractions.append(fraction))
-    assert calls == [(7, 2, 5)]
+    assert calls == [(7, 2, 5, "wide", tmp_path / "lab.toml")]
     assert window.model.path == out.resolve()
     assert "Demo lab" in window.windowTitle()
     assert window.tabs.widget(0).recordings.rowCount() == 1
@@ -341,7 +343,18 @@ def test_build_demo_dialog_asks_for_folder_utterances_voices_and_seed(qtbot, tmp
     dialog.seed.setValue(99)
     assert ok.isEnabled()
     assert dialog.parameters() == dialogs.DemoParameters(out=tmp_path / "lab", utterances=12,
-                                                         voices=3, seed=99)
+                                                         voices=3, seed=99, rig="bumblebee")
+    dialog.rig.setCurrentIndex(dialog.rig.findData("random"))
+    dialog.lab.setText(str(tmp_path / "turns.toml"))
+    assert dialog.parameters() == dialogs.DemoParameters(out=tmp_path / "lab", utterances=12,
+                                                         voices=3, seed=99, rig="random",
+                                                         lab=tmp_path / "turns.toml")
+
+
+def test_the_dialog_offers_every_rig_preset_of_the_demo_lab():
+    from pipeline.demo.rig import RIG_PRESETS  # deferred: the demo lab, for this check only
+
+    assert tuple(name for name, _ in dialogs.DEMO_RIGS) == RIG_PRESETS
 
 
 # --- preferences -----------------------------------------------------------------------------------
