@@ -1,5 +1,6 @@
 # facelab: `make demo` builds the demo lab and opens the GUI on it; `make test` runs the tests;
 # `make bench` runs the benchmarks. Each sets everything up on a fresh Debian/Ubuntu machine.
+SHELL  := /bin/bash
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -15,9 +16,11 @@ sysdeps:
 	@bash tools/sysdeps.sh
 
 $(STAMP): pyproject.toml constraints.txt
+	@echo "Setting up $(VENV): facelab and the Python packages pinned in constraints.txt (2-3 minutes on a fresh machine)"
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
+	set -o pipefail; $(BIN)/python -m pip install --progress-bar off -c constraints.txt -e '.[test]' \
+	  | awk '/^(Collecting|Successfully)/ { print; fflush() }'
 	@touch $(STAMP)
 
 demo: setup

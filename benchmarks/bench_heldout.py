@@ -21,6 +21,7 @@ audio-only voices), then measures
 
 It prints every figure per configuration, then the median and the worst configuration of each,
 with issue #15's targets. ``--quick`` runs the first three configurations with fewer sentences
+and 10 sentences
 (a smoke run: its figures are not the suite's). Alignment on held-out voices is
 :mod:`benchmarks.bench_alignment`'s.
 
@@ -58,8 +59,8 @@ class HeldOut:
 
 _TURNS = HeadConfig(turn_deg=(25.0, 15.0, 10.0), turns_per_take=2)
 _OCCLUDERS = (OccluderEvent("hand", take=1, at_s=3.0, duration_s=1.5),
-              OccluderEvent("pen", take=2),
-              OccluderEvent("microphone", take=3, duration_s=2.0))
+              OccluderEvent("microphone", take=2, at_s=2.0, duration_s=2.0),
+              OccluderEvent("pen", take=2))
 _LIGHT = ImagingConfig(changes_per_take=2, depth=0.3, exposure_ms=12.0)
 _STICKERS = StickerVariation(radius_mm=(2.2, 4.0), hue=(0.2, 0.8), value=(0.6, 0.95),
                              saturation_scale=(0.7, 1.0))
@@ -194,7 +195,7 @@ def run(quick: bool, *, only: tuple[str, ...] = (), keep: Path | None = None) ->
     configs = [c for c in HELD_OUT if not only or c.name in only]
     if quick and not only:
         configs = configs[:3]
-    utterances, voices = (5, 0) if quick else (UTTERANCES, VOICES)
+    utterances, voices = (10, 0) if quick else (UTTERANCES, VOICES)
     results: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory(prefix="bench-heldout-") as tmp:
         root = keep or Path(tmp)

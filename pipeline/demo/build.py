@@ -160,8 +160,9 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, lab: 
                             av_speaker=AV_SPEAKER, voices=voices, calibration=calibration,
                             rig=lab.rig, markers=markers)
     write_text_atomic(study / "truth" / "lab.toml", lab_config_toml(lab))
-    progress(0.01, "calibration board")
-    truth.write_board(study, calibration, rng=np.random.default_rng([seed, 2]))
+    progress(0.0, "calibration board")
+    truth.write_board(study, calibration, rng=np.random.default_rng([seed, 2]), cancel=cancel,
+                      progress=lambda f, m: progress(0.02 * f, f"calibration board: {m}"))
     check_cancel(cancel)
 
     # The audio-visual speaker: synthesize every sentence with its own prosody.

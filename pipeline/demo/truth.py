@@ -56,13 +56,15 @@ def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices
     write_text_atomic(study / "truth" / "voices.toml", tomli_w.dumps(speakers))
 
 
-def write_board(study: Path, calibration, *, rng: np.random.Generator, n_views: int = 20) -> None:
-    """ChArUco board views of both cameras, the board description and the true board poses."""
+def write_board(study: Path, calibration, *, rng: np.random.Generator, n_views: int = 20,
+                progress=None, cancel=None) -> None:
+    """ChArUco board views of both cameras, the board description and the true board poses
+    (``progress(fraction, message)`` and ``cancel()`` as :func:`render_board_views` takes them)."""
 
     folder = study / "rig" / "board"
     rows = ["view,rvec_x,rvec_y,rvec_z,t_x_mm,t_y_mm,t_z_mm"]
-    for k, (left, right, pose) in enumerate(render_board_views(calibration, n_views=n_views,
-                                                                 rng=rng)):
+    views = render_board_views(calibration, n_views=n_views, rng=rng, progress=progress, cancel=cancel)
+    for k, (left, right, pose) in enumerate(views):
         for side, image in (("left", left), ("right", right)):
             with atomic_path(folder / f"{side}_{k:03d}.png") as tmp:
                 if not cv2.imwrite(str(tmp), image):

@@ -1,0 +1,75 @@
+"""The held-out configuration suite (benchmarks/bench_heldout.py): what it covers, that its seeds
+are used nowhere else, and that its summary picks the median and the worst configuration."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from benchmarks import bench_heldout
+from pipeline.demo.occluders import OCCLUDER_KINDS
+from pipeline.demo.rig import RIG_PRESETS
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_the_suite_covers_every_rig_both_layouts_turns_every_occluder_and_the_light():
+    configs = bench_heldout.HELD_OUT
+    assert len(configs) >= 8
+    assert {c.lab.rig for c in configs} == set(RIG_PRESETS)
+    assert {c.lab.markers for c in configs} == {"shipped", "paper-minimal"}
+    assert any(c.lab.head.turn_deg == (25.0, 15.0, 10.0) and c.lab.head.turns_per_take > 0
+               for c in configs)
+    assert {e.kind for c in configs for e in c.lab.occluders} == set(OCCLUDER_KINDS)
+    assert any(c.lab.imaging.changes_per_take > 0 for c in configs)
+    assert any(c.lab.imaging.exposure_ms > 0 for c in configs)
+    assert any(c.lab.stickers.radius_mm[0] < c.lab.stickers.radius_mm[1] for c in configs)
+    assert any(c.lab.voices == "wide" for c in configs)
+    # the suite's occluders fit the takes it builds (five sentences a take)
+    takes = -(-bench_heldout.UTTERANCES // 5)
+    assert all(e.take <= takes for c in configs for e in c.lab.occluders)
+
+
+def test_held_out_seeds_are_unique_and_used_nowhere_else():
+    seeds = [c.seed for c in bench_heldout.HELD_OUT]
+    assert len(set(seeds)) == len(seeds)
+    names = [c.name for c in bench_heldout.HELD_OUT]
+    assert len(set(names)) == len(names)
+    pattern = re.compile(r"\b(" + "|".join(str(s) for s in seeds) + r")\b")
+    suite = ROOT / "benchmarks" / "bench_heldout.py"
+    for folder in ("pipeline", "app", "widgets", "tests", "tools", "benchmarks"):
+        for path in (ROOT / folder).rglob("*.py"):
+            if path == suite or path == Path(__file__).resolve():
+                continue
+            text = path.read_text(encoding="utf-8")
+            assert not pattern.search(text), f"{path} uses a held-out seed"
+
+
+def test_the_summary_gives_median_and_worst_and_checks_the_targets():
+    results = {
+        "bumblebee": {"facelab: 3-D RMS error, head frame (mm)": 0.20,
+                      "reference: 3-D RMS error, head frame (mm)": 0.30,
+                      "facelab: visible samples reported (share)": 0.99,
+                      "codebook: PM margin over the per-phone baseline": 0.10},
+        "bumblebee-turns": {"facelab: 3-D RMS error, head frame (mm)": 0.30,
+                            "reference: 3-D RMS error, head frame (mm)": 0.25,
+                            "facelab: visible samples reported (share)": 0.95,
+                            "codebook: PM margin over the per-phone baseline": 0.05},
+        "wide": {"facelab: 3-D RMS error, head frame (mm)": 0.40,
+                 "reference: 3-D RMS error, head frame (mm)": 0.50,
+                 "facelab: visible samples reported (share)": 0.97,
+                 "codebook: PM margin over the per-phone baseline": 0.09},
+    }
+    rows = {r.name: r for r in bench_heldout.rows(results)}
+    assert rows["held-out median: facelab: 3-D RMS error, head frame (mm)"].value == 0.30
+    assert rows["held-out worst: facelab: 3-D RMS error, head frame (mm)"].value == 0.40
+    assert rows["held-out worst: facelab: visible samples reported (share)"].value == 0.95
+    assert rows["held-out worst: codebook: PM margin over the per-phone baseline"].value == 0.05
+    median_bb = rows["target: head frame RMS, bumblebee configurations (median)"]
+    assert median_bb.value == 0.25 and median_bb.ok
+    beaten = [r for n, r in rows.items() if n.startswith("target: facelab at least as precise")
+              and "head frame" in n][0]
+    assert beaten.value == 1 and not beaten.ok and "bumblebee-turns" in beaten.target
+    turns = rows["target: truth-visible samples reported valid, configurations with ±25° turns (worst)"]
+    assert turns.value == 95.0 and not turns.ok
+    margin = rows["target: codebook PM margin over the per-phone baseline (worst)"]
+    assert margin.value == 0.05 and not margin.ok
