@@ -2,10 +2,9 @@
 from __future__ import annotations
 
 import tomllib
-
-import cv2
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
