@@ -224,3 +224,17 @@ def test_random_rigs_keep_to_their_ranges_and_seat_the_face_inside_both_pictures
             assert (px[:, 0] > -0.02 * w).all() and (px[:, 0] < 1.02 * w).all(), (k, px)
             assert (px[:, 1] > -0.02 * h).all() and (px[:, 1] < 1.02 * h).all(), (k, px)
     assert seen == set(rig.RESOLUTIONS)
+
+
+def test_the_board_can_be_placed_in_front_of_every_kind_of_rig():
+    """A long lens or a wide baseline sees the whole board only further away than 400-800 mm."""
+    for preset, k in (("wide", 0), ("random", 1), ("random", 2), ("random", 3)):
+        cal = rig.true_rig(np.random.default_rng([SEED, 70, k]), preset)
+        near, far = rig.board_distance_mm(preset, cal)
+        assert near < rig.rig_head_distance_mm(preset, cal) < far
+        (left, right, (R_b, t_b)), = rig.render_board_views(
+            cal, n_views=1, rng=np.random.default_rng(k), distance_mm=(near, far))
+        assert left.shape == (cal.image_size[1], cal.image_size[0], 3) and right.shape == left.shape
+        R_body, origin = rig.rig_body_frame(cal)
+        assert near - 200 <= (t_b - origin) @ R_body[:, 2] <= far + 200
+    assert rig.board_distance_mm("bumblebee", None) == (400.0, 800.0)

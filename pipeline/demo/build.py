@@ -25,7 +25,7 @@ from pipeline.demo.lab_config import (
     lab_config_toml,
     read_lab_config,
 )
-from pipeline.demo.rig import rig_head_distance_mm, true_rig
+from pipeline.demo.rig import board_distance_mm, rig_head_distance_mm, true_rig
 from pipeline.demo.takes import UtteranceSpec
 from pipeline.formats.markers import read_markers
 from pipeline.speech.espeak import VoiceSpec, synthesize
@@ -162,6 +162,7 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, lab: 
     write_text_atomic(study / "truth" / "lab.toml", lab_config_toml(lab))
     progress(0.0, "calibration board")
     truth.write_board(study, calibration, rng=np.random.default_rng([seed, 2]), cancel=cancel,
+                      distance_mm=board_distance_mm(lab.rig, calibration),
                       progress=lambda f, m: progress(0.02 * f, f"calibration board: {m}"))
     check_cancel(cancel)
 

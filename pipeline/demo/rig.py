@@ -178,6 +178,16 @@ def head_distance_mm(baseline_mm: float, focal_px: float, image_size: tuple[int,
     return float(max(450.0, need_x, need_y))
 
 
+def board_distance_mm(preset: str, calibration) -> tuple[float, float]:
+    """How far from the rig a technician holds the calibration board for a rig of ``preset``:
+    400–800 mm for the demo's two 640×480 presets; around the head's distance otherwise (from
+    0.9 to 1.4 times it: a long lens or a wide baseline sees the whole board only further away)."""
+    if preset in ("bumblebee", "converging"):
+        return 400.0, 800.0
+    d = rig_head_distance_mm(preset, calibration)
+    return 0.9 * d, 1.4 * d
+
+
 def rig_head_distance_mm(preset: str, calibration) -> float:
     """Where the demo seats the head for a rig of ``preset`` (mm from the middle of the baseline):
     the fixed presets' distance, or :func:`head_distance_mm` for a drawn rig."""
@@ -345,7 +355,8 @@ def _board_texture(spec: BoardSpec) -> np.ndarray:
     return image.astype(np.float32)
 
 
-def _random_board_pose(rng, spec: BoardSpec, poses, image_size, body, *, margin_px=12.0):
+def _random_board_pose(rng, spec: BoardSpec, poses, image_size, body, *, margin_px=12.0,
+                       distance_mm: tuple[float, float] = (400.0, 800.0)):
     """A board pose (R_b, t_b) in the rig frame with the whole board inside both images.
 
     ``body`` is :func:`rig_body_frame`'s ``(R_body, origin_mm)``: the board faces the rig and
@@ -363,7 +374,7 @@ def _random_board_pose(rng, spec: BoardSpec, poses, image_size, body, *, margin_
         axis = np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0])
         spin = rng.uniform(-25, 25) * np.pi / 180
         R_b = R_body @ cv2.Rodrigues(axis * tilt)[0] @ cv2.Rodrigues(np.array([0, 0, spin]))[0]
-        z = rng.uniform(400.0, 800.0)
+        z = rng.uniform(*distance_mm)
         lateral = rng.uniform(-0.18, 0.18, size=2) * z
         target = origin + R_body @ np.array([lateral[0], lateral[1], z])
         t_b = target - R_b @ centre
@@ -411,12 +422,13 @@ def _render_board(texture, rays, R_bc, t_bc, size_mm):
 
 
 def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generator,
-                       spec: BoardSpec | None = None, progress: ProgressFn | None = None, cancel: CancelFn | None = None
+                       spec: BoardSpec | None = None, progress: ProgressFn | None = None,
+                       cancel: CancelFn | None = None, distance_mm: tuple[float, float] = (400.0, 800.0)
                        ) -> list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]]:
     """Images of the ChArUco board at varied poses seen by both cameras of ``calibration``.
 
     Each view places the whole board inside both images (tilt up to 35°, in-plane turn up to
-    25°, 400–800 mm away) and renders it exactly: every output pixel's ray (through the true
+    25°, ``distance_mm`` away, 400–800 mm by default) and renders it exactly: every output pixel's ray (through the true
     distortion, 3×3 supersampled) is intersected with the board plane and the board texture
     (8 px/mm) is sampled there; then a lighting gradient, slight defocus blur and sensor noise
     are added. The background is a dim, mildly textured wall.
@@ -429,6 +441,8 @@ def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generat
     rng : numpy.random.Generator
     spec : BoardSpec, optional
         Defaults to :func:`board_spec`.
+    distance_mm : (near, far)
+        How far in front of the rig the board is held (:func:`board_distance_mm` for a rig).
 
     Returns
     -------
@@ -454,7 +468,8 @@ def render_board_views(calibration, *, n_views: int = 20, rng: np.random.Generat
     views = []
     for v in range(n_views):
         check_cancel(cancel)
-        R_b, t_b = _random_board_pose(rng, spec, list(zip(intrinsics, poses)), (w, h), body)
+        R_b, t_b = _random_board_pose(rng, spec, list(zip(intrinsics, poses)), (w, h), body,
+                                      distance_mm=distance_mm)
         gain = rng.uniform(0.6, 1.0)
         grad = rng.normal(0, 0.25 / max(w, h), size=2)
         light = gain * (1 + grad[0] * (xx - w / 2) + grad[1] * (yy - h / 2))

@@ -57,13 +57,14 @@ def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices
 
 
 def write_board(study: Path, calibration, *, rng: np.random.Generator, n_views: int = 20,
-                progress=None, cancel=None) -> None:
+                progress=None, cancel=None, distance_mm: tuple[float, float] = (400.0, 800.0)) -> None:
     """ChArUco board views of both cameras, the board description and the true board poses
     (``progress(fraction, message)`` and ``cancel()`` as :func:`render_board_views` takes them)."""
 
     folder = study / "rig" / "board"
     rows = ["view,rvec_x,rvec_y,rvec_z,t_x_mm,t_y_mm,t_z_mm"]
-    views = render_board_views(calibration, n_views=n_views, rng=rng, progress=progress, cancel=cancel)
+    views = render_board_views(calibration, n_views=n_views, rng=rng, progress=progress, cancel=cancel,
+                               distance_mm=distance_mm)
     for k, (left, right, pose) in enumerate(views):
         for side, image in (("left", left), ("right", right)):
             with atomic_path(folder / f"{side}_{k:03d}.png") as tmp:
