@@ -87,9 +87,11 @@ HELD_OUT = (
                       stickers=_STICKERS, voices="wide")),
 )
 
-#: Figures where higher is better (the rest: lower is better).
-_HIGHER = ("visible samples reported (share)", "codebook: test PM smoothed",
-           "codebook: PM margin over the per-phone baseline")
+def higher_is_better(name: str) -> bool:
+    """Shares of samples reported, PM and boundaries within 20 ms: higher is better; errors,
+    counts of wrong samples and missing shares: lower is better."""
+    return any(key in name for key in ("samples reported (share)", " PM ", "PM margin",
+                                        "within 20 ms"))
 
 
 def codebook_figures(study: Path) -> dict[str, float]:
@@ -127,17 +129,15 @@ def measure_config(config: HeldOut, root: Path, *, utterances: int, voices: int)
                        lab=config.lab, overwrite=True)
     figures: dict[str, float] = {}
     tracking = measure_tracking(study)
-    for name, values in tracking["facelab"].items():
-        figures[f"facelab: {name}"] = max(values) if name not in _HIGHER else min(values)
-    for name, values in tracking["reference"].items():
-        figures[f"reference: {name}"] = max(values) if name not in _HIGHER else min(values)
+    for tracker in ("facelab", "reference"):         # the worst take of each figure
+        for name, values in tracking[tracker].items():
+            figures[f"{tracker}: {name}"] = _worst(name, values)
     figures.update(codebook_figures(study))
     return figures
 
 
 def _worst(name: str, values: list[float]) -> float:
-    higher = any(name.endswith(h) for h in _HIGHER)
-    return min(values) if higher else max(values)
+    return min(values) if higher_is_better(name) else max(values)
 
 
 def rows(results: dict[str, dict[str, float]]) -> list[Row]:

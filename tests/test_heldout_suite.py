@@ -73,3 +73,12 @@ def test_the_summary_gives_median_and_worst_and_checks_the_targets():
     assert turns.value == 95.0 and not turns.ok
     margin = rows["target: codebook PM margin over the per-phone baseline (worst)"]
     assert margin.value == 0.05 and not margin.ok
+
+
+def test_worst_means_lowest_for_shares_and_pm_and_highest_for_errors():
+    assert bench_heldout.higher_is_better("facelab: visible samples reported (share)")
+    assert bench_heldout.higher_is_better("codebook: test PM smoothed")
+    assert bench_heldout.higher_is_better("alignment: boundaries within 20 ms, calibrated (share)")
+    assert not bench_heldout.higher_is_better("facelab: 3-D RMS error, head frame (mm)")
+    assert not bench_heldout.higher_is_better("pipeline: samples missing after automatic labelling (share)")
+    assert not bench_heldout.higher_is_better("facelab: samples > 3 mm off reported valid")

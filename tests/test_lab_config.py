@@ -201,3 +201,29 @@ def test_varied_stickers_draw_each_radius_from_its_range(scene):
     assert radii.min() >= 2.0 and radii.max() <= 4.5 and np.ptp(radii) > 1.0
     plain = StereoRenderer(cal, layout, rng=np.random.default_rng(SEED))
     assert np.all(plain.sticker_radii_mm == 3.0)
+
+
+def test_a_layout_with_other_rigid_markers_gets_its_truth_in_its_own_head_frame(tmp_path):
+    """FORMATS.md: the head frame's origin is the centroid of the layout's rigid markers. The
+    paper-minimal layout's four rigid markers are not centred on the demo face's origin, so its
+    study's layout, head-frame truth and head pose are all given in its own frame."""
+    from pipeline.demo.build import build_demo  # deferred: the demo lab is heavy to import
+    from pipeline.formats.trajectories import read_c3d  # deferred: as above
+
+    study = build_demo(tmp_path / "s", utterances=1, voices=0, seed=SEED,
+                       lab=LabConfig(markers="paper-minimal"))
+    layout = read_markers(study / "markers.toml")
+    assert len(layout.markers) == 19
+    assert np.abs(layout.neutral_mm[layout.rigid_indices].mean(axis=0)).max() < 1e-9
+    shipped = read_markers(resource_path("markers_paper15.toml"))
+    offset = shipped.neutral_mm[shipped.rigid_indices].mean(axis=0)
+    assert np.abs(offset).max() > 1.0                       # the case this test is about
+    assert np.allclose(layout.neutral_mm, shipped.neutral_mm - offset)
+    take = study / "truth" / "takes" / "take01"
+    head, rig_frame = read_c3d(take / "head.c3d"), read_c3d(take / "rig.c3d")
+    pose = np.loadtxt(take / "head_pose.csv", delimiter=",", skiprows=1)
+    R = Rotation.from_rotvec(pose[:, 2:5]).as_matrix()
+    predicted = np.einsum("nij,nmj->nmi", R, head.positions_mm) + pose[:, None, 5:8]
+    assert np.abs(predicted - rig_frame.positions_mm).max() < 1e-3     # float32 C3D
+    rigid = head.positions_mm[:, layout.rigid_indices]
+    assert np.abs(rigid.mean(axis=1)).max() < 1e-3                      # rigid centroid at 0

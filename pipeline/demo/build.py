@@ -158,7 +158,7 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, lab: 
 
     truth.write_study_files(study, seed=seed, texts=dict(zip(uids, texts)),
                             av_speaker=AV_SPEAKER, voices=voices, calibration=calibration,
-                            rig=lab.rig, markers=markers)
+                            rig=lab.rig, markers=markers, layout=layout)
     write_text_atomic(study / "truth" / "lab.toml", lab_config_toml(lab))
     progress(0.0, "calibration board")
     truth.write_board(study, calibration, rng=np.random.default_rng([seed, 2]), cancel=cancel,
@@ -185,7 +185,7 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, lab: 
                                    head_distance_mm=distance)
             for i, plan in enumerate(takes)]
     points = take_sim.render_takes(study, jobs, calibration=calibration, seed=seed,
-                                   workers=workers, cancel=cancel, stickers=lab.stickers,
+                                   workers=workers, cancel=cancel, stickers=lab.stickers, layout=layout,
                                    exposure_s=lab.imaging.exposure_ms / 1000.0,
                                    progress=lambda f, m: progress(0.09 + 0.78 * f, m))
     for job in jobs:

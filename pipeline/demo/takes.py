@@ -321,12 +321,13 @@ def _worker(args):
 
 def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
                  workers: int | None = None, stickers: StickerVariation | None = None,
-                 exposure_s: float = 0.0,
+                 exposure_s: float = 0.0, layout=None,
                  progress: ProgressFn | None = None, cancel: CancelFn | None = None) -> dict:
     """Write every take's recording folder (FORMATS.md §3); return the true 2-D points.
 
     ``stickers`` varies the stickers' size and colour (:class:`~pipeline.demo.render.StickerVariation`);
     ``exposure_s`` > 0 blurs each frame along the face's image motion during that exposure.
+    ``layout`` is the markers in the demo face's frame (default: the study's ``markers.toml``).
 
     Returns
     -------
@@ -343,7 +344,7 @@ def render_takes(study: Path, jobs: list[TakeJob], *, calibration, seed: int,
     total = sum(len(j.R_head) for j in jobs)
     done = 0
     report = progress or no_progress
-    layout = _layout_of(study)
+    layout = layout if layout is not None else _layout_of(study)
     tasks = [(i, str(folders[i]), {"R": j.R_head, "t": j.t_head_mm, "markers": j.markers_head_mm,
                                    "occluders": j.occluders, "layout": layout, "stickers": stickers,
                                    "gain": j.gain,

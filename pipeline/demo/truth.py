@@ -20,6 +20,7 @@ from pipeline import __version__
 from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.demo.rig import render_board_views, write_board_spec
 from pipeline.formats.calibration import write_calibration
+from pipeline.formats.markers import write_markers
 from pipeline.formats.recording import (
     RecordingManifest,
     Utterance,
@@ -35,7 +36,8 @@ AV_NAME = "spk01"
 
 
 def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices,
-                      calibration, rig: str = "converging", markers: Path | None = None) -> None:
+                      calibration, rig: str = "converging", markers: Path | None = None,
+                      layout=None) -> None:
     """study.toml, the layout (a copy of ``markers``, default the shipped one), the sentence list,
     the rig calibration and the voices' truth."""
 
@@ -45,7 +47,10 @@ def write_study_files(study: Path, *, seed: int, texts: dict, av_speaker, voices
             "demo": {"seed": seed, "utterances": len(texts), "voices": len(voices),
                      "av_speaker": av_speaker.name, "rig": rig}}
     write_text_atomic(study / "study.toml", tomli_w.dumps(meta))
-    shutil.copyfile(markers or resource_path("markers.toml"), study / "markers.toml")
+    if layout is not None and head_frame_origin(layout).any():   # its own head frame
+        write_markers(study_layout(layout), study / "markers.toml")
+    else:
+        shutil.copyfile(markers or resource_path("markers.toml"), study / "markers.toml")
     shutil.copyfile(resource_path("sentences_tr.txt"), study / "sentences.txt")
     write_calibration(calibration, study / "rig" / "calibration.yaml")
     write_calibration(calibration, study / "truth" / "calibration.yaml")
@@ -132,17 +137,38 @@ def truth_alignment(phones, words, duration: float, offset: float = 0.0) -> Alig
     return Alignment(tuple(ph), tuple(wd) if words else None, duration)
 
 
+def head_frame_origin(layout) -> np.ndarray:
+    """Where the layout's head frame has its origin in the demo face's frame (mm): the centroid
+    of its rigid markers' neutral positions (FORMATS.md, "Head frame"). The demo's face
+    (:mod:`pipeline.demo.head_surface`) is built so that the shipped layout's centroid is 0; a
+    layout with other rigid markers (the paper-minimal one, a user's) has its own origin, and
+    its truth is written in its own head frame."""
+    origin = np.asarray(layout.neutral_mm, float)[layout.rigid_indices].mean(axis=0)
+    return np.where(np.abs(origin) < 1e-6, 0.0, origin)
+
+
+def study_layout(layout):
+    """The layout as the study's ``markers.toml`` gives it: neutral positions in its own head
+    frame (:func:`head_frame_origin` at 0)."""
+    origin = head_frame_origin(layout)
+    return replace(layout, markers=tuple(replace(m, neutral_mm=np.asarray(m.neutral_mm, float) - origin)
+                                         for m in layout.markers))
+
+
 def write_take_truth(study: Path, job, truth_2d, *, layout) -> None:
     """truth/takes/<take>/: 3-D positions (rig and head frame), 2-D points, head pose, phones;
-    truth/speakers/spk01/<uid>: the audio-visual speaker's per-utterance phones and motion."""
+    truth/speakers/spk01/<uid>: the audio-visual speaker's per-utterance phones and motion.
+    Head-frame truth is in the layout's own head frame (:func:`head_frame_origin`)."""
     folder = study / "truth" / "takes" / job.name
     labels = layout.names
+    origin = head_frame_origin(layout)
     rig = np.einsum("nij,nmj->nmi", job.R_head, job.markers_head_mm) + job.t_head_mm[:, None]
+    head = job.markers_head_mm - origin
     write_c3d(Trajectories(labels, rig, 30.0), folder / "rig.c3d")
-    write_c3d(Trajectories(labels, job.markers_head_mm, 30.0), folder / "head.c3d")
-    _write_positions(folder / "positions.csv", rig, job.markers_head_mm, labels)
+    write_c3d(Trajectories(labels, head, 30.0), folder / "head.c3d")
+    _write_positions(folder / "positions.csv", rig, head, labels)
     _write_points(folder / "points2d.csv", truth_2d, labels)
-    _write_pose(folder / "head_pose.csv", job)
+    _write_pose(folder / "head_pose.csv", job, origin)
     _write_params(folder / "articulation.csv", job)
     plan = job.plan
     duration = len(plan.audio) / plan.sample_rate
@@ -151,7 +177,7 @@ def write_take_truth(study: Path, job, truth_2d, *, layout) -> None:
     write_textgrid(truth_alignment(job.phones, words, duration), folder / "phones.TextGrid")
     for u in plan.utterances:
         n = int(np.ceil((u.end_s - u.start_s) * 30.0))
-        seg = job.markers_head_mm[u.start_frame:u.start_frame + n]
+        seg = head[u.start_frame:u.start_frame + n]
         _write_utterance_truth(study, AV_NAME, u.spec.uid, u.speech, seg, labels)
 
 
@@ -167,7 +193,7 @@ def write_audio_only(study: Path, speaker: str, spec, speech, motion, *, layout)
     folder = study / "audio_only" / speaker
     _write_wav(folder / f"{spec.uid}.wav", speech.audio, speech.sample_rate)
     write_text_atomic(folder / f"{spec.uid}.txt", spec.text + "\n")
-    positions = layout.neutral_mm[None] + motion.displacement_mm
+    positions = layout.neutral_mm[None] + motion.displacement_mm - head_frame_origin(layout)
     _write_utterance_truth(study, speaker, spec.uid, speech, positions, layout.names)
 
 
@@ -195,10 +221,13 @@ def _write_points(path: Path, truth_2d, labels) -> None:
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
-def _write_pose(path: Path, job) -> None:
+def _write_pose(path: Path, job, origin: np.ndarray) -> None:
+    """The pose of the layout's head frame: ``X_rig = R (X_head + origin) + t``, so its own
+    origin sits at ``t + R origin``."""
     rot = Rotation.from_matrix(job.R_head).as_rotvec()
+    shifted = job.t_head_mm + np.einsum("nij,j->ni", job.R_head, origin)
     lines = ["frame,t_s,rvec_x,rvec_y,rvec_z,t_x_mm,t_y_mm,t_z_mm"]
-    for k, (t, r, x) in enumerate(zip(job.plan.frame_times_s, rot, job.t_head_mm)):
+    for k, (t, r, x) in enumerate(zip(job.plan.frame_times_s, rot, shifted)):
         lines.append(",".join([str(k), f"{t:.6f}"] + [repr(float(v)) for v in (*r, *x)]))
     write_text_atomic(path, "\n".join(lines) + "\n")
 
