@@ -10,18 +10,29 @@ import numpy as np
 import pytest
 import soundfile as sf
 
+from benchmarks.bench_alignment import calibration_split
 from pipeline.core.audio import Audio, resample
 from pipeline.core.errors import FacelabError
 from pipeline.formats.corpus import write_corpus_manifest
+from pipeline.formats.phoneset import TR29_LABELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
 from pipeline.speech.alignment import (
+    absorb_pauses,
     align_corpus,
     align_features,
     align_utterance,
     viterbi,
     words_of_alignment,
 )
-from pipeline.speech.alignment_eval import boundary_errors, evaluate_alignments, summarize_errors
+from pipeline.speech.alignment_eval import (
+    BOUNDARY_CLASSES,
+    boundary_class,
+    boundary_errors,
+    classified_boundary_errors,
+    evaluate_alignments,
+    summarize_by_class,
+    summarize_errors,
+)
 from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.speech.g2p import turkish_lower
 from pipeline.speech.hmm import TrainingUtterance, flat_start, save_hmm, train_hmm
@@ -354,7 +365,9 @@ def test_align_corpus_calibrates_from_labelled_textgrids_and_cli(tmp_path, speec
     cal_ev = evaluate_alignments(truth, tmp_path / "out", exclude=["spk01/u002", "spk02/u002"])
     plain_ev = evaluate_alignments(truth, tmp_path / "plain", exclude=["spk01/u002", "spk02/u002"])
     assert cal_ev.n_files == 2 and cal_ev.median_abs_ms < plain_ev.median_abs_ms
-    assert abs(cal_ev.mean_signed_ms) < abs(plain_ev.mean_signed_ms)
+    # (the mean signed error is no test: the aligner's is near 0, early and late cancelling)
+    assert cal_ev.mean_abs_ms < plain_ev.mean_abs_ms
+    assert cal_ev.within_20ms > plain_ev.within_20ms
     with pytest.raises(FacelabError, match="no labelled TextGrid"):
         align_corpus(corpus, tmp_path / "x", model=hmm, calibrate_from=tmp_path / "out",
                      calibrate_utterances=["spk09/u001"])
@@ -376,3 +389,68 @@ def test_align_corpus_calibrates_from_labelled_textgrids_and_cli(tmp_path, speec
     assert main(["align", str(corpus), "--model", str(model), "--out", str(tmp_path / "cli2"),
                  "--calibrate", str(tmp_path / "nowhere")]) == 2
     assert "not a folder" in capsys.readouterr().err
+
+
+def _tier(*labels_and_ends):
+    """An Alignment from (label, end_s) pairs starting at 0."""
+    phones, start = [], 0.0
+    for label, end in labels_and_ends:
+        phones.append(Interval(start, end, label))
+        start = end
+    return Alignment(tuple(phones), None, start)
+
+
+def test_boundary_classes_follow_the_manner_of_the_phones_on_both_sides():
+    assert boundary_class("sil", "b") == boundary_class("a", "sp") == "pause"
+    assert boundary_class("a", "t") == boundary_class("m", "C1") == "stop closure"
+    assert boundary_class("t", "a") == boundary_class("k", "s") == "stop release"
+    assert boundary_class("a", "s") == boundary_class("S1", "e") == "fricative"
+    assert boundary_class("n", "a") == boundary_class("a", "y") == "vowel-sonorant"
+    assert boundary_class("l", "m") == boundary_class("a", "G1") == "other"
+    classes = {boundary_class(a, b) for a in TR29_LABELS for b in TR29_LABELS}
+    assert classes == set(BOUNDARY_CLASSES)
+
+
+def test_per_class_errors_on_a_hand_made_case():
+    truth = _tier(("sil", 0.10), ("b", 0.20), ("a", 0.30), ("n", 0.40), ("a", 0.50), ("sil", 0.60))
+    hyp = _tier(("sil", 0.13), ("b", 0.21), ("a", 0.30), ("n", 0.38), ("a", 0.45), ("sil", 0.60))
+    errors, classes = classified_boundary_errors(truth, hyp)
+    assert classes == ("pause", "stop release", "vowel-sonorant", "vowel-sonorant", "pause")
+    np.testing.assert_allclose(errors, [0.03, 0.01, 0.0, -0.02, -0.05], atol=1e-12)
+    np.testing.assert_allclose(errors, boundary_errors(truth, hyp)[0])
+    by = summarize_by_class(errors, classes)
+    assert list(by) == ["pause", "stop release", "vowel-sonorant"]
+    assert by["pause"].n_boundaries == 2 and by["pause"].within_20ms == 0.0
+    assert by["pause"].within_40ms == 0.5
+    assert by["vowel-sonorant"].within_20ms == 1.0 and by["vowel-sonorant"].within_10ms == 0.5
+    assert by["stop release"].mean_signed_ms == pytest.approx(10.0)
+    with pytest.raises(FacelabError):
+        summarize_by_class(errors, classes[:-1])
+
+
+def test_calibration_split_labels_the_first_sentences_and_scores_the_same_rest_for_every_count():
+    labelled, scored = calibration_split(2, 12, (3, 1, 10))
+    assert sorted(labelled) == [1, 3, 10]
+    assert labelled[1] == [0, 12]
+    assert labelled[3] == [0, 1, 2, 12, 13, 14]
+    assert labelled[10] == list(range(10)) + list(range(12, 22))
+    assert scored == [10, 11, 22, 23]
+    assert not set(scored) & set(labelled[10])
+    for bad in ((), (0, 3), (12,)):
+        with pytest.raises(ValueError):
+            calibration_split(2, 12, bad)
+
+
+def test_a_pause_before_a_stop_is_its_closure_and_a_brief_one_is_no_pause():
+    tier = _tier(("sil", 0.10), ("a", 0.20), ("sp", 0.25), ("t", 0.30), ("a", 0.40), ("sp", 0.42),
+                 ("n", 0.50), ("sp", 0.60), ("e", 0.70), ("sil", 0.80))
+    word_of = [-1, 0, -1, 1, 1, -1, 2, -1, 3, -1]
+    phones, words = absorb_pauses(tier.phones, word_of, min_pause_s=0.04)
+    assert [(p.label, round(p.start_s, 3), round(p.end_s, 3)) for p in phones] == [
+        ("sil", 0.0, 0.1), ("a", 0.1, 0.2), ("t", 0.2, 0.3), ("a", 0.3, 0.41), ("n", 0.41, 0.5),
+        ("sp", 0.5, 0.6), ("e", 0.6, 0.7), ("sil", 0.7, 0.8)]
+    assert words == [-1, 0, 1, 1, 2, -1, 3, -1]
+    # a long pause before a vowel stays; nothing shorter than it is dropped with a 0 minimum
+    kept, kept_words = absorb_pauses(tier.phones, word_of, min_pause_s=0.0)
+    assert [p.label for p in kept] == ["sil", "a", "t", "a", "sp", "n", "sp", "e", "sil"]
+    assert len(kept_words) == len(kept)

@@ -11,10 +11,12 @@ from pipeline.core.errors import FacelabError
 from pipeline.formats.textgrid import Alignment, Interval
 from pipeline.speech.alignment_eval import boundary_errors
 from pipeline.speech.boundary_calibration import (
+    ESPEAK_VOWEL_EVENT_DELAY_S,
     MANNER,
     BoundaryCalibration,
     apply_calibration,
     boundary_keys,
+    espeak_convention,
     learn_calibration,
 )
 
@@ -153,3 +155,17 @@ def test_model_file_keeps_the_calibration(tmp_path):
     with pytest.raises(FacelabError) as info:
         load_hmm(path)
     assert "m.json" in str(info.value) and "boundary_calibration.offsets_ms" in str(info.value)
+
+
+def test_the_engine_convention_starts_vowels_after_sonorants_later_and_nothing_else():
+    convention = espeak_convention()
+    phones = [Interval(0.0, 0.1, "sil"), Interval(0.1, 0.2, "m"), Interval(0.2, 0.3, "a"),
+              Interval(0.3, 0.4, "t"), Interval(0.4, 0.5, "a"), Interval(0.5, 0.6, "y"),
+              Interval(0.6, 0.7, "e"), Interval(0.7, 0.8, "r"), Interval(0.8, 0.9, "e"),
+              Interval(0.9, 1.0, "sil")]
+    moved = apply_calibration(phones, convention)
+    ends = [round(p.end_s, 4) for p in moved]
+    delay = ESPEAK_VOWEL_EVENT_DELAY_S
+    assert ends == [0.1, round(0.2 + delay, 4), 0.3, 0.4, 0.5, round(0.6 + delay, 4), 0.7,
+                    round(0.8 + delay, 4), 0.9, 1.0]
+    assert BoundaryCalibration.from_json(convention.to_json()).offsets == pytest.approx(convention.offsets)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.fft
 
 from pipeline.core.audio import Audio
 from pipeline.core.errors import FacelabError
@@ -123,3 +124,31 @@ def test_dither_is_deterministic_and_gives_silence_a_noise_floor():
     assert a[:, 1:].std() > 0
     with pytest.raises(FacelabError, match="dither"):
         mfcc_features(silence, dither=-1.0)
+
+
+def _log_mel(features: np.ndarray) -> np.ndarray:
+    """Log mel energies back from 26 unliftered cepstra (the orthonormal DCT inverted)."""
+    lifter = 1.0 + 22 / 2.0 * np.sin(np.pi * np.arange(26) / 22)
+    return scipy.fft.idct(features / lifter, type=2, norm="ortho", axis=1)
+
+
+def test_the_floor_lifts_quiet_frames_to_so_many_db_below_the_loudest(rng):
+    t = np.arange(16000) / 16000
+    loud = 0.3 * np.sin(2 * np.pi * 440 * t[:8000]) + 0.05 * rng.standard_normal(8000)
+    quiet = 1e-4 * rng.standard_normal(8000)
+    x = np.concatenate([loud, quiet])
+    settings = dict(cmn=False, deltas=False, n_ceps=26)
+    plain = _log_mel(mfcc_features(x, **settings).values)
+    floored = _log_mel(mfcc_features(x, floor_db=30.0, **settings).values)
+    peak = plain.max(axis=0)
+    np.testing.assert_allclose(floored, np.maximum(plain, peak - 3.0 * np.log(10)), atol=1e-6)
+    assert np.any(floored > plain + 1.0)           # the quiet half was below the floor
+    whole = _log_mel(mfcc_features(x, floor_db=30.0, floor_per_band=False, **settings).values)
+    np.testing.assert_allclose(whole, np.maximum(plain, plain.max() - 3.0 * np.log(10)), atol=1e-6)
+
+
+def test_variance_normalisation_gives_unit_columns(rng):
+    x = rng.standard_normal(16000) * np.repeat([0.01, 0.3], 8000)
+    values = mfcc_features(x, cvn=True).values
+    np.testing.assert_allclose(values.mean(axis=0), 0.0, atol=1e-9)
+    np.testing.assert_allclose(values.std(axis=0), 1.0, atol=1e-9)

@@ -19,6 +19,7 @@ from pipeline.speech.espeak import (
     VoiceSpec,
     available_variants,
     espeak_to_tr29,
+    scale_formants,
     synthesize,
 )
 from pipeline.speech.sentences import letters_to_phones, load_sentences, words_of
@@ -333,6 +334,8 @@ def test_espeak_mnemonics_map_into_tr29():
     (dict(words=["baba"], voice=VoiceSpec("spk09", "nosuch")), "voice 'spk09'"),
     (dict(words=["baba"], voice=VoiceSpec("spk09", "m1+x")), "voice 'spk09'"),
     (dict(words=["baba"], voice=VoiceSpec("spk09", pitch=120)), "voice 'spk09'"),
+    (dict(words=["baba"], voice=VoiceSpec("spk09", formant_scale=1.5)), "voice 'spk09'"),
+    (dict(words=["baba"], voice=VoiceSpec("spk09", formant_scale=float("nan"))), "voice 'spk09'"),
 ])
 def test_bad_input_raises_facelab_error_naming_the_field(kwargs, field):
     kwargs.setdefault("voice", PLAIN)
@@ -340,3 +343,39 @@ def test_bad_input_raises_facelab_error_naming_the_field(kwargs, field):
     with pytest.raises(FacelabError) as info:
         synthesize(words, voice, **kwargs)
     assert info.value.field == field
+
+
+def spectral_centroid_hz(audio: np.ndarray, sample_rate: int) -> float:
+    """Power-weighted mean frequency of the louder 46 ms frames."""
+    n = 1024
+    frames = audio[:audio.shape[0] // n * n].astype(np.float64).reshape(-1, n) * np.hanning(n)
+    power = np.abs(np.fft.rfft(frames, axis=1)) ** 2
+    loud = power.sum(1) > 0.05 * power.sum(1).max()
+    return float((power[loud] @ np.fft.rfftfreq(n, 1 / sample_rate)).sum() / power[loud].sum())
+
+
+def test_scale_formants_scales_every_formant_line_and_adds_the_missing_ones():
+    text = "language variant\nname x\nformant 1 96 97 100\nformant 3 110 70 150\necho 140 10\n"
+    lines = scale_formants(text, 1.1).splitlines()
+    assert "formant 1 106 97 100" in lines and "formant 3 121 70 150" in lines
+    assert "echo 140 10" in lines and "name x" in lines
+    assert sorted(int(x.split()[1]) for x in lines if x.startswith("formant")) == list(range(9))
+    assert "formant 5 110 100 100" in lines
+
+
+def test_formant_scale_one_is_the_shipped_variant_and_others_move_the_spectrum():
+    words = words_of("Bugün hava çok güzel, biraz yürüyelim mi?")
+    shipped = synthesize(words, VoiceSpec("a", "m3"))
+    one = synthesize(words, VoiceSpec("a", "m3", formant_scale=1.0))
+    assert np.array_equal(shipped.audio, one.audio) and shipped.phones == one.phones
+    low = synthesize(words, VoiceSpec("a", "m3", formant_scale=0.85))
+    high = synthesize(words, VoiceSpec("a", "m3", formant_scale=1.2))
+    centroid = [spectral_centroid_hz(s.audio, SAMPLE_RATE) for s in (low, shipped, high)]
+    assert centroid[0] < 0.97 * centroid[1] and centroid[2] > 1.03 * centroid[1], centroid
+    assert labels(low) == labels(shipped) == labels(high)
+    assert np.array_equal(synthesize(words, VoiceSpec("a", "m3", formant_scale=0.85)).audio, low.audio)
+    # a shipped voice after a scaled one is the shipped voice again
+    assert np.array_equal(synthesize(words, VoiceSpec("a", "m3")).audio, shipped.audio)
+    plain = synthesize(words, VoiceSpec("a", formant_scale=1.2))
+    assert spectral_centroid_hz(plain.audio, SAMPLE_RATE) > \
+        1.03 * spectral_centroid_hz(synthesize(words, VoiceSpec("a")).audio, SAMPLE_RATE)

@@ -59,10 +59,11 @@ def build_truth_corpus(out: str | Path, *, utterances: int = 200, voices: int = 
     from pipeline.core.atomic import atomic_folder, atomic_path, write_text_atomic
     from pipeline.core.errors import FacelabError, check_cancel
     from pipeline.demo import takes as take_sim
-    from pipeline.demo.build import AV_SPEAKER, UTTERANCES_PER_TAKE, draw_prosody, other_voices
+    from pipeline.demo.build import AV_SPEAKER, UTTERANCES_PER_TAKE, draw_prosody
     from pipeline.demo.lab_config import DEFAULT_OCCLUDERS
     from pipeline.demo.rig import true_rig
     from pipeline.demo.truth import truth_alignment
+    from pipeline.demo.voices import other_voices
     from pipeline.formats.corpus import default_split, write_corpus_manifest, write_split
     from pipeline.formats.markers import read_markers
     from pipeline.formats.textgrid import write_textgrid

@@ -27,6 +27,7 @@ from pipeline.demo.lab_config import (
 )
 from pipeline.demo.rig import board_distance_mm, rig_head_distance_mm, true_rig
 from pipeline.demo.takes import UtteranceSpec
+from pipeline.demo.voices import other_voices
 from pipeline.formats.markers import read_markers
 from pipeline.speech.espeak import VoiceSpec, synthesize
 from pipeline.speech.sentences import load_sentences, words_of
@@ -35,22 +36,7 @@ from resources import resource_path
 
 #: The audio-visual speaker: a female voice, as in the paper.
 AV_SPEAKER = VoiceSpec(name="spk01", variant="f2", rate_wpm=150, pitch=58, pitch_range=55)
-_VARIANTS = ("m1", "f1", "m3", "f3", "m5", "f4", "m7", "f5", "m2", "m4", "m6", "m8",
-             "f2", "m1", "f1", "m3")
 UTTERANCES_PER_TAKE = 5
-
-
-def other_voices(n: int, rng: np.random.Generator) -> list[VoiceSpec]:
-    """``n`` audio-only voices: espeak variants with lower and higher pitches and various rates."""
-    voices = []
-    for k in range(n):
-        variant = _VARIANTS[k % len(_VARIANTS)]
-        female = variant.startswith("f")
-        pitch = int(rng.integers(55, 80) if female else rng.integers(20, 50))
-        voices.append(VoiceSpec(name=f"spk{k + 2:02d}", variant=variant,
-                                rate_wpm=int(rng.integers(130, 190)), pitch=pitch,
-                                pitch_range=int(rng.integers(35, 70))))
-    return voices
 
 
 def draw_prosody(uid: str, text: str, rng: np.random.Generator) -> UtteranceSpec:
@@ -152,7 +138,7 @@ def _build_into(study: Path, *, utterances: int, n_voices: int, seed: int, lab: 
     order = rng.permutation(len(sentences))[:utterances]
     texts = [sentences[i] for i in sorted(order)]
     uids = [f"u{k + 1:03d}" for k in range(utterances)]
-    voices = other_voices(n_voices, rng)
+    voices = other_voices(n_voices, rng, lab.voices)
     calibration = true_rig(np.random.default_rng([seed, 1]), lab.rig, ranges=lab.rig_ranges)
     distance = rig_head_distance_mm(lab.rig, calibration)
 

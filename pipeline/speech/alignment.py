@@ -34,8 +34,9 @@ import numpy as np
 from pipeline.core.audio import load_audio
 from pipeline.core.errors import CancelFn, FacelabError, ProgressFn, check_cancel, no_progress
 from pipeline.formats.corpus import read_corpus
-from pipeline.formats.phoneset import PAUSES, VOWELS
+from pipeline.formats.phoneset import PAUSES, SHORT_PAUSE, VOWELS
 from pipeline.formats.textgrid import Alignment, Interval, read_textgrid, write_textgrid
+from pipeline.speech.alignment_eval import STOPS
 from pipeline.speech.boundary_calibration import BoundaryCalibration, apply_calibration, learn_calibration
 from pipeline.speech.g2p import transcribe
 from pipeline.speech.hmm import (
@@ -61,10 +62,15 @@ FRONT_VOWELS = frozenset({"e", "i", "O1", "U1"})
 REFINE_HOP_S = 0.005
 REFINE_RADIUS_S = 0.02
 MIN_REFINED_PHONE_S = 0.01
-#: The MFCC settings models are trained and used with (``mfcc_features`` keywords).
+#: A short pause (``sp``) the Viterbi path puts between words that is shorter than this (s) is
+#: no pause: its neighbours share it (:func:`absorb_pauses`).
+MIN_PAUSE_S = 0.04
+#: The MFCC settings models are trained and used with (``mfcc_features`` keywords). The floor
+#: 40 dB below each mel filter's loudest frame makes a quiet tail (an echo, a fade, breath) as
+#: silent as digital silence, so that pauses end where the speech does.
 FEATURES: dict[str, Any] = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13,
                             "frame_s": 0.025, "hop_s": 0.010, "deltas": True, "cmn": True,
-                            "dither": 1.0 / 32768}
+                            "dither": 1.0 / 32768, "floor_db": 40.0}
 
 
 
@@ -122,7 +128,8 @@ def model_features(audio, hmm: HMMSet):
 def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
                    phones_per_word: Sequence[Sequence[str]], *, words: Sequence[str] | None = None,
                    duration_s: float, optional_sp: bool = True, fine=None,
-                   refine_radius_s: float = REFINE_RADIUS_S, calibrate: bool = True) -> Alignment:
+                   refine_radius_s: float = REFINE_RADIUS_S, calibrate: bool = True,
+                   min_pause_s: float | None = MIN_PAUSE_S) -> Alignment:
     """Viterbi-align feature frames ``x`` (T, D) at ``times_s`` (T,) to a phone sequence.
 
     Parameters
@@ -132,6 +139,9 @@ def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
         given, every boundary is then refined on them (:func:`refine_boundaries`).
     refine_radius_s
         How far (s) the refinement may move a boundary.
+    min_pause_s
+        Pauses between words are kept only from this length (s) and never before a stop
+        (:func:`absorb_pauses`); None keeps every pause the Viterbi path has.
     calibrate
         Apply the model's boundary calibration (:mod:`pipeline.speech.boundary_calibration`), when it
         has one.
@@ -152,6 +162,8 @@ def align_features(times_s: np.ndarray, x: np.ndarray, hmm: HMMSet,
     if not np.isfinite(log_p):
         raise FacelabError("no alignment fits the audio", field="audio")
     phones, word_of = _path_to_phones(path, network, times_s, duration_s)
+    if min_pause_s is not None:
+        phones, word_of = absorb_pauses(phones, word_of, min_pause_s=min_pause_s)
     if fine is not None and refine_radius_s > 0:
         phones = refine_boundaries(phones, fine.times_s, fine.values, hmm, radius_s=refine_radius_s)
     phones = split_lengthening(phones)
@@ -182,6 +194,47 @@ def _path_to_phones(path: np.ndarray, network: Network, times_s: np.ndarray,
         phones.append(Interval(float(edges[s]), float(edges[e]), label))
         word_of.append(w)
     return phones, word_of
+
+
+def absorb_pauses(phones: Sequence[Interval], word_of: Sequence[int], *,
+                  min_pause_s: float = MIN_PAUSE_S) -> tuple[list[Interval], list[int]]:
+    """Drop the short pauses (``sp``) that are no pauses: a stop's closure, a brief gap.
+
+    The silence before a stop's (or affricate's) burst is its closure, whether or not a word
+    boundary falls there, so an ``sp`` just before a stop becomes the start of the stop; an
+    ``sp`` shorter than ``min_pause_s`` is shared evenly by the phones on either side. The
+    other pauses, and the first and last intervals, stay.
+
+    Parameters
+    ----------
+    phones
+        A tier covering the utterance without gaps.
+    word_of
+        The word index of each phone (-1 for ``sil`` and ``sp``), as the tier.
+
+    Returns
+    -------
+    (phones, word_of)
+        The tier without those pauses, and the word indices of what is left.
+    """
+    out, words = list(phones), list(word_of)
+    k = 1
+    while k < len(out) - 1:
+        pause, before, after = out[k], out[k - 1], out[k + 1]
+        if pause.label != SHORT_PAUSE or before.label in PAUSES or after.label in PAUSES:
+            k += 1
+            continue
+        if after.label in STOPS:
+            split = pause.start_s
+        elif pause.end_s - pause.start_s < min_pause_s:
+            split = (pause.start_s + pause.end_s) / 2.0
+        else:
+            k += 1
+            continue
+        out[k - 1:k + 2] = [Interval(before.start_s, split, before.label),
+                            Interval(split, after.end_s, after.label)]
+        del words[k]
+    return out, words
 
 
 def fine_features(audio, settings: dict | None = None, *, hop_s: float = REFINE_HOP_S):
@@ -322,7 +375,8 @@ def words_of_alignment(alignment: Alignment):
 def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
                     phones_per_word: Sequence[Sequence[str]] | None = None,
                     words: Sequence[str] | None = None, optional_sp: bool = True,
-                    refine: bool = True, calibrate: bool = True) -> Alignment:
+                    refine: bool = True, calibrate: bool = True,
+                    min_pause_s: float | None = MIN_PAUSE_S) -> Alignment:
     """Force-align one utterance.
 
     Parameters
@@ -340,6 +394,8 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
         Refine the Viterbi boundaries on finer frames (:func:`refine_boundaries`).
     calibrate
         Apply the model's boundary calibration when it has one.
+    min_pause_s
+        The shortest pause between words kept (:func:`absorb_pauses`); None keeps them all.
 
     Returns
     -------
@@ -354,7 +410,7 @@ def align_utterance(audio, hmm: HMMSet, *, transcript: str | None = None,
     samples = getattr(audio, "samples", audio)
     return align_features(feats.times_s, feats.values, hmm, phones_per_word, words=words,
                           duration_s=len(samples) / getattr(audio, "rate_hz", RATE_HZ),
-                          optional_sp=optional_sp, calibrate=calibrate,
+                          optional_sp=optional_sp, calibrate=calibrate, min_pause_s=min_pause_s,
                           fine=fine_features(audio, hmm.features) if refine else None)
 
 

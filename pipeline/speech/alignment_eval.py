@@ -4,8 +4,8 @@ Consumes two :class:`~pipeline.formats.textgrid.Alignment` objects (:func:`bound
 or two folders of TextGrids with the same relative paths (:func:`evaluate_alignments`, e.g. a
 corpus's truth and the output of :func:`pipeline.speech.alignment.align_corpus`); produces signed
 boundary errors in seconds and their summary, an :class:`AlignEval` (fractions within 10, 20
-and 40 ms, median and mean absolute error in ms). Every name here is also importable from
-:mod:`pipeline.speech.alignment`.
+and 40 ms, median and mean absolute error in ms), overall or per boundary class
+(:func:`boundary_class`, :func:`summarize_by_class`).
 """
 from __future__ import annotations
 
@@ -18,7 +18,18 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.errors import FacelabError
+from pipeline.formats.phoneset import PAUSES, VOWELS
 from pipeline.formats.textgrid import Alignment, read_textgrid
+
+#: Stops and affricates of tr29 (a closure, then a release burst).
+STOPS = frozenset({"p", "b", "t", "d", "k", "g", "c", "C1"})
+#: Fricatives of tr29 (frication noise; ``h`` included).
+FRICATIVES = frozenset({"f", "v", "s", "z", "S1", "j", "h"})
+#: Nasals, liquids and the glide ``y``: voiced, formant-like, hard to tell from a vowel.
+SONORANTS = frozenset({"m", "n", "l", "r", "y"})
+#: The boundary classes of :func:`boundary_class`, in the order they are tried.
+BOUNDARY_CLASSES: tuple[str, ...] = ("pause", "stop closure", "stop release", "fricative",
+                                     "vowel-sonorant", "other")
 
 
 def matched_boundaries(truth: Alignment, hypothesis: Alignment):
@@ -47,6 +58,57 @@ def boundary_errors(truth: Alignment, hypothesis: Alignment) -> tuple[np.ndarray
     errors = [hypothesis.phones[j].end_s - truth.phones[i].end_s
               for i, j in matched_boundaries(truth, hypothesis)]
     return np.asarray(errors, dtype=float), max(len(truth.phones) - 1, 0)
+
+
+def boundary_class(left: str, right: str) -> str:
+    """The class of the boundary between tr29 phones ``left`` and ``right``.
+
+    The first that applies of :data:`BOUNDARY_CLASSES`:
+
+    - ``pause``: either side is ``sil`` or ``sp`` (the utterance's ends and its pauses);
+    - ``stop closure``: into a stop or affricate (where the closure's silence starts);
+    - ``stop release``: out of a stop or affricate (its burst into the next phone);
+    - ``fricative``: into or out of a fricative (where frication noise starts or stops);
+    - ``vowel-sonorant``: a vowel and a nasal, liquid or ``y``, either way round (the smooth
+      transitions where espeak-ng's events lag the sound: docs/alignment.md);
+    - ``other``: the rest (two sonorants, two vowels, ``ğ``).
+    """
+    pair = {left, right}
+    if pair & PAUSES:
+        return "pause"
+    if right in STOPS:
+        return "stop closure"
+    if left in STOPS:
+        return "stop release"
+    if pair & FRICATIVES:
+        return "fricative"
+    if (left in VOWELS and right in SONORANTS) or (left in SONORANTS and right in VOWELS):
+        return "vowel-sonorant"
+    return "other"
+
+
+def classified_boundary_errors(truth: Alignment,
+                               hypothesis: Alignment) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Signed boundary errors (s) as :func:`boundary_errors` gives them, with the
+    :func:`boundary_class` of each (from the truth's labels on its two sides)."""
+    pairs = list(matched_boundaries(truth, hypothesis))
+    errors = np.asarray([hypothesis.phones[j].end_s - truth.phones[i].end_s for i, j in pairs],
+                        dtype=float)
+    classes = tuple(boundary_class(truth.phones[i].label, truth.phones[i + 1].label)
+                    for i, _ in pairs)
+    return errors, classes
+
+
+def summarize_by_class(errors_s: np.ndarray, classes: Sequence[str]) -> dict[str, AlignEval]:
+    """An :class:`AlignEval` of the errors of every class of :data:`BOUNDARY_CLASSES` that
+    occurs in ``classes`` (one class per error), in that order."""
+    errors_s = np.asarray(errors_s, dtype=float)
+    if errors_s.shape != (len(classes),):
+        raise FacelabError(f"has {errors_s.size} errors for {len(classes)} classes",
+                           field="classes")
+    labels = np.asarray(classes, dtype=object)
+    return {c: summarize_errors(errors_s[labels == c]) for c in BOUNDARY_CLASSES
+            if np.any(labels == c)}
 
 
 @dataclass(frozen=True)

@@ -131,6 +131,27 @@ class BoundaryCalibration:
                    n_boundaries=int(data.get("n_boundaries", 0)))
 
 
+#: The delay (s) of espeak-ng's vowel events after a nasal, liquid or glide: the middle of the
+#: 10-20 ms documented in :mod:`pipeline.speech.espeak` and docs/alignment.md.
+ESPEAK_VOWEL_EVENT_DELAY_S = 0.015
+
+
+def espeak_convention() -> BoundaryCalibration:
+    """The labelling convention of the demo lab's speech engine, known without labelled data.
+
+    libespeak-ng sends a vowel's phoneme event only after the vowel's start frames when it
+    follows a liquid or nasal (``synthesize.c``, ``Generate``), so its phone timings start
+    such a vowel :data:`ESPEAK_VOWEL_EVENT_DELAY_S` after its sound starts, where an acoustic
+    aligner puts it. This calibration (offset −15 ms for ``NAS>V``, ``LIQ>V``, ``GLI>V``,
+    the glide ``y`` being a sonorant too) moves those boundaries to the engine's convention.
+    It is for speech from that engine (the demo lab); never for recorded speech, whose
+    labellers put a vowel's start at its sound.
+    """
+    keys = ("NAS>V", "LIQ>V", "GLI>V")
+    return BoundaryCalibration(offsets={k: -ESPEAK_VOWEL_EVENT_DELAY_S for k in keys},
+                               counts=dict.fromkeys(keys, 0))
+
+
 def learn_calibration(pairs: Iterable[tuple[str, Alignment, Alignment]], *,
                       shrink: float = SHRINK, min_count: int = MIN_COUNT,
                       max_shift_s: float = MAX_SHIFT_S) -> BoundaryCalibration:

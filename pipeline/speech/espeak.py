@@ -54,10 +54,13 @@ vowel-start"), so those vowels start 10-20 ms late. The aligner's boundary calib
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import functools
 import html
+import shutil
 import sys
+import tempfile
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -99,15 +102,37 @@ ESPEAK_TO_TR29: dict[str, str] = {
 _ALSO = {"y": {"G1"}}
 
 
+#: The allowed range of :attr:`VoiceSpec.formant_scale`.
+FORMANT_SCALE_RANGE = (0.8, 1.25)
+#: The files of libespeak-ng's data folder that a private data folder holds (Turkish, and the
+#: English voice espeak_Initialize loads first); see :func:`_private_data`.
+_DATA_FILES = ("phondata", "phondata-manifest", "phonindex", "phontab", "intonations",
+               "tr_dict", "en_dict", "lang/trk/tr", "lang/gmw/en")
+_FORMANTS = 9                     # espeak's formant lines 0..8 (frequency %, height %, width %)
+
+
 @dataclass(frozen=True)
 class VoiceSpec:
-    """One simulated speaker: an espeak Turkish variant with rate and pitch settings."""
+    """One simulated speaker: an espeak Turkish variant with rate, pitch and formant settings.
+
+    Attributes
+    ----------
+    name : the speaker's name.
+    variant : an espeak-ng voice variant (``m1`` .. ``m8``, ``f1`` .. ``f5``), "" for none.
+    rate_wpm : speaking rate, words per minute (80-450 with the rate factor).
+    pitch, pitch_range : espeak's pitch and pitch range, 0-100.
+    formant_scale : every formant frequency of the variant times this (0.8-1.25): below 1 a
+        longer vocal tract, above 1 a shorter one. 1.0 is the variant as shipped (and the same
+        audio as before the setting existed); another value speaks through a variant file
+        with scaled ``formant`` lines in a private copy of espeak's data (:func:`_private_data`).
+    """
 
     name: str
     variant: str = ""
     rate_wpm: int = 160
     pitch: int = 50
     pitch_range: int = 50
+    formant_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -272,7 +297,8 @@ class _Engine:
         import espeakng_loader  # deferred: loads libespeak-ng only when speaking
 
         self.path = espeakng_loader.get_library_path()
-        self.data = espeakng_loader.get_data_path().encode()
+        self.shipped_data = espeakng_loader.get_data_path().encode()
+        self.data = self.shipped_data               # the data folder _load initialises with
         self._chunks: list[np.ndarray] = []
         self._events: list[_SynthEvent] = []
         self._callback = _CALLBACK(self._on_synth)  # referenced for the process's life
@@ -315,6 +341,12 @@ class _Engine:
         """Speak ``ssml``; return the int16 samples and the word and phoneme events."""
         name = "tr" + (f"+{voice.variant}" if voice.variant else "")
         with self.lock:
+            if voice.formant_scale == 1.0:
+                self.data = self.shipped_data
+            else:
+                self.data, scaled = _private_data(self.shipped_data.decode(), voice.variant,
+                                                  voice.formant_scale)
+                name = f"tr+{scaled}"
             lib = self._load()
             try:
                 if lib.espeak_SetVoiceByName(name.encode()) != 0:
@@ -338,6 +370,55 @@ class _Engine:
             raise FacelabError(f"espeak_Synth failed with status {status}", field=ssml[:60])
         audio = np.concatenate(chunks) if chunks else np.zeros(0, np.int16)
         return audio, events
+
+
+_private_folder: Path | None = None
+
+
+def _private_data(shipped: str, variant: str, scale: float) -> tuple[bytes, str]:
+    """(a data folder for libespeak-ng, the name of a variant in it): ``variant`` (or the
+    plain voice for "") with every formant frequency times ``scale``.
+
+    The folder is made once per process (a temporary folder, removed at exit) with copies of
+    the Turkish files of the ``shipped`` data folder (:data:`_DATA_FILES`, about 0.9 MB); each
+    scaled variant is written to its ``voices/!v`` once, as ``vt_<variant>_<scale × 1000>``.
+    The caller holds the engine's lock.
+    """
+    global _private_folder
+    if _private_folder is None:
+        folder = Path(tempfile.mkdtemp(prefix="facelab-espeak-"))
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+        for rel in _DATA_FILES:
+            (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(Path(shipped) / rel, folder / rel)
+        (folder / "voices" / "!v").mkdir(parents=True)
+        _private_folder = folder
+    name = f"vt_{variant or 'none'}_{round(scale * 1000):04d}"
+    target = _private_folder / "voices" / "!v" / name
+    if not target.is_file():
+        base = (Path(shipped) / "voices" / "!v" / variant).read_text(encoding="utf-8") \
+            if variant else "language variant\n"
+        target.write_text(scale_formants(base, scale), encoding="utf-8")
+    return str(_private_folder).encode(), name
+
+
+def scale_formants(variant_text: str, scale: float) -> str:
+    """An espeak-ng variant file with every formant frequency times ``scale``.
+
+    ``formant N FREQ HEIGHT WIDTH`` lines (percent of the default voice's formant N, 0-8) get
+    ``round(FREQ × scale)``; formants the file does not set (100 % by default) get a line of
+    their own. Other lines are kept.
+    """
+    lines, seen = [], set()
+    for line in variant_text.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0] == "formant" and parts[1].isdigit():
+            parts[2] = str(round(float(parts[2]) * scale))
+            seen.add(int(parts[1]))
+            line = " ".join(parts)
+        lines.append(line)
+    lines += [f"formant {k} {round(100 * scale)} 100 100" for k in range(_FORMANTS) if k not in seen]
+    return "\n".join(lines) + "\n"
 
 
 def _unload(lib: ctypes.CDLL, *, initialised: bool = True) -> None:
@@ -684,6 +765,10 @@ def _check(words: Sequence[str], voice: VoiceSpec, emphasis, rate_factor: float)
         if not 0 <= getattr(voice, field) <= 100:
             raise FacelabError(f"{field} is {getattr(voice, field)}, outside 0-100",
                                field=f"voice '{voice.name}'")
+    low, high = FORMANT_SCALE_RANGE
+    if not (np.isfinite(voice.formant_scale) and low <= voice.formant_scale <= high):
+        raise FacelabError(f"formant_scale is {voice.formant_scale}, outside {low}-{high}",
+                           field=f"voice '{voice.name}'")
     if voice.variant and voice.variant not in available_variants():
         raise FacelabError(f"variant {voice.variant!r} is not an espeak voice variant "
                            "(m1..m8, f1..f5, ...)", field=f"voice '{voice.name}'")

@@ -11,7 +11,8 @@ next power of two) → triangular mel filterbank (26 filters, 0 Hz to Nyquist, m
 2595 log10(1 + f/700)) → natural log (floored at 1e-10) → orthonormal DCT-II → sinusoidal
 liftering c_n · (1 + L/2 sin(π n / L)), L = 22 → deltas by linear regression over ±2 frames
 (edges repeated) → per-utterance cepstral mean normalisation (the mean over frames subtracted
-from every column, deltas included).
+from every column, deltas included). Optional: a floor on the filterbank energies relative to
+the utterance's loudest frame (like HTK's silence floor) and variance normalisation.
 
 Frame k covers samples ``[k·hop, k·hop + frame)``; its centre time ``k·hop + frame/2`` is in
 ``times_s``. Audio shorter than one frame gives zero frames.
@@ -103,7 +104,9 @@ def frame_signal(samples: np.ndarray, *, frame_len: int, hop: int) -> np.ndarray
 
 def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int = 13,
                   frame_s: float = 0.025, hop_s: float = 0.010, deltas: bool = True,
-                  cmn: bool = True, energy: bool = False, dither: float = 0.0) -> Features:
+                  cmn: bool = True, cvn: bool = False, energy: bool = False,
+                  dither: float = 0.0, floor_db: float | None = None,
+                  floor_per_band: bool = True) -> Features:
     """Mel-frequency cepstral coefficients with deltas, one row per frame.
 
     Parameters
@@ -120,12 +123,18 @@ def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int 
         Append first and second regression deltas (3 × ``n_ceps`` columns).
     cmn
         Subtract the per-utterance mean of every column.
+    cvn
+        Also divide every column by its per-utterance standard deviation (cepstral mean and
+        variance normalisation, CMVN; a speaker's or a channel's spread no longer matters).
     energy
         Put the log frame energy (of the pre-emphasised, unwindowed frame) in place of c0.
     dither
         Standard deviation (full-scale units) of Gaussian noise added to the samples first, from
         a generator with a fixed seed (so the result is deterministic). It gives digital
         silence a noise floor, as in HTK's ADDDITHER and Kaldi's ``dither``; 0 adds nothing.
+    floor_db
+        Floor every mel filter's energy at this many dB below its largest value in the
+        utterance (``floor_per_band``) or below the largest of all filters; None: no floor.
 
     Returns
     -------
@@ -150,6 +159,9 @@ def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int 
     power = np.abs(np.fft.rfft(frames * scipy.signal.get_window("hamming", frame_len, fftbins=False),
                                n=n_fft, axis=1)) ** 2
     fbank = power @ mel_filterbank(n_mels=n_mels, n_fft=n_fft, rate_hz=rate_hz).T
+    if floor_db is not None and fbank.shape[0]:
+        peak = fbank.max(axis=0) if floor_per_band else fbank.max()
+        fbank = np.maximum(fbank, peak * 10.0 ** (-floor_db / 10.0))
     ceps = scipy.fft.dct(np.log(np.maximum(fbank, LOG_FLOOR)), type=2, norm="ortho", axis=1)[:, :n_ceps]
     ceps = ceps * (1.0 + LIFTER / 2.0 * np.sin(np.pi * np.arange(n_ceps) / LIFTER))
     if energy:
@@ -160,5 +172,7 @@ def mfcc_features(audio, *, rate_hz: int = 16000, n_mels: int = 26, n_ceps: int 
         values = np.hstack([ceps, d1, delta_coefficients(d1)])
     if cmn and values.shape[0]:
         values = values - values.mean(axis=0)
+    if cvn and values.shape[0]:
+        values = values / np.maximum(values.std(axis=0), 1e-8)
     times = (np.arange(values.shape[0]) * hop + frame_len / 2.0) / rate_hz
     return Features(times_s=times, values=values, kind="mfcc")
