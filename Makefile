@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.facelab-installed
 STUDY  ?= demo-study
 DEMO_ARGS ?=
 
-.PHONY: setup sysdeps demo test lint bench bench-studies clean
+.PHONY: setup sysdeps demo test lint bench bench-studies clean fuzz
 
 setup: sysdeps $(STAMP)
 
@@ -39,6 +39,11 @@ lint: setup
 
 test: lint
 	$(BIN)/python -m pytest -p no:cacheprovider $(PYTEST_ARGS)
+
+# fuzz: every reader of pipeline/formats on 2000 mutated files each, in child processes (a crash
+# or a hang fails the test); `make test` runs the same tests on a few dozen inputs per reader.
+fuzz: setup
+	FACELAB_FUZZ_EXAMPLES=2000 $(BIN)/python -m pytest -p no:cacheprovider tests/test_fuzz_readers.py $(PYTEST_ARGS)
 
 bench: setup
 	$(BIN)/python -m benchmarks $(BENCH_ARGS)

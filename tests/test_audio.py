@@ -6,7 +6,15 @@ import pytest
 import soundfile
 from scipy.signal import resample_poly
 
-from pipeline.core.audio import CLIP_WARN_FRACTION, Audio, ClippingWarning, Features, load_audio, resample
+from pipeline.core.audio import (
+    CLIP_WARN_FRACTION,
+    Audio,
+    ClippingWarning,
+    Features,
+    check_audio_header,
+    load_audio,
+    resample,
+)
 from pipeline.core.errors import FacelabError
 
 
@@ -122,3 +130,57 @@ def test_features_checks_shapes_and_names_columns():
         Features(times_s=np.zeros(3), values=np.zeros((2, 3)), kind="lsf")
     audio = Audio(samples=np.zeros(32000), rate_hz=16000)
     assert audio.duration_s == 2.0 and audio.path is None
+
+
+# --- header checks before reading (issue #16) --------------------------------------------------
+
+def _wav_with_rate(path, rate_hz: int) -> None:
+    """A 32 KB PCM WAV whose header says ``rate_hz`` (byte rate too)."""
+    soundfile.write(path, np.zeros(16000), 8000, subtype="PCM_16")
+    data = bytearray(path.read_bytes())
+    data[24:28] = rate_hz.to_bytes(4, "little")
+    data[28:32] = (2 * rate_hz).to_bytes(4, "little")
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("rate_hz", [1, 3999, 384001])
+def test_a_header_rate_outside_the_range_is_refused_before_reading(tmp_path, monkeypatch, rate_hz):
+    """A 1 Hz header would make resampling to 16 kHz allocate 16 000 times the samples."""
+    path = tmp_path / "odd.wav"
+    _wav_with_rate(path, rate_hz)
+    assert soundfile.info(str(path)).samplerate == rate_hz
+    monkeypatch.setattr(soundfile, "read", lambda *a, **k: pytest.fail("the samples were read"))
+    with pytest.raises(FacelabError, match=f"sample rate is {rate_hz} Hz") as info:
+        load_audio(path)
+    assert info.value.path == str(path)
+    with pytest.raises(FacelabError, match="4000–384000 Hz"):
+        check_audio_header(path)
+
+
+def test_many_channels_are_refused_before_reading(tmp_path, monkeypatch):
+    path = tmp_path / "wide.wav"
+    soundfile.write(path, np.zeros(16000), 8000, subtype="PCM_16")
+    data = bytearray(path.read_bytes())
+    data[22:24] = (300).to_bytes(2, "little")
+    path.write_bytes(bytes(data))
+    monkeypatch.setattr(soundfile, "read", lambda *a, **k: pytest.fail("the samples were read"))
+    with pytest.raises(FacelabError, match="300 channels"):
+        load_audio(path)
+
+
+def test_a_sample_count_the_file_cannot_hold_is_refused(tmp_path, monkeypatch):
+    """libsndfile clips a WAV's count to the file; the check guards readers that do not."""
+    path = tmp_path / "a.wav"
+    soundfile.write(path, np.zeros(1000), 16000, subtype="PCM_16")
+    real = soundfile.info(str(path))
+
+    class Claims:                                     # what a lying header would report
+        channels, samplerate, subtype, frames = 1, 16000, "PCM_16", 10 ** 9 // 16
+    monkeypatch.setattr(soundfile, "info", lambda *a, **k: Claims())
+    with pytest.raises(FacelabError, match="cut short"):
+        check_audio_header(path)
+    Claims.frames, Claims.subtype = 10 ** 9, "VORBIS"
+    with pytest.raises(FacelabError, match="at most 14400 s"):
+        check_audio_header(path)
+    Claims.frames, Claims.subtype = real.frames, real.subtype
+    assert check_audio_header(path) == (16000, 1000)

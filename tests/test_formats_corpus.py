@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.core.errors import FacelabError
-from pipeline.formats.corpus import default_split, read_corpus, write_corpus_manifest, write_split
+from pipeline.formats.corpus import check_corpus, default_split, read_corpus, write_corpus_manifest, write_split
 from tests.fixtures.formats import make_corpus
 
 
@@ -86,3 +86,59 @@ def test_manifest_refusals(tmp_path):
     assert info.value.field == "phone_set"
     with pytest.raises(FacelabError, match="does not exist"):
         read_corpus(tmp_path / "nothing")
+
+
+# --- contained ids and paths (issue #16) -------------------------------------------------------
+
+def test_av_speaker_and_markers_must_stay_inside_the_corpus(tmp_path):
+    folder = make_corpus(tmp_path / "corpus")
+    (tmp_path / "elsewhere.toml").write_text((folder / "markers.toml").read_text(encoding="utf-8"),
+                                             encoding="utf-8")
+    text = (folder / "corpus.toml").read_text(encoding="utf-8")
+    for old, new, field, words in (('"spk01"', '"../../x"', "av_speaker", "not a valid name"),
+                                   ('"markers.toml"', '"../elsewhere.toml"', "markers", "leads outside"),
+                                   ('"markers.toml"', f'"{tmp_path}/elsewhere.toml"', "markers", "absolute")):
+        (folder / "corpus.toml").write_text(text.replace(old, new), encoding="utf-8")
+        with pytest.raises(FacelabError, match=words) as info:
+            read_corpus(folder)
+        assert info.value.field == field
+
+
+def test_bad_names_in_the_corpus_are_each_reported(tmp_path):
+    folder = make_corpus(tmp_path / "corpus", n_utterances=2)
+    (folder / "spk01" / "u 3.wav").write_bytes((folder / "spk01" / "u001.wav").read_bytes())
+    (folder / "spk01" / "u 3.txt").write_text("Çiğ köfte.\n", encoding="utf-8")
+    (folder / "spk 03").mkdir()
+    (folder / "test.txt").write_text("u001\n../../u002\n", encoding="utf-8")
+    corpus, errors = check_corpus(folder)
+    assert corpus is None and len(errors) == 3, errors
+    by_path = {e.path: e for e in errors}
+    assert "'u 3' is not a valid name" in by_path[str(folder / "spk01" / "u 3.wav")].message
+    assert "'spk 03' is not a valid name" in by_path[str(folder / "spk 03")].message
+    assert by_path[str(folder / "test.txt")].field == "id 2"
+
+
+def test_temporary_files_of_atomic_writes_are_not_utterances(tmp_path):
+    folder = make_corpus(tmp_path / "corpus", n_utterances=2)
+    (folder / "spk01" / ".u003.x1y2.tmp.wav").write_bytes(b"half written")
+    assert read_corpus(folder).speakers["spk01"] == ("u001", "u002")
+
+
+def test_utterance_paths_refuse_names_that_lead_outside(tmp_path):
+    corpus = read_corpus(make_corpus(tmp_path / "corpus", n_utterances=2))
+    assert corpus.utterance_paths("spk01", "u001").wav == tmp_path / "corpus" / "spk01" / "u001.wav"
+    for speaker, uid in (("spk01", "../../PWNED"), ("..", "u001"), ("spk01", "/etc/passwd")):
+        with pytest.raises(FacelabError, match="not a valid name"):
+            corpus.utterance_paths(speaker, uid)
+    with pytest.raises(FacelabError, match="utterance id '../x'"):
+        write_split(tmp_path, train_ids=["u001"], test_ids=["../x"])
+    with pytest.raises(FacelabError, match="speaker '../x'"):
+        write_corpus_manifest(tmp_path, av_speaker="../x", fps=30.0)
+
+
+def test_an_unreadable_transcript_is_reported_not_raised(tmp_path):
+    folder = make_corpus(tmp_path / "corpus", n_utterances=2)
+    (folder / "spk02" / "u002.txt").write_bytes(b"\xff\xfe bad")
+    corpus, errors = check_corpus(folder)
+    assert corpus is None and [e.path for e in errors] == [str(folder / "spk02" / "u002.txt")]
+    assert "not UTF-8" in errors[0].message

@@ -71,3 +71,12 @@ def test_read_refuses_bad_json_and_nan(tmp_path):
     assert info.value.field == "pm.test_raw"
     with pytest.raises(FacelabError, match="does not exist"):
         read_evaluation(tmp_path / "none.json")
+
+
+@pytest.mark.parametrize("content", ["[" * 100_000, '{"n_pcs": ' + "9" * 5000 + "}", "\udcff"])
+def test_json_python_cannot_parse_gives_a_facelab_error(tmp_path, content):
+    """Nesting deeper than Python's recursion limit, an integer over its digit limit, not UTF-8."""
+    (tmp_path / "eval.json").write_bytes(content.encode("utf-8", "surrogateescape"))
+    with pytest.raises(FacelabError) as info:
+        read_evaluation(tmp_path / "eval.json")
+    assert info.value.path == str(tmp_path / "eval.json")

@@ -8,18 +8,21 @@ import cv2
 import numpy as np
 import pytest
 import soundfile
+import tomli_w
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.core.errors import FacelabError
 from pipeline.formats.recording import (
     RecordingManifest,
+    Utterance,
     check_recording,
     read_frames_csv,
     read_recording,
     video_frame_count,
     write_frames_csv,
     write_manifest,
+    write_utterances_csv,
 )
 from tests.fixtures.formats import make_recording, write_video
 
@@ -168,3 +171,85 @@ def test_missing_video(tmp_path):
     with pytest.raises(FacelabError, match="video file does not exist") as info:
         read_recording(folder)
     assert info.value.path.endswith("right.mkv")
+
+
+# --- contained ids and paths (issue #16) -------------------------------------------------------
+
+@pytest.mark.parametrize("bad_id", ["../../../../elsewhere/PWNED", "/abs", ".hidden", "..", "a b", "a\\b",
+                                    "x" * 129, "-rf"])
+def test_utterance_ids_that_would_leave_the_corpus_are_refused(tmp_path, bad_id):
+    folder = tmp_path / "take"
+    make_recording(folder)
+    with (folder / "utterances.csv").open("w", encoding="utf-8", newline="") as handle:
+        csv.writer(handle).writerows([["id", "start", "end", "text"], [bad_id, "0.1", "0.4", "x"]])
+    recording, errors = check_recording(folder)
+    assert recording is None and len(errors) == 1
+    assert errors[0].field == "row 1 (line 2)" and "not a valid name" in errors[0].message
+    assert errors[0].path.endswith("utterances.csv")
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("speaker", "../../elsewhere", "not a valid name"),
+    ("speaker", "", "not a valid name"),
+    ("calibration", "/etc/passwd", "absolute path"),
+    ("calibration", "../../../../etc/passwd", "expected a .yaml or .yml file"),
+    ("calibration", "C:/rig/calibration.yaml", "absolute path"),
+    ("markers", "..\\markers.toml", "/ separators"),
+    ("markers", "markers.yaml", "expected a .toml file"),
+    ("calibration", "a/" * 600 + "c.yaml", "too long"),
+    ("markers", "m" * 300 + ".toml", "too long"),
+])
+def test_manifest_names_and_paths_are_checked(tmp_path, key, value, words):
+    folder = tmp_path / "take"
+    make_recording(folder)
+    manifest = tomllib.loads((folder / "recording.toml").read_text(encoding="utf-8"))
+    manifest[key] = value
+    (folder / "recording.toml").write_text(tomli_w.dumps(manifest), encoding="utf-8")
+    with pytest.raises(FacelabError, match=words) as info:
+        read_recording(folder)
+    assert info.value.field == key and info.value.path.endswith("recording.toml")
+
+
+def test_a_shared_rig_file_outside_the_take_is_allowed(tmp_path):
+    """FORMATS.md §3: calibration and markers may point to a shared rig file."""
+    folder = tmp_path / "recordings" / "take01"
+    make_recording(folder)
+    (tmp_path / "rig").mkdir()
+    (folder / "calibration.yaml").rename(tmp_path / "rig" / "calibration.yaml")
+    write_manifest(RecordingManifest(speaker="spk01", fps=30.0, calibration="../../rig/calibration.yaml"), folder)
+    assert read_recording(folder).calibration_path == tmp_path / "rig" / "calibration.yaml"
+
+
+def test_a_take_without_utterances_csv_needs_a_folder_name_that_is_an_id(tmp_path):
+    folder = tmp_path / "take 01"
+    make_recording(folder, utterances=False)
+    with pytest.raises(FacelabError, match="not a valid utterance id"):
+        read_recording(folder)
+    (folder / "utterances.csv").write_text("id,start,end,text\nu001,0.1,0.5,Çiğ köfte.\n", encoding="utf-8")
+    assert [u.id for u in read_recording(folder).utterances] == ["u001"]
+
+
+def test_writers_refuse_names_that_are_not_ids(tmp_path):
+    with pytest.raises(FacelabError, match="speaker '../x'"):
+        write_manifest(RecordingManifest(speaker="../x", fps=30.0), tmp_path)
+    with pytest.raises(FacelabError, match="utterance id '/tmp/x'"):
+        write_utterances_csv(tmp_path / "utterances.csv", [Utterance("/tmp/x", 0.0, 1.0, "")])
+    assert not list(tmp_path.iterdir())
+
+
+def test_csv_that_python_cannot_parse_gives_a_facelab_error(tmp_path):
+    path = tmp_path / "frames.csv"
+    path.write_text("frame,t_left,t_right\n0,\"" + "9" * 200_000 + "\",0.1\n", encoding="utf-8")
+    with pytest.raises(FacelabError, match="field larger than field limit") as info:
+        read_frames_csv(path)
+    assert info.value.field == "line 2"
+
+
+def test_every_manifest_problem_is_collected(tmp_path):
+    folder = tmp_path / "take"
+    make_recording(folder)
+    text = (folder / "recording.toml").read_text(encoding="utf-8")
+    text = text.replace('"spk01"', '"../x"').replace('"calibration.yaml"', '"/etc/passwd"')
+    (folder / "recording.toml").write_text(text.replace("fps = 30.0", "fps = -1.0"), encoding="utf-8")
+    recording, errors = check_recording(folder)
+    assert recording is None and sorted(e.field for e in errors) == ["calibration", "fps", "speaker"]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import zipfile
 
 import numpy as np
 import pytest
@@ -130,3 +131,26 @@ def test_a_header_from_before_array_shapes_is_read_without_the_shape_check(tmp_p
     with pytest.raises(FacelabError, match="expected an object of array shapes") as info:
         read_json_with_arrays(path, "thing")
     assert info.value.field == "array_shapes"
+
+
+# --- total reading (issue #16) -----------------------------------------------------------------
+
+def test_an_array_header_declaring_more_than_its_data_is_refused_before_allocating(tmp_path):
+    """A corrupt .npy header inside the npz could ask numpy for gigabytes."""
+    path = write_json_with_arrays(tmp_path / "m", "thing", {}, {"a": np.zeros((2, 3))})
+    with zipfile.ZipFile(tmp_path / "m.npz") as archive:
+        member = archive.read("a.npy")
+    assert member.count(b"(2, 3)") == 1
+    for shape, words in ((b"(9, 9)", r"declares shape \(9, 9\) \(648 bytes\) but holds 176"),
+                         (b"(2,-3)", "bad .npy header"), (b"(2, 3(", "cannot be read as the file's arrays")):
+        with zipfile.ZipFile(tmp_path / "m.npz", "w") as archive:    # a consistent zip: CRCs match
+            archive.writestr("a.npy", member.replace(b"(2, 3)", shape))
+        with pytest.raises(FacelabError, match=words):
+            read_json_with_arrays(path, "thing")
+
+
+@pytest.mark.parametrize("content", ["[" * 100_000, '{"format": ' + "9" * 5000 + "}"])
+def test_json_python_cannot_parse_gives_a_facelab_error(tmp_path, content):
+    (tmp_path / "doc.json").write_text(content, encoding="utf-8")
+    with pytest.raises(FacelabError, match="not a facelab file"):
+        read_json_document(tmp_path / "doc.json", "thing")

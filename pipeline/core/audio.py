@@ -31,6 +31,14 @@ ANALYSIS_RATE_HZ = 16000
 CLIP_LEVEL = 1.0 - 1.5 / 32768.0
 #: More than this fraction of clipped samples gives a :class:`ClippingWarning`.
 CLIP_WARN_FRACTION = 0.001
+#: Sample rates an audio file may have, Hz (a header saying 1 Hz would make resampling to
+#: 16 kHz allocate 16 000 times the file's samples).
+MIN_RATE_HZ, MAX_RATE_HZ = 4000, 384000
+#: Longest audio file read, seconds (4 hours).
+MAX_DURATION_S = 4 * 3600.0
+#: Bytes per sample of the uncompressed sample formats, to check a header's count against the file.
+_SAMPLE_BYTES = {"PCM_S8": 1, "PCM_U8": 1, "PCM_16": 2, "PCM_24": 3, "PCM_32": 4, "FLOAT": 4,
+                 "DOUBLE": 8, "ULAW": 1, "ALAW": 1}
 
 
 class ClippingWarning(UserWarning):
@@ -106,6 +114,45 @@ def _check_rate(rate, name: str) -> int:
     return int(rate)
 
 
+def check_audio_header(path: str | PathLike) -> tuple[int, int]:
+    """Check what an audio file's header says before any sample is read.
+
+    Returns
+    -------
+    (sample_rate_hz, n_samples)
+
+    Raises
+    ------
+    FacelabError
+        The file is missing or unreadable as audio, has more than one channel, holds no samples,
+        has a rate outside :data:`MIN_RATE_HZ`–:data:`MAX_RATE_HZ`, lasts longer than
+        :data:`MAX_DURATION_S`, or (uncompressed formats) declares more samples than it holds.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FacelabError("audio file not found", path=path)
+    try:
+        info = soundfile.info(str(path))
+        size = path.stat().st_size
+    except (RuntimeError, soundfile.LibsndfileError, TypeError, ValueError, OSError) as exc:
+        raise FacelabError(f"cannot read the audio: {exc}", path=path) from None
+    if info.channels != 1:
+        raise FacelabError(f"has {info.channels} channels; facelab needs mono audio", path=path)
+    if info.frames <= 0:
+        raise FacelabError("is empty (no samples)", path=path)
+    if not MIN_RATE_HZ <= info.samplerate <= MAX_RATE_HZ:
+        raise FacelabError(f"says its sample rate is {info.samplerate} Hz; facelab reads "
+                           f"{MIN_RATE_HZ}–{MAX_RATE_HZ} Hz", path=path)
+    if info.frames > MAX_DURATION_S * info.samplerate:
+        raise FacelabError(f"says it holds {info.frames} samples ({info.frames / info.samplerate:.0f} s); "
+                           f"facelab reads at most {MAX_DURATION_S:.0f} s", path=path)
+    width = _SAMPLE_BYTES.get(info.subtype)
+    if width is not None and info.frames * width > size:
+        raise FacelabError(f"says it holds {info.frames} samples of {width} bytes, but the file has "
+                           f"{size} bytes (cut short?)", path=path)
+    return int(info.samplerate), int(info.frames)
+
+
 def load_audio(path: str | PathLike, *, rate_hz: int | None = ANALYSIS_RATE_HZ) -> Audio:
     """Read a mono audio file and resample it to ``rate_hz``.
 
@@ -124,7 +171,8 @@ def load_audio(path: str | PathLike, *, rate_hz: int | None = ANALYSIS_RATE_HZ) 
     Raises
     ------
     FacelabError
-        The file is missing, unreadable, has more than one channel, or holds no samples.
+        The file is missing, unreadable, has more than one channel, holds no samples, or its
+        header fails :func:`check_audio_header` (checked before the samples are read).
 
     Warns
     -----
@@ -135,12 +183,11 @@ def load_audio(path: str | PathLike, *, rate_hz: int | None = ANALYSIS_RATE_HZ) 
     path = Path(path)
     if rate_hz is not None:
         rate_hz = _check_rate(rate_hz, "rate_hz")
-    if not path.is_file():
-        raise FacelabError("audio file not found", path=path)
+    check_audio_header(path)
     try:
         data, file_rate = soundfile.read(str(path), dtype="float64", always_2d=True)
-    except (RuntimeError, soundfile.LibsndfileError, TypeError, ValueError) as error:
-        raise FacelabError(f"cannot read the audio: {error}", path=path) from error
+    except (RuntimeError, soundfile.LibsndfileError, TypeError, ValueError, MemoryError) as error:
+        raise FacelabError(f"cannot read the audio: {error}", path=path) from None
     if data.shape[1] != 1:
         raise FacelabError(f"audio must be mono (one channel), this file has {data.shape[1]}",
                            path=path)

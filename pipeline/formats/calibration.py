@@ -1,6 +1,8 @@
-"""Stereo rig calibration ``calibration.yaml`` (FORMATS.md §1), via ``cv2.FileStorage``.
+"""Stereo rig calibration ``calibration.yaml`` (FORMATS.md §1): OpenCV FileStorage YAML.
 
-Consumes an OpenCV FileStorage YAML file; produces :class:`StereoCalibration`, and writes one.
+Consumes an OpenCV FileStorage YAML file; produces :class:`StereoCalibration`, and writes one
+with ``cv2.FileStorage``. Reading goes through :mod:`pipeline.formats.opencv_yaml`, a safe
+parser of what FileStorage writes (OpenCV's own reader can crash the process on a bad file).
 The rig frame is the left camera's frame (x right, y down, z forward, mm) and
 ``X_right = R · X_left + T``, as ``cv2.stereoCalibrate`` returns.
 """
@@ -16,8 +18,11 @@ import numpy as np
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import FacelabError
 from pipeline.formats.common import check_format, format_string, require_file
+from pipeline.formats.opencv_yaml import read_opencv_yaml
 
 KIND = "calibration"
+#: Largest image side a calibration may give, pixels.
+MAX_IMAGE_SIDE = 65536
 _SHAPES = {"K1": (3, 3), "K2": (3, 3), "D1": (1, 5), "D2": (1, 5), "R": (3, 3), "T": (3, 1)}
 
 
@@ -90,18 +95,15 @@ def check_calibration(cal: StereoCalibration, *, path: str | PathLike | None = N
         raise FacelabError(f"is {cal.rms_px!r}; expected a finite number ≥ 0", path=path, field="rms_px")
 
 
-def _read_matrix(fs: cv2.FileStorage, key: str, path: Path) -> np.ndarray:
-    node = fs.getNode(key)
-    if node.empty() or node.isNone():
+def _read_matrix(values: dict[str, object], key: str, path: Path) -> np.ndarray:
+    if key not in values:
         raise FacelabError("is missing", path=path, field=key)
-    if not node.isMap():
-        raise FacelabError("is not an opencv-matrix", path=path, field=key)
-    value = node.mat()
-    if value is None:
-        raise FacelabError("is not an opencv-matrix", path=path, field=key)
-    value = np.asarray(value, dtype=float)
-    if value.ndim == 1:
-        value = value.reshape(-1, 1)
+    value = values[key]
+    if not isinstance(value, np.ndarray):
+        raise FacelabError(f"is {_shown(value)}; expected an opencv-matrix", path=path, field=key)
+    if value.ndim == 3:
+        raise FacelabError(f"has {value.shape[2]} channels; expected a one-channel matrix",
+                           path=path, field=key)
     expected = _SHAPES[key]
     # D may be written as 5×1 by other tools; accept the transpose of a vector.
     if value.shape != expected and value.shape[::-1] == expected and 1 in expected:
@@ -115,17 +117,26 @@ def _read_matrix(fs: cv2.FileStorage, key: str, path: Path) -> np.ndarray:
     return value
 
 
-def _read_int(fs: cv2.FileStorage, key: str, path: Path) -> int:
-    node = fs.getNode(key)
-    if node.empty() or node.isNone():
+def _shown(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _read_int(values: dict[str, object], key: str, path: Path) -> int:
+    if key not in values:
         raise FacelabError("is missing", path=path, field=key)
-    if not node.isInt():
-        raise FacelabError("is not an integer", path=path, field=key)
-    return int(node.real())
+    value = values[key]
+    if not isinstance(value, int):
+        raise FacelabError(f"is {_shown(value)}; expected an integer", path=path, field=key)
+    return value
 
 
 def read_calibration(path: str | PathLike) -> StereoCalibration:
     """Read ``calibration.yaml``.
+
+    The file is parsed by :func:`pipeline.formats.opencv_yaml.read_opencv_yaml`, which reads what
+    ``cv2.FileStorage`` writes but checks every size first (OpenCV's own reader can crash on a bad
+    file); image sizes are at most :data:`MAX_IMAGE_SIDE` pixels.
 
     Raises
     ------
@@ -134,29 +145,22 @@ def read_calibration(path: str | PathLike) -> StereoCalibration:
         wrong shape, NaN/inf values, or a matrix that is not what it should be.
     """
     path = require_file(path)
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        raise FacelabError(f"cannot be read as OpenCV FileStorage YAML: {exc.err}", path=path) from None
-    try:
-        if not fs.isOpened():
-            raise FacelabError("cannot be read as OpenCV FileStorage YAML", path=path)
-        node = fs.getNode("format")
-        check_format(node.string() if node.isString() else None, KIND, path=path)
-        size = (_read_int(fs, "image_width", path), _read_int(fs, "image_height", path))
-        m = {key: _read_matrix(fs, key, path) for key in _SHAPES}
-        rms_node = fs.getNode("rms_px")
-        rms = None
-        if not (rms_node.empty() or rms_node.isNone()):
-            if not (rms_node.isReal() or rms_node.isInt()):
-                raise FacelabError("is not a number", path=path, field="rms_px")
-            rms = float(rms_node.real())
-        board_node = fs.getNode("board")
-        board = board_node.string() if board_node.isString() else ""
-    finally:
-        fs.release()
+    values = read_opencv_yaml(path)
+    fmt = values.get("format")
+    check_format(fmt if isinstance(fmt, str) else None if fmt is None else repr(fmt), KIND, path=path)
+    size = (_read_int(values, "image_width", path), _read_int(values, "image_height", path))
+    if not all(0 < side <= MAX_IMAGE_SIDE for side in size):
+        raise FacelabError(f"image size {size[0]}×{size[1]} must be 1–{MAX_IMAGE_SIDE} pixels a side",
+                           path=path, field="image_width, image_height")
+    m = {key: _read_matrix(values, key, path) for key in _SHAPES}
+    rms = values.get("rms_px")
+    if rms is not None and (not isinstance(rms, (int, float)) or isinstance(rms, bool)):
+        raise FacelabError(f"is {_shown(rms)}; expected a number", path=path, field="rms_px")
+    board = values.get("board", "")
     cal = StereoCalibration(image_size=size, K1=m["K1"], D1=m["D1"].ravel(), K2=m["K2"],
-                            D2=m["D2"].ravel(), R=m["R"], T_mm=m["T"].ravel(), rms_px=rms, board=board)
+                            D2=m["D2"].ravel(), R=m["R"], T_mm=m["T"].ravel(),
+                            rms_px=None if rms is None else float(rms),
+                            board=board if isinstance(board, str) else "")
     check_calibration(cal, path=path)
     return cal
 

@@ -5,6 +5,12 @@ Consumes a folder with ``corpus.toml``, one sub-folder per speaker holding ``<id
 audio-visual speaker, and optional ``train.txt`` / ``test.txt``; produces :class:`Corpus`.
 Writes the manifest and the split files. Audio contents and TextGrids are not read here
 (``pipeline.study.validate`` does that); this module checks the structure.
+
+Names become paths, so they are contained: speaker folders, ``av_speaker``, utterance ids (the
+stems of the ``.wav`` files) and the ids of the split files follow
+:data:`pipeline.formats.common.ID_RULE`, and ``markers`` must lead to a file inside the corpus.
+Hidden files and folders (a leading ``.``, e.g. an atomic write's ``.NAME.XXXX.tmp.wav``) are
+not part of the corpus and are ignored.
 """
 from __future__ import annotations
 
@@ -16,7 +22,16 @@ import tomli_w
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
-from pipeline.formats.common import format_string, get_field, load_toml
+from pipeline.formats.common import (
+    ID_RULE,
+    check_id,
+    format_string,
+    get_field,
+    is_valid_id,
+    load_toml,
+    read_text_file,
+    resolve_manifest_path,
+)
 
 KIND = "corpus"
 MANIFEST = "corpus.toml"
@@ -65,7 +80,15 @@ class Corpus:
     test_ids: tuple[str, ...]
 
     def utterance_paths(self, speaker: str, uid: str) -> UtterancePaths:
-        """The wav / txt / TextGrid / c3d paths of utterance ``uid`` of ``speaker``."""
+        """The wav / txt / TextGrid / c3d paths of utterance ``uid`` of ``speaker``.
+
+        Raises
+        ------
+        FacelabError
+            ``speaker`` or ``uid`` is not a valid name (it would lead outside the corpus).
+        """
+        check_id(speaker, what="speaker", path=self.path)
+        check_id(uid, what="utterance id", path=self.path / speaker)
         base = self.path / speaker / uid
         return UtterancePaths(wav=base.with_suffix(".wav"), txt=base.with_suffix(".txt"),
                               textgrid=base.with_suffix(".TextGrid"), c3d=base.with_suffix(".c3d"))
@@ -73,7 +96,7 @@ class Corpus:
     def transcript(self, uid: str, *, speaker: str | None = None) -> str:
         """The transcript of ``uid`` (UTF-8, one line), from ``speaker`` (default: the AV speaker)."""
         path = self.utterance_paths(speaker or self.av_speaker, uid).txt
-        return path.read_text(encoding="utf-8").strip()
+        return read_text_file(path).strip()
 
 
 def default_split(ids: tuple[str, ...] | list[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -84,8 +107,10 @@ def default_split(ids: tuple[str, ...] | list[str]) -> tuple[tuple[str, ...], tu
 
 
 def read_split_file(path: Path) -> tuple[str, ...]:
-    """Utterance ids of a split file, one per line (blank lines ignored)."""
-    ids = [line.strip() for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    """Utterance ids of a split file, one per line (blank lines ignored; each a valid id)."""
+    ids = [line.strip() for line in read_text_file(path).splitlines() if line.strip()]
+    for number, uid in enumerate(ids, start=1):
+        check_id(uid, what="utterance id", path=path, field=f"id {number}")
     if len(set(ids)) != len(ids):
         repeated = sorted({i for i in ids if ids.count(i) > 1})
         raise FacelabError(f"lists {', '.join(repeated)} more than once", path=path)
@@ -93,10 +118,16 @@ def read_split_file(path: Path) -> tuple[str, ...]:
 
 
 def _speaker_ids(folder: Path) -> tuple[tuple[str, ...], list[FacelabError]]:
-    """Sorted stems of the ``.wav`` files that have their ``.txt``; one error per one that has not."""
+    """Sorted stems of the ``.wav`` files that have their ``.txt``; one error per one that has
+    not or whose stem is not a valid id. Hidden files (temporary files of atomic writes) are skipped."""
     ids, errors = [], []
     for wav in sorted(folder.glob("*.wav")):
-        if wav.with_suffix(".txt").is_file():
+        if wav.name.startswith("."):
+            continue
+        if not is_valid_id(wav.stem):
+            errors.append(FacelabError(f"utterance id {wav.stem!r} is not a valid name: use {ID_RULE}",
+                                       path=wav))
+        elif wav.with_suffix(".txt").is_file():
             ids.append(wav.stem)
         else:
             errors.append(FacelabError(f"has no transcript {wav.stem}.txt", path=wav))
@@ -115,14 +146,16 @@ def check_corpus(folder: str | PathLike) -> tuple[Corpus | None, list[FacelabErr
         if phone_set not in PHONE_SETS:
             raise FacelabError(f"is {phone_set!r}; this facelab knows {', '.join(PHONE_SETS)}",
                                path=manifest, field="phone_set")
-        av = get_field(data, "av_speaker", str, path=manifest)
+        av = check_id(get_field(data, "av_speaker", str, path=manifest), what="speaker",
+                      path=manifest, field="av_speaker")
         markers = get_field(data, "markers", str, path=manifest)
+        markers_path = resolve_manifest_path(folder, markers, path=manifest, field="markers",
+                                             suffixes=(".toml",), inside=folder)
         fps = get_field(data, "fps", float, path=manifest)
         if fps <= 0:
             raise FacelabError(f"is {fps}; expected a rate > 0 Hz", path=manifest, field="fps")
     except FacelabError as exc:
         return None, [exc]
-    markers_path = (folder / markers).resolve()
     if not markers_path.is_file():
         errors.append(FacelabError(f"refers to {markers!r}, which does not exist", path=manifest,
                                    field="markers"))
@@ -134,6 +167,10 @@ def check_corpus(folder: str | PathLike) -> tuple[Corpus | None, list[FacelabErr
                                    path=folder / av))
     speakers: dict[str, tuple[str, ...]] = {}
     for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if not is_valid_id(sub.name):
+            errors.append(FacelabError(f"speaker folder {sub.name!r} is not a valid name: use {ID_RULE}",
+                                       path=sub))
+            continue
         speakers[sub.name], missing = _speaker_ids(sub)
         errors += missing
     errors += _check_transcripts(folder, speakers)
@@ -173,9 +210,9 @@ def _check_transcripts(folder: Path, speakers: dict[str, tuple[str, ...]]) -> li
         for uid in ids:
             txt = folder / speaker / f"{uid}.txt"
             try:
-                text = " ".join(txt.read_text(encoding="utf-8").split())
-            except UnicodeDecodeError:
-                errors.append(FacelabError("is not UTF-8 text", path=txt))
+                text = " ".join(read_text_file(txt).split())
+            except FacelabError as exc:
+                errors.append(exc)
                 continue
             if not text:
                 errors.append(FacelabError("is empty; expected the transcript", path=txt))
@@ -208,6 +245,7 @@ def write_corpus_manifest(folder: str | PathLike, *, av_speaker: str, fps: float
                           phone_set: str = "tr29") -> Path:
     """Write ``corpus.toml`` into ``folder`` (atomically); return its path."""
     path = Path(folder) / MANIFEST
+    check_id(av_speaker, what="speaker", path=path, field="av_speaker")
     if not fps > 0:
         raise FacelabError(f"is {fps}; expected a rate > 0 Hz", path=path, field="fps")
     data = {"format": format_string(KIND), "language": language, "phone_set": phone_set,
@@ -218,6 +256,9 @@ def write_corpus_manifest(folder: str | PathLike, *, av_speaker: str, fps: float
 
 def write_split(folder: str | PathLike, *, train_ids, test_ids) -> None:
     """Write ``train.txt`` and ``test.txt`` (one id per line) into ``folder``, atomically."""
+    train_ids, test_ids = tuple(train_ids), tuple(test_ids)
+    for uid in (*train_ids, *test_ids):
+        check_id(uid, what="utterance id", path=folder)
     overlap = sorted(set(train_ids) & set(test_ids))
     if overlap:
         raise FacelabError(f"ids in both train and test: {', '.join(overlap)}", path=folder)

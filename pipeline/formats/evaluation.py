@@ -15,7 +15,7 @@ from typing import Any, NoReturn
 
 from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
-from pipeline.formats.common import check_format, format_string, require_file
+from pipeline.formats.common import check_format, format_string, read_text_file, require_file
 
 KIND = "eval"
 SPLITS = ("train_raw", "train_smoothed", "test_raw", "test_smoothed")
@@ -116,9 +116,10 @@ def write_evaluation(obj: dict, path: str | PathLike) -> None:
 def read_evaluation(path: str | PathLike) -> dict:
     """Read and validate an evaluation report."""
     path = require_file(Path(path), what="evaluation report")
+    text = read_text_file(path)
     try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FacelabError(f"is not valid JSON: {exc}", path=path) from None
+        obj = json.loads(text)
+    except (ValueError, RecursionError) as exc:        # not JSON; a huge integer; deep nesting
+        raise FacelabError(f"is not valid JSON: {str(exc)[:200]}", path=path) from None
     validate_evaluation(obj, path)
     return obj

@@ -22,12 +22,15 @@ from pipeline.core.atomic import write_text_atomic
 from pipeline.core.errors import FacelabError
 from pipeline.formats.common import (
     check_audio_file,
+    check_id,
     csv_text,
     format_string,
     get_field,
+    is_valid_id,
     load_toml,
     read_csv_rows,
     require_file,
+    resolve_manifest_path,
 )
 
 KIND = "recording"
@@ -36,6 +39,8 @@ FRAMES_HEADER = ["frame", "t_left", "t_right"]
 UTTERANCES_HEADER = ["id", "start", "end", "text"]
 VIDEO_NAMES = ("left.mkv", "right.mkv")
 AUDIO_NAME = "audio.wav"
+#: The endings the manifest's shared rig files may have.
+CALIBRATION_SUFFIXES, MARKERS_SUFFIXES = (".yaml", ".yml"), (".toml",)
 
 _P = ParamSpec("_P")
 _T = TypeVar("_T")
@@ -103,27 +108,70 @@ class Recording:
 
 
 def read_manifest(path: str | PathLike) -> RecordingManifest:
-    """Read and check ``recording.toml`` (a file, or the folder that holds it)."""
+    """Read and check ``recording.toml`` (a file, or the folder that holds it); raise the first
+    problem (:func:`check_manifest` finds them all)."""
+    manifest, errors = check_manifest(path)
+    if manifest is None:  # check_manifest returns no manifest exactly when it found errors
+        raise errors[0]
+    return manifest
+
+
+def check_manifest(path: str | PathLike) -> tuple[RecordingManifest | None, list[FacelabError]]:
+    """Check ``recording.toml`` (a file, or the folder that holds it), collecting every problem.
+
+    ``speaker`` must be a valid name (:data:`pipeline.formats.common.ID_RULE`: it becomes a
+    folder of the corpus); ``calibration`` and ``markers`` must be relative paths ending in
+    ``.yaml``/``.yml`` and ``.toml`` (they may lead out of the folder to a shared rig file,
+    FORMATS.md §3).
+    """
     path = Path(path)
     if path.is_dir():
         path = path / MANIFEST
-    data = load_toml(path, kind=KIND)
+    try:
+        data = load_toml(path, kind=KIND)
+    except FacelabError as exc:
+        return None, [exc]
+    errors: list[FacelabError] = []
+    fps = _collect(errors, _positive_fps, data, path)
+    neutral = _collect(errors, _neutral_frame, data, path)
+    speaker = _collect(errors, _speaker, data, path)
+    calibration = _collect(errors, _rig_path, data, "calibration", CALIBRATION_SUFFIXES, path)
+    markers = _collect(errors, _rig_path, data, "markers", MARKERS_SUFFIXES, path)
+    text = _collect(errors, get_field, data, "text", str, path=path, default="")
+    complete = _collect(errors, get_field, data, "complete", bool, path=path, default=True)
+    note = _collect(errors, get_field, data, "note", str, path=path, default="")
+    if errors:
+        return None, errors
+    # _collect returns None only after adding an error: with no errors every value was read
+    assert fps is not None and neutral is not None and speaker is not None and text is not None
+    assert complete is not None and note is not None and calibration is not None and markers is not None
+    return RecordingManifest(speaker=speaker, fps=fps, calibration=calibration,
+                             markers=markers, neutral_frame=neutral, text=text,
+                             complete=complete, note=note), []
+
+
+def _positive_fps(data: dict, path: Path) -> float:
     fps = get_field(data, "fps", float, path=path)
     if fps <= 0:
         raise FacelabError(f"is {fps}; expected a rate > 0 Hz", path=path, field="fps")
+    return fps
+
+
+def _speaker(data: dict, path: Path) -> str:
+    return check_id(get_field(data, "speaker", str, path=path), what="speaker", path=path, field="speaker")
+
+
+def _neutral_frame(data: dict, path: Path) -> int:
     neutral = get_field(data, "neutral_frame", int, path=path, default=0)
     if neutral < 0:
         raise FacelabError(f"is {neutral}; expected a frame index ≥ 0", path=path, field="neutral_frame")
-    return RecordingManifest(
-        speaker=get_field(data, "speaker", str, path=path),
-        fps=fps,
-        calibration=get_field(data, "calibration", str, path=path),
-        markers=get_field(data, "markers", str, path=path),
-        neutral_frame=neutral,
-        text=get_field(data, "text", str, path=path, default=""),
-        complete=get_field(data, "complete", bool, path=path, default=True),
-        note=get_field(data, "note", str, path=path, default=""),
-    )
+    return neutral
+
+
+def _rig_path(data: dict, key: str, suffixes: tuple[str, ...], path: Path) -> str:
+    value = get_field(data, key, str, path=path)
+    resolve_manifest_path(path.parent, value, path=path, field=key, suffixes=suffixes)
+    return value
 
 
 def _number(cell: str, column: str, path: Path, field: str) -> float:
@@ -159,7 +207,11 @@ def read_frames_csv(path: str | PathLike) -> np.ndarray:
 
 
 def read_utterances_csv(path: str | PathLike) -> tuple[Utterance, ...]:
-    """Read ``utterances.csv`` (``id,start,end,text``; seconds; unique ids, start < end)."""
+    """Read ``utterances.csv`` (``id,start,end,text``; seconds; unique ids, start < end).
+
+    Ids become file names of the corpus, so each must follow
+    :data:`pipeline.formats.common.ID_RULE`.
+    """
     path = Path(path)
     result, seen = [], set()
     for i, (line, row) in enumerate(read_csv_rows(path, UTTERANCES_HEADER)):
@@ -167,6 +219,7 @@ def read_utterances_csv(path: str | PathLike) -> tuple[Utterance, ...]:
         uid = row[0].strip()
         if not uid or uid in seen:
             raise FacelabError(f"id {uid!r} is empty or repeated", path=path, field=field)
+        check_id(uid, what="utterance id", path=path, field=field)
         seen.add(uid)
         start, end = (_number(row[k], UTTERANCES_HEADER[k], path, field) for k in (1, 2))
         if not 0 <= start < end:
@@ -219,7 +272,8 @@ def check_recording(folder: str | PathLike) -> tuple[Recording | None, list[Face
     if not folder.is_dir():
         return None, [FacelabError("recording folder does not exist", path=folder)]
     errors: list[FacelabError] = []
-    manifest = _collect(errors, read_manifest, folder / MANIFEST)
+    manifest, manifest_errors = check_manifest(folder / MANIFEST)
+    errors += manifest_errors
     times = _collect(errors, read_frames_csv, folder / "frames.csv")
     left, right = (folder / name for name in VIDEO_NAMES)
     expected = None if times is None else len(times)
@@ -238,8 +292,11 @@ def check_recording(folder: str | PathLike) -> tuple[Recording | None, list[Face
     cal_path: Path | None = None
     markers_path: Path | None = None
     if manifest is not None:
-        cal_path = (folder / manifest.calibration).resolve()
-        markers_path = (folder / manifest.markers).resolve()
+        # check_manifest has checked both paths: resolving them cannot fail now
+        cal_path = resolve_manifest_path(folder, manifest.calibration, path=folder / MANIFEST,
+                                         field="calibration")
+        markers_path = resolve_manifest_path(folder, manifest.markers, path=folder / MANIFEST,
+                                             field="markers")
         for key, p in (("calibration", cal_path), ("markers", markers_path)):
             if not p.is_file():
                 errors.append(FacelabError(f"refers to {getattr(manifest, key)!r}, which does not "
@@ -247,6 +304,10 @@ def check_recording(folder: str | PathLike) -> tuple[Recording | None, list[Face
         if times is not None and manifest.neutral_frame >= max(len(times), 1):
             errors.append(FacelabError(f"is {manifest.neutral_frame}, but the take has {len(times)} "
                                        f"frames", path=folder / MANIFEST, field="neutral_frame"))
+    if not (folder / "utterances.csv").exists() and not is_valid_id(folder.resolve().name):
+        errors.append(FacelabError(f"the take is one utterance named after its folder, but "
+                                   f"{folder.resolve().name!r} is not a valid utterance id; rename the "
+                                   f"folder or add utterances.csv", path=folder))
     if audio is not None and utterances is not None:
         duration = audio[1] / audio[0]
         for u in utterances:
@@ -259,7 +320,7 @@ def check_recording(folder: str | PathLike) -> tuple[Recording | None, list[Face
     assert manifest is not None and times is not None and audio is not None
     assert cal_path is not None and markers_path is not None
     if utterances is None:
-        utterances = (Utterance(id=folder.name, start_s=0.0, end_s=audio[1] / audio[0],
+        utterances = (Utterance(id=folder.resolve().name, start_s=0.0, end_s=audio[1] / audio[0],
                                 text=manifest.text),)
     return Recording(folder=folder, manifest=manifest, frame_times_s=times, utterances=utterances,
                      calibration_path=cal_path, markers_path=markers_path, left_path=left,
@@ -282,6 +343,7 @@ def write_manifest(manifest: RecordingManifest, path: str | PathLike) -> None:
         path = path / MANIFEST
     if not manifest.fps > 0:
         raise FacelabError(f"is {manifest.fps}; expected a rate > 0 Hz", path=path, field="fps")
+    check_id(manifest.speaker, what="speaker", path=path, field="speaker")
     data = {"format": format_string(KIND), "speaker": manifest.speaker, "fps": float(manifest.fps),
             "calibration": manifest.calibration, "markers": manifest.markers,
             "neutral_frame": int(manifest.neutral_frame), "text": manifest.text}
@@ -300,7 +362,10 @@ def write_frames_csv(path: str | PathLike, frame_times_s: np.ndarray) -> None:
 
 
 def write_utterances_csv(path: str | PathLike, utterances) -> None:
-    """Write ``utterances.csv`` from :class:`Utterance` values, atomically (UTF-8)."""
+    """Write ``utterances.csv`` from :class:`Utterance` values, atomically (UTF-8); ids are checked."""
+    utterances = list(utterances)
+    for u in utterances:
+        check_id(u.id, what="utterance id", path=path)
     write_text_atomic(path, csv_text(UTTERANCES_HEADER, ((u.id, repr(float(u.start_s)),
                                                            repr(float(u.end_s)), u.text)
                                                           for u in utterances)))

@@ -16,11 +16,15 @@ import numpy as np
 
 from pipeline.core.atomic import atomic_path, write_text_atomic
 from pipeline.core.errors import FacelabError
+from pipeline.formats.c3d_check import MAX_FRAMES, C3DLayout, check_c3d_bytes
 from pipeline.formats.common import csv_text, read_csv_rows, require_file
 
 QUALITY_HEADER = ["frame", "marker", "score", "reproj_px", "source"]
 SOURCES = ("tracked", "manual", "interpolated", "missing")
 _UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+#: A quality file may leave out samples (they are missing), but declares at most this many
+#: frame × marker samples per row it holds: a bound on the memory a small file can ask for.
+_SAMPLES_PER_ROW = 16
 
 
 @dataclass(frozen=True)
@@ -94,42 +98,68 @@ def write_c3d(traj: Trajectories, path: str | PathLike) -> None:
         c3d.write(str(tmp))
 
 
-def _labels(point: dict) -> list[str]:
-    labels = list(point["LABELS"]["value"])
-    for extra in ("LABELS2", "LABELS3"):                       # > 255 points
-        if extra in point:
-            labels += list(point[extra]["value"])
-    return [s.strip() for s in labels]
+def _text_values(layout: C3DLayout, name: str) -> list[str]:
+    """The strings of ``POINT:<name>`` (with ``<name>2``, ``<name>3`` … for > 255 points)."""
+    group = layout.parameters["POINT"]
+    values: list[str] = []
+    for key in (name, *(f"{name}{k}" for k in range(2, 100))):
+        if key not in group:
+            break
+        if group[key].type != -1:
+            raise FacelabError("must hold text", field=f"POINT:{key}")
+        values += [str(v).strip() for v in group[key].values]
+    return values
 
 
 def read_c3d(path: str | PathLike) -> Trajectories:
     """Read a C3D file's points as :class:`Trajectories` in mm (m and cm are converted).
 
-    Samples with a negative residual (the C3D mark for invalid) become NaN.
+    Samples with a negative residual (the C3D mark for invalid) become NaN. The header and
+    parameters are checked by :func:`pipeline.formats.c3d_check.check_c3d_bytes` before ezc3d
+    sees the file (ezc3d can crash on a bad one), and the file must hold every frame it declares.
+
+    Raises
+    ------
+    FacelabError
+        Not a C3D file, a malformed header or parameter section, a file cut short, units other
+        than mm / cm / m, labels that do not match the points, or a rate ≤ 0.
     """
     path = require_file(path, what="C3D file")
     try:
-        c3d = ezc3d.c3d(str(path))
-    except (OSError, RuntimeError, ValueError) as exc:
-        raise FacelabError(f"cannot be read as C3D: {exc}", path=path) from None
-    point = c3d["parameters"]["POINT"]
-    units = [str(u).strip() for u in point.get("UNITS", {}).get("value", [])]
+        layout = check_c3d_bytes(path.read_bytes(), path=path)
+    except OSError as exc:
+        raise FacelabError(f"cannot be read ({exc.strerror or exc})", path=path) from None
+    try:
+        units = _text_values(layout, "UNITS")
+        labels = _text_values(layout, "LABELS")
+    except FacelabError as exc:
+        raise FacelabError(exc.message, path=path, field=exc.field) from None
     unit = units[0] if units else ""
     if unit not in _UNIT_TO_MM:
         raise FacelabError(f"is {unit!r}; expected 'mm'", path=path, field="POINT:UNITS")
-    rate = point.get("RATE", {}).get("value", [])
-    rate_hz = float(rate[0]) if len(rate) else float(c3d["header"]["points"]["frame_rate"])
-    points = np.asarray(c3d["data"]["points"], dtype=float)      # (4, M, T)
-    n_markers = points.shape[1]
-    labels = _labels(point)[:n_markers]
-    if len(labels) != n_markers:
-        raise FacelabError(f"has {len(labels)} labels for {n_markers} points", path=path,
+    if len(labels) < layout.n_points:
+        raise FacelabError(f"has {len(labels)} labels for {layout.n_points} points", path=path,
                            field="POINT:LABELS")
+    labels = labels[:layout.n_points]
+    try:
+        c3d = ezc3d.c3d(str(path))
+        points = np.asarray(c3d["data"]["points"], dtype=float)      # (4, M, T)
+        residuals = c3d["data"]["meta_points"].get("residuals")
+    except Exception as exc:  # noqa: BLE001 - ezc3d raises many kinds on input it refuses
+        raise FacelabError(f"cannot be read as C3D: {exc}", path=path) from None
+    if points.ndim != 3 or points.shape[:2] != (4, layout.n_points) or points.shape[2] != layout.n_frames:
+        raise FacelabError(f"holds points of shape {points.shape}; the header and parameters declare "
+                           f"{layout.n_points} points × {layout.n_frames} frames", path=path,
+                           field="POINT:DATA")
     positions = points[:3].transpose(2, 1, 0) * _UNIT_TO_MM[unit]   # (T, M, 3)
-    residuals = c3d["data"]["meta_points"].get("residuals")
     if residuals is not None and np.size(residuals):
-        positions[np.asarray(residuals)[0].T < 0] = np.nan
-    traj = Trajectories(labels=tuple(labels), positions_mm=positions, rate_hz=rate_hz)
+        residuals = np.asarray(residuals, dtype=float)
+        if residuals.shape != (1, layout.n_points, layout.n_frames):
+            raise FacelabError(f"residuals have shape {residuals.shape}; expected (1, "
+                               f"{layout.n_points}, {layout.n_frames})", path=path, field="POINT:DATA")
+        positions[residuals[0].T < 0] = np.nan
+    positions[~np.isfinite(positions)] = np.nan
+    traj = Trajectories(labels=tuple(labels), positions_mm=positions, rate_hz=layout.point_rate_hz)
     check_trajectories(traj, path=path)
     return traj
 
@@ -189,7 +219,9 @@ def read_quality_csv(path: str | PathLike, *, labels: tuple[str, ...] | None = N
     """Read ``NAME.quality.csv``.
 
     Markers are ordered as ``labels`` when given (a row naming another marker is refused),
-    else in order of first appearance. Pairs without a row are ``missing`` with NaN values.
+    else in order of first appearance. Pairs without a row are ``missing`` with NaN values;
+    frame numbers are at most :data:`~pipeline.formats.c3d_check.MAX_FRAMES`, and a file leaves
+    out at most 15 of every 16 samples (so a small file cannot ask for gigabytes).
     """
     path = Path(path)
     rows = read_csv_rows(path, QUALITY_HEADER)
@@ -209,6 +241,11 @@ def read_quality_csv(path: str | PathLike, *, labels: tuple[str, ...] | None = N
         parsed.append((frame, index[name], _quality_number(row[2], "score", path, field),
                        _quality_number(row[3], "reproj_px", path, field), row[4].strip(), field))
     n_frames = 1 + max((p[0] for p in parsed), default=-1)
+    if n_frames * len(order) > _SAMPLES_PER_ROW * len(parsed) + 4096 or n_frames > MAX_FRAMES:
+        frame, field = max((p[0], p[5]) for p in parsed)
+        raise FacelabError(f"frame {frame} is far beyond the {len(parsed)} rows of the file (a file may leave "
+                           f"out samples, but at most {_SAMPLES_PER_ROW - 1} of every {_SAMPLES_PER_ROW})",
+                           path=path, field=field)
     shape = (n_frames, len(order))
     score, reproj = np.full(shape, np.nan), np.full(shape, np.nan)
     source = np.full(shape, "missing", dtype=object)

@@ -14,8 +14,11 @@ arrays before the header, so a reader never finds a header without its arrays.
 """
 from __future__ import annotations
 
+import ast
 import json
+import math
 import zipfile
+import zlib
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -53,6 +56,9 @@ def read_json_document(path: str | PathLike, kind: str, *, what: str = "file") -
         raise FacelabError(f"cannot be read: {exc.strerror or exc}", path=path) from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise FacelabError(f"is not a facelab {what} (not UTF-8 JSON: {exc})", path=path) from None
+    except (ValueError, RecursionError) as exc:        # an integer of > 4300 digits, deep nesting
+        raise FacelabError(f"is not a facelab {what} (JSON facelab cannot read: {str(exc)[:200]})",
+                           path=path) from None
     if not isinstance(doc, dict):
         raise FacelabError(f"holds a JSON {type(doc).__name__}; expected an object with "
                            f"format = {format_string(kind)!r}", path=path, field="format")
@@ -87,6 +93,30 @@ def write_json_with_arrays(path: str | PathLike, kind: str, header: dict[str, An
     return write_json_document(header_path, kind, content)
 
 
+def _check_array_sizes(path: Path) -> None:
+    """Refuse an npz whose members' headers declare more data than the members hold, before
+    numpy allocates it (a corrupt header could ask for gigabytes)."""
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            with archive.open(info) as member:
+                head = member.read(10)
+                if len(head) < 10 or head[:6] != b"\x93NUMPY":
+                    raise ValueError(f"member {info.filename!r} is not a .npy array")
+                size = int.from_bytes(head[8:10], "little") if head[6] == 1 else \
+                    int.from_bytes(head[8:10] + member.read(2), "little")
+                if size > 65536:
+                    raise ValueError(f"member {info.filename!r} has a header of {size} bytes")
+                header = ast.literal_eval(member.read(size).decode("latin-1"))
+            if not isinstance(header, dict) or not isinstance(header.get("shape"), tuple) \
+                    or not all(isinstance(n, int) and n >= 0 for n in header["shape"]):
+                raise ValueError(f"member {info.filename!r} has a bad .npy header")
+            itemsize = np.dtype(header["descr"]).itemsize
+            needed = math.prod(header["shape"]) * itemsize
+            if needed > info.file_size:
+                raise ValueError(f"member {info.filename!r} declares shape {header['shape']} "
+                                 f"({needed} bytes) but holds {info.file_size} bytes")
+
+
 def read_json_with_arrays(path: str | PathLike, kind: str, *, what: str = "file"
                           ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read what :func:`write_json_with_arrays` wrote (give ``NAME``, ``NAME.json`` or ``NAME.npz``).
@@ -108,11 +138,13 @@ def read_json_with_arrays(path: str | PathLike, kind: str, *, what: str = "file"
                            path=header_path, field="arrays")
     arrays_path = header_path.with_name(name)
     try:
+        _check_array_sizes(arrays_path)
         with np.load(arrays_path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
     except FileNotFoundError:
         raise FacelabError(f"the {what}'s arrays file does not exist", path=arrays_path) from None
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError, zlib.error, KeyError, TypeError,
+            SyntaxError, NotImplementedError, RecursionError, MemoryError) as exc:
         raise FacelabError(f"cannot be read as the {what}'s arrays: {exc}", path=arrays_path) from None
     if "array_shapes" not in header:      # written before headers listed their arrays' shapes:
         return header, arrays             # the caller's own checks of the arrays are all there is
