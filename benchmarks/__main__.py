@@ -19,7 +19,7 @@ from benchmarks.common import Row
 
 BENCHMARKS = ("bench_demo", "bench_render", "bench_calibration", "bench_tracking", "bench_reference",
               "bench_heldout", "bench_capture", "bench_speech_features", "bench_alignment", "bench_review",
-              "bench_evaluation", "bench_codebook", "bench_gui_latency", "bench_live", "bench_face")
+              "bench_evaluation", "bench_codebook", "bench_gui_latency", "bench_live", "bench_face", "bench_codec")
 
 
 def main(argv=None) -> int:

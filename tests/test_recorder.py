@@ -10,6 +10,7 @@ import shutil
 import time
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 import pytest
@@ -20,12 +21,15 @@ from pipeline.capture import recorder as recorder_module
 from pipeline.capture.recorder import AudioClock, Recorder, VideoPairWriter
 from pipeline.capture.sources import SoundDeviceMicrophone, VirtualTake, describe_devices, list_devices
 from pipeline.core.errors import FacelabError
+from pipeline.core.video_encoding import FFV1_OPENCV, FFV1_SLICED, HUFFYUV, LOSSLESS
 from pipeline.demo.rig import true_rig
 from pipeline.formats.calibration import write_calibration
 from pipeline.formats.recording import read_manifest, read_recording
 from resources import resource_path
 
 N_FRAMES, FPS, RATE = 30, 30.0, 16000
+#: The FFmpeg decoder that reads each encoding facelab may write.
+LOSSLESS_FFMPEG_NAME = {HUFFYUV: "huffyuv", FFV1_OPENCV: "ffv1", FFV1_SLICED: "ffv1"}
 
 
 def _frame(k: int, side: int) -> np.ndarray:
@@ -111,6 +115,24 @@ def test_fast_recording_is_a_valid_recording_equal_to_the_take(take, study):
     source, _ = sf.read(str(take / "audio.wav"))
     assert rate == RATE and recorded.shape == source.shape
     np.testing.assert_allclose(recorded, source, atol=1.0 / 32768)
+
+
+def test_recording_is_written_in_the_one_lossless_encoding(take, study):
+    _record(take, study / "rec", duration_s=0.2)
+    for name in ("left.mkv", "right.mkv"):
+        with av.open(str(study / "rec" / name)) as container:
+            assert container.streams.video[0].codec_context.name == LOSSLESS_FFMPEG_NAME[LOSSLESS]
+    assert sorted(p.name for p in (study / "rec").iterdir()) == [
+        "audio.wav", "frames.csv", "left.mkv", "recording.toml", "right.mkv"]   # no temporaries
+
+
+def test_a_video_missing_frames_makes_the_recording_incomplete(take, study, monkeypatch):
+    monkeypatch.setattr("pipeline.core.video_encoding.count_frames", lambda path: 1)
+    _, result = _record(take, study / "rec")
+    manifest = read_manifest(study / "rec")
+    assert not result.complete and not manifest.complete
+    assert "writing video failed" in manifest.note and f"holds 1 of the {N_FRAMES}" in manifest.note
+    assert len(_decoded(study / "rec" / "left.mkv")) == N_FRAMES      # the frames are kept
 
 
 def test_realtime_frame_times_match_the_source_within_a_frame(take, study):

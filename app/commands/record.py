@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     p = sub.add_parser("record", help="record stereo video and audio into a recording folder",
                        description="Record two USB cameras (or one side-by-side stereo camera) "
-                                   "and a microphone: FFV1 video, WAV audio and frames.csv with "
+                                   "and a microphone: lossless (HuffYUV) video, WAV audio and frames.csv with "
                                    "every frame's time on the audio clock. Without --duration, "
                                    "Ctrl-C stops the recording; with it, Ctrl-C cuts it short "
                                    "(complete = false). Exit status 1 when the recording is "

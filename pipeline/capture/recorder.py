@@ -1,7 +1,8 @@
 """Synchronized stereo + audio recording, streamed to a recording folder (FORMATS.md §3).
 
 Consumes camera sources and an audio source (:mod:`pipeline.capture.sources`: real devices or a
-played take); produces a recording folder: ``left.mkv`` and ``right.mkv`` (FFV1), ``audio.wav``
+played take); produces a recording folder: ``left.mkv`` and ``right.mkv`` (lossless,
+:data:`pipeline.core.video_encoding.LOSSLESS`, streamed under their own names), ``audio.wav``
 (PCM, streamed with ``soundfile.SoundFile`` and flushed periodically), ``frames.csv`` (every
 frame pair's capture time on the audio clock, rewritten periodically) and ``recording.toml``
 (written first with ``complete = false``, so a crash leaves an honest manifest, and rewritten at
@@ -26,12 +27,12 @@ from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 
-import cv2
 import numpy as np
 import soundfile
 
 from pipeline.capture.sources import AudioBlock, AudioSource, CameraSource
 from pipeline.core.errors import CancelFn, FacelabError, ProgressFn
+from pipeline.core.video_encoding import LOSSLESS, LosslessVideoWriter, VideoCodec
 from pipeline.formats.recording import (
     AUDIO_NAME,
     MANIFEST,
@@ -112,42 +113,51 @@ class RecordingResult:
 
 
 class VideoPairWriter:
-    """Writes frame pairs to ``left.mkv`` and ``right.mkv`` (FFV1), opening on the first pair.
+    """Writes frame pairs to ``left.mkv`` and ``right.mkv`` (:data:`LOSSLESS`) from the first pair.
 
-    The right image is encoded on a helper thread while the left one is (OpenCV releases the
-    GIL), so a pair takes about one frame's encoding time.
+    The files are written under their own names as frames come (not atomically), so a killed
+    recorder still leaves every frame it wrote (FORMATS.md §3); :meth:`close` checks that each
+    holds every frame written. The right image is encoded on a helper thread while the left one
+    is (the encoders release the GIL), so a pair takes about one frame's encoding time.
     """
 
-    def __init__(self, folder: Path, *, fps: float) -> None:
+    def __init__(self, folder: Path, *, fps: float, codec: VideoCodec = LOSSLESS) -> None:
 
-        self.folder, self.fps = Path(folder), float(fps)
-        self._writers: list[cv2.VideoWriter] | None = None
-        self._size: tuple[int, int] | None = None        # (width, height) of the first pair
+        self.folder, self.fps, self.codec = Path(folder), float(fps), codec
+        self._writers: list[LosslessVideoWriter] | None = None
+        self._shape: tuple[int, ...] = ()                # (H, W, 3) of the first pair
         self._helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="encoder-right")
 
     def write(self, left: np.ndarray, right: np.ndarray) -> None:
 
         if self._writers is None:
-            self._size = (left.shape[1], left.shape[0])
-            # cv2's stubs lack VideoWriter_fourcc (it is there at run time, as in every OpenCV 4)
-            fourcc = cv2.VideoWriter_fourcc(*"FFV1")  # type: ignore[attr-defined]
-            self._writers = [cv2.VideoWriter(str(self.folder / name), fourcc, self.fps, self._size)
+            self._shape = left.shape
+            self._writers = [LosslessVideoWriter(self.folder / name, fps=self.fps,
+                                                 codec=self.codec, atomic=False)
                              for name in VIDEO_NAMES]
-            if not all(w.isOpened() for w in self._writers):
-                raise FacelabError("cannot open an FFV1 video writer", path=self.folder / VIDEO_NAMES[0])
-        for frame in (left, right):
-            if (frame.shape[1], frame.shape[0]) != self._size:
-                raise FacelabError(f"a camera changed its frame size from {self._size} to "
-                                   f"{(frame.shape[1], frame.shape[0])}", path=self.folder)
+        for frame in (left, right):         # checked before either is written: same counts
+            if frame.shape != self._shape:
+                raise FacelabError(f"a camera changed its frame size from {self._shape[1]}×"
+                                   f"{self._shape[0]} to {frame.shape[1]}×{frame.shape[0]}",
+                                   path=self.folder)
         pending = self._helper.submit(self._writers[1].write, right)
-        self._writers[0].write(left)
-        pending.result()
+        try:
+            self._writers[0].write(left)
+        finally:
+            pending.result()
 
     def close(self) -> None:
+        """Finish both files; raises :class:`FacelabError` when one lacks frames written."""
         self._helper.shutdown(wait=True)
-        for writer in self._writers or ():
-            writer.release()
-        self._writers = None
+        writers, self._writers = self._writers or [], None
+        errors = []
+        for writer in writers:
+            try:
+                writer.close()
+            except FacelabError as error:
+                errors.append(error)
+        if errors:
+            raise errors[0]
 
 
 class Recorder:
@@ -202,6 +212,7 @@ class Recorder:
         self._written = self._dropped = self._audio_written = 0
         self._level_dbfs = -math.inf
         self._end: tuple[bool, str] | None = None
+        self._video_error = ""
         self._running = False
         self._audio_done = False
         self._cameras_done = [False] * len(self.cameras)
@@ -378,6 +389,8 @@ class Recorder:
 
     def _finalize(self) -> RecordingResult:
         complete, note = self._end or (True, "")
+        if self._video_error and self._video_error not in note:   # found after the end
+            complete, note = False, f"{note}; {self._video_error}".lstrip("; ")
         times = np.array(self._times[:self._written], dtype=float).reshape(-1, 2)
         if not complete and times.shape[0] == 0:
             note = f"{note}; no frame was recorded"
@@ -497,7 +510,11 @@ class Recorder:
         except Exception as exc:  # noqa: BLE001 - disk full, a changed frame size: stop, keep what is written
             self._finish(False, f"writing video failed: {exc}")
         finally:
-            writer.close()
+            try:
+                writer.close()
+            except FacelabError as exc:          # a file lacks frames: say so in the manifest
+                self._video_error = f"writing video failed: {exc}"
+                self._finish(False, self._video_error)
 
 
 def record(out_dir: str | PathLike, *, cameras: Sequence[CameraSource], microphone: AudioSource,

@@ -1,10 +1,12 @@
 """Exact random access to the frames of a recording's videos, with a cache and prefetching.
 
-Consumes the videos of a recording (FORMATS.md §3: FFV1 ``.mkv`` from ``facelab record``,
-HuffYUV ``.avi``/``.mkv`` from the demo; any container FFmpeg reads); produces frame ``k`` of
-a video as a BGR uint8 image (H, W, 3) — the same pixels as reading the video from the start.
+Consumes the videos of a recording (FORMATS.md §3: lossless ``.mkv`` from ``facelab record``
+and the demo, :data:`pipeline.core.video_encoding.LOSSLESS`; FFV1 from older recordings; any
+container FFmpeg reads); produces frame ``k`` of a video as a BGR uint8 image (H, W, 3) — the
+same pixels as reading the video from the start.
 
-Two decoders:
+Two decoders (and :class:`FrameStream` for reading a whole video in order, with decoding
+threads):
 
 - ``pyav`` (PyAV, ``import av``): seeks to the frame's timestamp and decodes from the key
   frame at or before it; on intra-only codecs (FFV1 ``-g 1``, HuffYUV) that is one decode,
@@ -78,12 +80,19 @@ class _OpenCVDecoder:
     def read(self, frame: int) -> np.ndarray:
         return read_frame(self.capture, frame, self.path)
 
+    def read_next(self) -> np.ndarray | None:
+        ok, image = self.capture.read()
+        return image if ok else None
+
+    def skip_next(self) -> bool:
+        return bool(self.capture.grab())
+
     def close(self) -> None:
         self.capture.release()
 
 
 class _PyAVDecoder:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, threads: int = 1) -> None:
         import av  # deferred: optional, PyAV
 
         self.path, self._error = path, av.FFmpegError
@@ -95,6 +104,9 @@ class _PyAVDecoder:
             self.container.close()
             raise FacelabError("has no video stream", path=path)
         self.stream = self.container.streams.video[0]
+        if threads != 1:                  # frame and slice threads (0: one per core)
+            self.stream.thread_type = "AUTO"
+            self.stream.thread_count = threads
         rate = self.stream.average_rate or self.stream.guessed_rate or self.stream.base_rate
         if not rate or not self.stream.time_base:
             self.container.close()
@@ -104,12 +116,14 @@ class _PyAVDecoder:
         self._start = int(self.stream.start_time or 0)
         self._decoded: Iterator[Any] | None = None   # the decode iterator (of av.VideoFrame) after the last seek
         self._next = -1                # index of the frame it yields next (-1: unknown)
+        self._used = False             # read or read_next has been called
 
     def _index(self, av_frame) -> int:
         pts = av_frame.pts if av_frame.pts is not None else av_frame.dts
         return int(round((pts - self._start) * self._frames_per_tick))
 
     def read(self, frame: int) -> np.ndarray:
+        self._used = True
         try:
             if self._decoded is None or not 0 <= frame - self._next <= PYAV_READ_ON_FRAMES:
                 target = self._start + int(round(frame / self._frames_per_tick))
@@ -129,8 +143,54 @@ class _PyAVDecoder:
         self._decoded = None
         raise FacelabError(f"has no frame {frame}", path=self.path)
 
+    def _decode_next(self):
+        """The next av.VideoFrame in decoding order (frame 0 first); None at the end."""
+        if self._decoded is None:
+            if self._used:                 # past the end, or after an error
+                return None
+            self._decoded, self._next = self.container.decode(self.stream), 0
+        self._used = True
+        try:
+            av_frame = next(self._decoded, None)
+        except self._error as error:
+            self._decoded = None
+            raise FacelabError(f"frame {self._next} cannot be decoded ({error})",
+                               path=self.path) from None
+        if av_frame is None:
+            self._decoded = None
+        else:
+            self._next = self._index(av_frame) + 1
+        return av_frame
+
+    def read_next(self) -> np.ndarray | None:
+        av_frame = self._decode_next()
+        return None if av_frame is None else av_frame.to_ndarray(format="bgr24")
+
+    def skip_next(self) -> bool:
+        return self._decode_next() is not None
+
     def close(self) -> None:
         self.container.close()
+
+
+def _open_decoder(path: Path, backend: str, threads: int = 1) -> _PyAVDecoder | _OpenCVDecoder:
+    """PyAV's decoder where ``backend`` allows it and PyAV reads the file, else OpenCV's."""
+    if backend not in BACKENDS:
+        raise FacelabError(f"is {backend!r}; expected one of {', '.join(BACKENDS)}",
+                           field="backend")
+    if not path.is_file():
+        raise FacelabError("not found", path=path)
+    if backend == "pyav" and not pyav_available():
+        raise FacelabError("is 'pyav', but PyAV ('import av') is not installed",
+                           field="backend")
+    if backend == "pyav" or (backend == "auto" and pyav_available()):
+        try:
+            return _PyAVDecoder(path, threads=threads)
+        except FacelabError:
+            if backend == "pyav":
+                raise
+            log.debug("PyAV cannot read %s; using OpenCV", path, exc_info=True)
+    return _OpenCVDecoder(path)
 
 
 class VideoFrames:
@@ -146,25 +206,7 @@ class VideoFrames:
 
     def __init__(self, path, *, backend: str = "auto") -> None:
         self.path = Path(path)
-        if backend not in BACKENDS:
-            raise FacelabError(f"is {backend!r}; expected one of {', '.join(BACKENDS)}",
-                               field="backend")
-        if not self.path.is_file():
-            raise FacelabError("not found", path=self.path)
-        if backend == "pyav" and not pyav_available():
-            raise FacelabError("is 'pyav', but PyAV ('import av') is not installed",
-                               field="backend")
-        decoder: _PyAVDecoder | _OpenCVDecoder | None = None
-        if backend == "pyav" or (backend == "auto" and pyav_available()):
-            try:
-                decoder = _PyAVDecoder(self.path)
-            except FacelabError:
-                if backend == "pyav":
-                    raise
-                log.debug("PyAV cannot read %s; using OpenCV", self.path, exc_info=True)
-        if decoder is None:
-            decoder = _OpenCVDecoder(self.path)
-        self._decoder = decoder
+        self._decoder = _open_decoder(self.path, backend)
         self.backend = "pyav" if isinstance(self._decoder, _PyAVDecoder) else "opencv"
         self._lock = threading.Lock()
 
@@ -179,6 +221,68 @@ class VideoFrames:
     def close(self) -> None:
         with self._lock:
             self._decoder.close()
+
+
+class FrameStream:
+    """The frames of one video in order, from its start or from a seek (not thread-safe).
+
+    For reading a whole video: PyAV decodes with ``threads`` threads (frame and slice threading,
+    so multi-slice FFV1 and HuffYUV decode on several cores; 0: one per core), OpenCV
+    (``cv2.VideoCapture``) where PyAV is missing or cannot read the file. Tracking
+    (:mod:`pipeline.tracking.streams`) still reads with OpenCV: on the 2-core machine, where both
+    cameras' tracking keeps both cores busy, reading with this took 6–17 % more CPU per frame
+    pair and was slower (``benchmarks/bench_codec.py`` compares the decoders alone).
+
+    Parameters
+    ----------
+    path
+        The video file.
+    threads
+        PyAV decoding threads (1: none; 0: one per core).
+    backend
+        One of :data:`BACKENDS`.
+    """
+
+    def __init__(self, path, *, threads: int = 0, backend: str = "auto") -> None:
+        if threads < 0:
+            raise FacelabError(f"is {threads}; expected 0 (one per core) or more",
+                               field="threads")
+        self.path, self.threads, self._backend = Path(path), int(threads), backend
+        self._decoder = _open_decoder(self.path, backend, self.threads)
+        self.backend = "pyav" if isinstance(self._decoder, _PyAVDecoder) else "opencv"
+        self._pending: np.ndarray | None = None        # the frame a seek landed on
+
+    def read(self) -> np.ndarray | None:
+        """The next (H, W, 3) BGR uint8 frame; None after the last one."""
+        if self._pending is not None:
+            frame, self._pending = self._pending, None
+            return frame
+        return self._decoder.read_next()
+
+    def skip(self) -> bool:
+        """Decode the next frame without converting it; False after the last one."""
+        if self._pending is not None:
+            self._pending = None
+            return True
+        return self._decoder.skip_next()
+
+    def seek(self, frame: int) -> None:
+        """Make :meth:`read` give frame ``frame`` next (PyAV: by timestamp, exact on intra-only
+        codecs; OpenCV: ``CAP_PROP_POS_FRAMES``, which some codecs miss — check what matters)."""
+        if isinstance(self._decoder, _PyAVDecoder):
+            self._pending = self._decoder.read(int(frame))
+        else:
+            self._pending = None
+            self._decoder.capture.set(cv2.CAP_PROP_POS_FRAMES, int(frame))
+
+    def restart(self) -> None:
+        """Read from frame 0 again, decoding from the start of the file (no seek)."""
+        self._decoder.close()
+        self._pending = None
+        self._decoder = _open_decoder(self.path, self.backend, self.threads)
+
+    def close(self) -> None:
+        self._decoder.close()
 
 
 class StereoFrames:

@@ -1,7 +1,7 @@
 """Build the demo lab: a study that stands in for the paper's lab session, with ground truth.
 
 Consumes a seed and a size; produces a study folder (layout in :mod:`pipeline.study.summary`):
-``rig/`` (true calibration and ChArUco board views), ``recordings/takeNN/`` (stereo FFV1 video,
+``rig/`` (true calibration and ChArUco board views), ``recordings/takeNN/`` (stereo lossless video,
 audio, frames.csv, utterances.csv), ``audio_only/spkNN/`` (other voices reading the same
 sentences) and ``truth/`` (see docs/demo-lab.md, "Truth files"). The same seed always gives the
 same study. The study is built in a temporary folder beside ``out`` and renamed at the end, so

@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import CancelFn, CancelledError, FacelabError, ProgressFn, no_progress
+from pipeline.core.video_encoding import LOSSLESS, LosslessVideoWriter
 from pipeline.demo.articulation import SpeakerStyle, simulate_articulation
 from pipeline.demo.head_motion import simulate_head_pose
 from pipeline.demo.lab_config import HeadConfig, ImagingConfig, OccluderEvent
@@ -31,8 +31,8 @@ from pipeline.speech.espeak import PhoneTiming, Speech
 FPS = 30.0
 #: Camera latency: the first video frame is captured this long after the first audio sample.
 FIRST_FRAME_S = 147 / 22050
-#: Codec of the demo's videos (lossless; FORMATS.md §3 accepts any codec OpenCV reads).
-VIDEO_FOURCC = "HFYU"
+#: Encoding of the demo's videos: facelab's one lossless encoding, as ``facelab record`` writes.
+VIDEO_CODEC = LOSSLESS
 
 
 @dataclass(frozen=True)
@@ -273,37 +273,22 @@ def _render_one(args, report=None, cancel: CancelFn | None = None):
     n = len(job["R"])
     points = np.zeros((n, 2, job["markers"].shape[1], 2))
     visible = np.zeros((n, 2, job["markers"].shape[1]), dtype=bool)
-    w, h = calibration.image_size
-    # Lossless HuffYUV: 6× faster to encode and decode than FFV1 here, for 25 % more disk.
-    fourcc = cv2.VideoWriter_fourcc(*VIDEO_FOURCC)  # type: ignore[attr-defined]  # cv2 stub gap
-    with atomic_path(Path(folder) / "left.mkv") as lpath, \
-            atomic_path(Path(folder) / "right.mkv") as rpath:
-        left = cv2.VideoWriter(str(lpath), fourcc, FPS, (w, h))
-        right = cv2.VideoWriter(str(rpath), fourcc, FPS, (w, h))
-        try:
-            for k in range(n):
-                pair = renderer.render(job["R"][k], job["t"][k], job["markers"][k],
-                                       occluders=job["occluders"][k], rng=frame_rng,
-                                       gain=1.0 if job.get("gain") is None else float(job["gain"][k]),
-                                       blur_px=None if job.get("blur") is None else job["blur"][k])
-                left.write(pair.left)
-                right.write(pair.right)
-                points[k], visible[k] = pair.points_px, pair.visible
-                if k % 15 == 14 and report is not None:
-                    report(index, 15)
-                if cancel is not None and cancel():
-                    raise CancelledError("cancelled")
-        finally:
-            left.release()
-            right.release()
-        for path in (lpath, rpath):       # OpenCV's writer drops frames silently (a full disk)
-            written = cv2.VideoCapture(str(path))
-            count = int(written.get(cv2.CAP_PROP_FRAME_COUNT)) if written.isOpened() else 0
-            written.release()
-            if count != n:
-
-                raise FacelabError(f"holds {count} of the {n} frames rendered (is the disk full?)",
-                                   path=Path(folder) / ("left.mkv" if path == lpath else "right.mkv"))
+    # Lossless (pipeline.core.video_encoding.LOSSLESS; benchmarks/bench_codec.py measures the
+    # candidates): each file is written under a temporary name and renamed once it holds all n.
+    with LosslessVideoWriter(Path(folder) / "left.mkv", fps=FPS, codec=VIDEO_CODEC) as left, \
+            LosslessVideoWriter(Path(folder) / "right.mkv", fps=FPS, codec=VIDEO_CODEC) as right:
+        for k in range(n):
+            pair = renderer.render(job["R"][k], job["t"][k], job["markers"][k],
+                                   occluders=job["occluders"][k], rng=frame_rng,
+                                   gain=1.0 if job.get("gain") is None else float(job["gain"][k]),
+                                   blur_px=None if job.get("blur") is None else job["blur"][k])
+            left.write(pair.left)
+            right.write(pair.right)
+            points[k], visible[k] = pair.points_px, pair.visible
+            if k % 15 == 14 and report is not None:
+                report(index, 15)
+            if cancel is not None and cancel():
+                raise CancelledError("cancelled")
     return index, points, visible
 
 
