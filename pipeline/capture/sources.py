@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 import soundfile
 
+from pipeline.core.audio import check_audio_header
 from pipeline.core.errors import FacelabError
 from pipeline.formats.recording import AUDIO_NAME, VIDEO_NAMES, read_frames_csv
 
@@ -323,6 +324,7 @@ class VirtualMicrophone:
         self.path, self._clock, self.block_size = path, clock, int(block_size)
         self.name = f"virtual microphone ({path.name})"
         self.ended, self.error = False, ""
+        check_audio_header(path)          # a header saying 1 Hz or 10^12 samples: refused first
         try:
             self._audio, self.sample_rate_hz = soundfile.read(str(path), dtype="float32",
                                                              always_2d=True)

@@ -52,6 +52,10 @@ class StreamingMfcc:
                  cmn_prior: np.ndarray | None = None, cmn_prior_frames: float = 0.0) -> None:
 
         s: dict[str, Any] = dict(FEATURES if not settings else settings)
+        if s.get("floor_db") is not None or s.get("cvn", False):
+            raise FacelabError("streaming MFCCs cannot floor or scale by the whole utterance "
+                               "(floor_db, cvn): these models' features need the utterance first",
+                               field="features")
         if not s.get("deltas", True) or s.get("energy", False):
             raise FacelabError("streaming MFCCs support the aligner's settings (deltas, no energy)",
                                field="features")

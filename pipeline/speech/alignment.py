@@ -65,12 +65,14 @@ MIN_REFINED_PHONE_S = 0.01
 #: A short pause (``sp``) the Viterbi path puts between words that is shorter than this (s) is
 #: no pause: its neighbours share it (:func:`absorb_pauses`).
 MIN_PAUSE_S = 0.04
-#: The MFCC settings models are trained and used with (``mfcc_features`` keywords). The floor
-#: 40 dB below each mel filter's loudest frame makes a quiet tail (an echo, a fade, breath) as
-#: silent as digital silence, so that pauses end where the speech does.
+#: The MFCC settings models are trained and used with (``mfcc_features`` keywords). They must be
+#: computable on a stream (pipeline/live/features.py gives the same frames as offline), so the
+#: optional floor relative to the utterance's loudest frame (``floor_db``), which needs the whole
+#: utterance, is not among them: with it the live recogniser's features would differ from the
+#: ones its models were trained on.
 FEATURES: dict[str, Any] = {"kind": "mfcc", "rate_hz": RATE_HZ, "n_mels": 26, "n_ceps": 13,
                             "frame_s": 0.025, "hop_s": 0.010, "deltas": True, "cmn": True,
-                            "dither": 1.0 / 32768, "floor_db": 40.0}
+                            "dither": 1.0 / 32768}
 
 
 
