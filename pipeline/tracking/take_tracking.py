@@ -6,7 +6,8 @@ Consumes a recording folder (FORMATS.md §3); produces, in an output folder (FOR
 (the take's audio: the C3D frames are at k / fps on its clock), where NAME is the take's folder
 name, and the 2-D tracks for review (``NAME.tracks2d.npz/.json``, :mod:`pipeline.tracking.track_store`).
 Stages: detection and labeling of one frame (the first unless told) → NCC tracking (forward
-and backward from it) → triangulation →
+and backward from it) → pose-guided re-acquisition of lost markers
+(:mod:`pipeline.tracking.reacquisition`) → triangulation →
 head-motion removal (Arun) → resampling onto the audio clock.
 """
 from __future__ import annotations
@@ -30,6 +31,7 @@ from pipeline.formats.trajectories import Quality, Trajectories, write_c3d, writ
 from pipeline.tracking.auto_labeling import label_markers
 from pipeline.tracking.detection import detect_candidates
 from pipeline.tracking.head_motion_removal import remove_head_motion, write_head_pose_csv
+from pipeline.tracking.reacquisition import reacquire
 from pipeline.tracking.stereo_tracker import track_recording
 from pipeline.tracking.track_store import SOURCES, from_track_result, write_tracks
 from pipeline.tracking.triangulation import triangulate
@@ -155,7 +157,10 @@ def track_take(recording_dir: str | Path, out_dir: str | Path, *, labeling=None,
     check_cancel(cancel)
     tracked = track_recording(recording.left_path, recording.right_path, labeling.left_px,
                               labeling.right_px, layout, start_frame=start_frame, cancel=cancel,
-                              progress=lambda f, m: report(0.02 + 0.93 * f, f"{name}: tracking"))
+                              progress=lambda f, m: report(0.02 + 0.88 * f, f"{name}: tracking"))
+    report(0.90, f"{name}: re-acquiring lost markers")
+    tracked = reacquire(tracked, recording.left_path, recording.right_path, calibration, layout,
+                        start_frame=start_frame, cancel=cancel)
     report(0.95, f"{name}: triangulation")
     tracks = from_track_result(tracked, confidence=labeling.confidence,
                                recording=str(Path(recording.folder).resolve()))
