@@ -191,6 +191,41 @@ def rows(results: dict[str, dict[str, float]]) -> list[Row]:
     return out
 
 
+#: The columns of :func:`markdown`: (heading, figure, scale, format).
+_COLUMNS = (("2-D px", "2-D RMS error, visible samples (px)", 1.0, "{:.3f}"),
+            ("rig mm", "3-D RMS error, rig frame (mm)", 1.0, "{:.3f}"),
+            ("head mm", "3-D RMS error, head frame (mm)", 1.0, "{:.3f}"),
+            ("visible reported", "visible samples reported (share)", 100.0, "{:.1f} %"),
+            ("> 3 mm valid", "samples > 3 mm off reported valid", 1.0, "{:.0f}"),
+            ("hidden valid", "samples hidden in a camera reported valid", 1.0, "{:.0f}"))
+
+
+def markdown(rows: list[Row]) -> str:
+    """The README's table: one line per configuration (facelab, then the reference in
+    parentheses; the worst take of each), then the median and the worst configuration."""
+    values = {r.name: r.value for r in rows}
+    configs = [c.name for c in HELD_OUT if any(n.startswith(f"held-out {c.name}: ") for n in values)]
+    head = ["configuration", *(h for h, *_ in _COLUMNS), "PM margin (test PM)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def cell(prefix: str, figure: str, scale: float, fmt: str) -> str:
+        ours = values.get(f"{prefix}facelab: {figure}")
+        theirs = values.get(f"{prefix}reference: {figure}")
+        if ours is None:
+            return ""
+        text = fmt.format(scale * ours)
+        return text + (f" ({fmt.format(scale * theirs)})" if theirs is not None else "")
+
+    for prefix, label in ([(f"held-out {c}: ", c) for c in configs]
+                          + [("held-out median: ", "**median**"), ("held-out worst: ", "**worst**")]):
+        margin = values.get(f"{prefix}codebook: PM margin over the per-phone baseline")
+        pm = values.get(f"{prefix}codebook: test PM smoothed")
+        cells = [cell(prefix, figure, scale, fmt) for _, figure, scale, fmt in _COLUMNS]
+        cells.append("" if margin is None else f"{margin:+.3f} ({pm:.3f})")
+        lines.append("| " + " | ".join([label, *cells]) + " |")
+    return "\n".join(lines)
+
+
 def run(quick: bool, *, only: tuple[str, ...] = (), keep: Path | None = None) -> list[Row]:
     configs = [c for c in HELD_OUT if not only or c.name in only]
     if quick and not only:
@@ -216,8 +251,17 @@ if __name__ == "__main__":
     parser.add_argument("--only", nargs="*", default=())
     parser.add_argument("--keep", type=Path, default=None, help="build the studies here and keep them")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    parser.add_argument("--from-json", type=Path, default=None,
+                        help="print the rows a former run wrote with --json instead of measuring")
+    parser.add_argument("--markdown", action="store_true", help="print README's table")
     args = parser.parse_args()
-    table = run(args.quick, only=tuple(args.only), keep=args.keep)
-    print_table(table)
-    if args.json is not None:
+    if args.from_json is not None:
+        table = [Row(**r) for r in json.loads(args.from_json.read_text())]
+    else:
+        table = run(args.quick, only=tuple(args.only), keep=args.keep)
+    if args.markdown:
+        print(markdown(table))
+    else:
+        print_table(table)
+    if args.json is not None and args.from_json is None:
         args.json.write_text(json.dumps([r.__dict__ for r in table], indent=2))

@@ -82,3 +82,18 @@ def test_worst_means_lowest_for_shares_and_pm_and_highest_for_errors():
     assert not bench_heldout.higher_is_better("facelab: 3-D RMS error, head frame (mm)")
     assert not bench_heldout.higher_is_better("pipeline: samples missing after automatic labelling (share)")
     assert not bench_heldout.higher_is_better("facelab: samples > 3 mm off reported valid")
+
+
+def test_the_readme_table_has_a_line_per_configuration_and_the_summary():
+    results = {"bumblebee": {"facelab: 3-D RMS error, head frame (mm)": 0.2,
+                             "reference: 3-D RMS error, head frame (mm)": 0.3,
+                             "codebook: PM margin over the per-phone baseline": 0.1,
+                             "codebook: test PM smoothed": 0.8},
+               "wide-stickers-light": {"facelab: 3-D RMS error, head frame (mm)": 0.4,
+                                       "reference: 3-D RMS error, head frame (mm)": 0.5,
+                                       "codebook: PM margin over the per-phone baseline": 0.06,
+                                       "codebook: test PM smoothed": 0.7}}
+    lines = bench_heldout.markdown(bench_heldout.rows(results)).splitlines()
+    assert len(lines) == 2 + 2 + 2
+    assert lines[2].startswith("| bumblebee |") and "0.200 (0.300)" in lines[2] and "+0.100 (0.800)" in lines[2]
+    assert lines[-1].startswith("| **worst** |") and "0.400 (0.500)" in lines[-1] and "+0.060" in lines[-1]
