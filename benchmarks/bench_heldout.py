@@ -124,9 +124,16 @@ def codebook_figures(study: Path) -> dict[str, float]:
 def measure_config(config: HeldOut, root: Path, *, utterances: int, voices: int) -> dict[str, float]:
     """Build the configuration's study under ``root`` and measure every figure on it."""
     from pipeline.demo.build import build_demo  # deferred: only the suite builds studies
+    from pipeline.demo.lab_config import lab_config_toml  # deferred: as above
 
-    study = build_demo(root / config.name, utterances=utterances, voices=voices, seed=config.seed,
-                       lab=config.lab, overwrite=True)
+    study = root / config.name
+    built = study / "truth" / "lab.toml"
+    same = (built.is_file() and built.read_text(encoding="utf-8") == lab_config_toml(config.lab)
+            and f"seed = {config.seed}\n" in (study / "study.toml").read_text(encoding="utf-8")
+            and f"utterances = {utterances}\n" in (study / "study.toml").read_text(encoding="utf-8"))
+    if not same:                      # a kept study of the same lab, seed and size is reused
+        study = build_demo(study, utterances=utterances, voices=voices, seed=config.seed,
+                           lab=config.lab, overwrite=True)
     figures: dict[str, float] = {}
     tracking = measure_tracking(study)
     for tracker in ("facelab", "reference"):         # the worst take of each figure
@@ -226,7 +233,8 @@ def markdown(rows: list[Row]) -> str:
     return "\n".join(lines)
 
 
-def run(quick: bool, *, only: tuple[str, ...] = (), keep: Path | None = None) -> list[Row]:
+def run(quick: bool, *, only: tuple[str, ...] = (), keep: Path | None = None,
+        json_path: Path | None = None) -> list[Row]:
     configs = [c for c in HELD_OUT if not only or c.name in only]
     if quick and not only:
         configs = configs[:3]
@@ -239,6 +247,8 @@ def run(quick: bool, *, only: tuple[str, ...] = (), keep: Path | None = None) ->
             print(f"held-out {config.name} (seed {config.seed}) ...", file=sys.stderr, flush=True)
             results[config.name] = measure_config(config, root, utterances=utterances, voices=voices)
             print(f"  took {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
+            if json_path is not None:     # what is measured is kept, whatever comes next
+                json_path.write_text(json.dumps([r.__dict__ for r in rows(results)], indent=2))
     return rows(results)
 
 
@@ -249,7 +259,9 @@ if __name__ == "__main__":
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--only", nargs="*", default=())
-    parser.add_argument("--keep", type=Path, default=None, help="build the studies here and keep them")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="build the studies here and keep them (a study kept from a former run "
+                             "of the same lab, seed and size is measured again, not rebuilt)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
     parser.add_argument("--from-json", type=Path, default=None,
                         help="print the rows a former run wrote with --json instead of measuring")
@@ -258,7 +270,7 @@ if __name__ == "__main__":
     if args.from_json is not None:
         table = [Row(**r) for r in json.loads(args.from_json.read_text())]
     else:
-        table = run(args.quick, only=tuple(args.only), keep=args.keep)
+        table = run(args.quick, only=tuple(args.only), keep=args.keep, json_path=args.json)
     if args.markdown:
         print(markdown(table))
     else:

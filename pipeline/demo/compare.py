@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from pipeline.core.resample import resample_nearest, resample_positions
 from pipeline.formats.recording import read_recording
 from pipeline.formats.trajectories import read_c3d
+from pipeline.tracking.head_motion_removal import read_head_pose_csv
 
 
 @dataclass(frozen=True)
@@ -80,10 +81,10 @@ def compare_take(study: str | Path, tracks_dir: str | Path, take: str) -> Captur
     err_head = np.linalg.norm(head.positions_mm - head_true, axis=2)
     valid = np.isfinite(err_rig) & np.isfinite(rig_true).all(axis=2)
     pose = np.loadtxt(truth / "head_pose.csv", delimiter=",", skiprows=1)
-    measured = np.loadtxt(tracks / f"{take}.head_pose.csv", delimiter=",", skiprows=1)
-    ok = np.isfinite(measured[:, 1:4]).all(axis=1)
+    rotvec, _, _ = read_head_pose_csv(tracks / f"{take}.head_pose.csv")   # empty cells: NaN
+    ok = np.isfinite(rotvec).all(axis=1)
     R_true = Rotation.from_rotvec(pose[ok, 2:5])
-    R_meas = Rotation.from_rotvec(measured[ok, 1:4])
+    R_meas = Rotation.from_rotvec(rotvec[ok])
     angle = np.degrees((R_meas * R_true.inv()).magnitude())
     hvalid = np.isfinite(err_head)
     return CaptureErrors(
