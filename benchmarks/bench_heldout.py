@@ -42,6 +42,7 @@ import numpy as np
 
 from benchmarks.bench_reference import measure as measure_tracking
 from benchmarks.common import Row
+from pipeline.core.errors import FacelabError
 from pipeline.demo.lab_config import HeadConfig, ImagingConfig, LabConfig, OccluderEvent
 from pipeline.demo.render import StickerVariation
 
@@ -91,7 +92,7 @@ def higher_is_better(name: str) -> bool:
     """Shares of samples reported, PM and boundaries within 20 ms: higher is better; errors,
     counts of wrong samples and missing shares: lower is better."""
     return any(key in name for key in ("samples reported (share)", " PM ", "PM margin",
-                                        "within 20 ms"))
+                                        "within 20 ms", "runs to the evaluation"))
 
 
 def codebook_figures(study: Path) -> dict[str, float]:
@@ -139,7 +140,12 @@ def measure_config(config: HeldOut, root: Path, *, utterances: int, voices: int)
     for tracker in ("facelab", "reference"):         # the worst take of each figure
         for name, values in tracking[tracker].items():
             figures[f"{tracker}: {name}"] = _worst(name, values)
-    figures.update(codebook_figures(study))
+    try:
+        figures.update(codebook_figures(study))
+        figures["pipeline: runs to the evaluation (1 = yes)"] = 1.0
+    except FacelabError as error:     # the user's pipeline refused this lab: a figure, not a stop
+        print(f"  the pipeline stopped: {error}"[:400], file=sys.stderr, flush=True)
+        figures["pipeline: runs to the evaluation (1 = yes)"] = 0.0
     return figures
 
 
